@@ -1,0 +1,34 @@
+# The project's one entry point for a new machine: `make test` builds a local virtualenv from
+# pyproject.toml (nothing else needs to be installed) and runs lint + the default test suite.
+PY ?= python3
+VENV ?= .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: test test-slow lint bench venv clean demo
+
+$(VPY):
+	$(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+
+$(STAMP): $(VPY) pyproject.toml
+	$(VPY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+# pytest exits 5 when it collected nothing: that is a failure here, never a pass.
+test: $(STAMP) lint
+	OPENBLAS_NUM_THREADS=1 $(VPY) -m pytest -q -m "not slow" tests
+
+test-slow: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(VPY) -m pytest -q -m slow tests
+
+bench: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(VENV)/bin/repc-companion bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,1 @@
+"""repc_companion.adaptation"""

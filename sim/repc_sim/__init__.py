@@ -1,0 +1,1 @@
+"""repc_sim: the bundled SITL plant (a separate program on the MAVLink wire)."""
