@@ -1,0 +1,1 @@
+"""Benchmarks that print figures (timings never live in pass/fail tests)."""

@@ -1,0 +1,49 @@
+"""`repc-companion` entry point. Subcommands import their modules lazily so that a user error
+in one never costs the start-up time of the others."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand -> (module, help). Each module exposes `add_arguments(parser)` and `run(args) -> int`.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "bench": ("repc_companion.bench.core", "time the Robust EPC decision against daqp and OSQP"),
+    "bench-adaptation": (
+        "repc_companion.bench.adaptation",
+        "time the model learners (update + predict per step)",
+    ),
+}
+
+
+class UserError(Exception):
+    """A mistake of the user's (bad file, bad value): printed as one line, exit code 2."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="repc-companion", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    modules = {}
+    for name, (modname, help_) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_)
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as exc:
+            if exc.name != modname:
+                raise
+            continue
+        mod.add_arguments(p)
+        modules[name] = mod
+    args = parser.parse_args(argv)
+    if args.command not in modules:
+        parser.error(f"subcommand {args.command!r} is not available in this build")
+    try:
+        return int(modules[args.command].run(args) or 0)
+    except UserError as exc:
+        print(f"repc-companion {args.command}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
