@@ -1,0 +1,249 @@
+"""Thrust acceleration vector (NED) <-> autopilot attitude + normalized thrust setpoint.
+
+DESIGN.md section 3: body z (FRD, pointing down) ``z_b = -u / |u|``; collective thrust
+``T = mass |u|``; with the yaw setpoint psi::
+
+    x_c = [cos psi, sin psi, 0],  y_b = (z_b x x_c) / |z_b x x_c|,  x_b = y_b x z_b,
+    R = [x_b y_b z_b]   (body FRD -> NED),  q_wxyz = quat(R)
+
+and ``thrust_norm = curve.throttle(T)`` (the explicit thrust model in ``thrust_curve``).
+
+Yaw note: this construction (the default, as DESIGN.md specifies) keeps the body y axis
+perpendicular to x_c, so the heading is exact in the Z-X-Y Euler sense. The aerospace ZYX yaw
+of q equals psi exactly only for a pure pitch or pure roll; otherwise it differs by an amount
+second order in tilt: at most 0.22 deg at 5 deg tilt, 0.88 deg at 10, 3.6 deg at 20 and
+11.4 deg at 35 deg (diagonal tilt). ``zyx_yaw_exact=True`` uses PX4's construction instead
+(``y_c = [-sin psi, cos psi, 0]``, ``x_b = y_c x z_b`` normalized, ``y_b = z_b x x_b``), which
+makes the ZYX yaw exactly psi. Either way the body z axis, i.e. the thrust direction the
+translational controller relies on, is exact.
+
+Limits (vertical-component priority, the altitude-first choice):
+
+1. Thrust pointing at or below the horizon (``-u_z <= eps``; the vehicle would have to be
+   inverted) is replaced by a small upward vertical component: level-ish, minimum thrust.
+2. Tilt above ``tilt_max``: the horizontal part is scaled down, the vertical kept.
+3. ``|u| > T_max / mass``: the horizontal part is reduced first, keeping the vertical; if the
+   vertical alone exceeds the limit, the thrust is vertical at ``T_max``.
+4. ``T < T_min``: the magnitude is raised to ``T_min`` along the (clamped) direction.
+
+Every adjustment is reported in the returned ``AttitudeSetpoint``; the output is always finite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from repc_companion.vehicle.frames import quat_to_rotation_matrix, rotation_matrix_to_quat
+from repc_companion.vehicle.quadrotor import VehicleParams
+from repc_companion.vehicle.thrust_curve import ThrustCurve
+
+# Smallest upward thrust acceleration used to define a direction (m/s^2).
+_MIN_UP_ACC_M_S2 = 1e-6
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """An attitude + thrust setpoint and what had to be changed to produce it.
+
+    Attributes
+    ----------
+    q_wxyz : ndarray, shape (4,)
+        Attitude, body FRD -> NED, unit, ``w >= 0``.
+    thrust_norm : float
+        Normalized collective thrust in [0, 1].
+    thrust_n : float
+        Collective thrust (N) that ``thrust_norm`` produces through the curve.
+    u_applied_ned_m_s2 : ndarray, shape (3,)
+        The thrust acceleration the setpoint realizes (after the adjustments below).
+    tilt_rad : float
+        Angle between the body z axis and NED down.
+    tilt_clamped : bool
+        The requested tilt exceeded ``tilt_max`` (or the request pointed at/below the
+        horizon) and the horizontal part was reduced.
+    thrust_saturated : bool
+        The requested magnitude was outside ``[T_min, T_max]`` (or outside the curve's range).
+    inverted_request : bool
+        The request had no upward component (``-u_z <= 0``, including ``u ~ 0``).
+    invalid_input : bool
+        u or yaw was not finite; the setpoint is level at the yaw (0 if not finite) and hover
+        thrust.
+    """
+
+    q_wxyz: np.ndarray
+    thrust_norm: float
+    thrust_n: float
+    u_applied_ned_m_s2: np.ndarray
+    tilt_rad: float
+    tilt_clamped: bool
+    thrust_saturated: bool
+    inverted_request: bool
+    invalid_input: bool
+
+    @property
+    def saturated(self) -> bool:
+        """Any limit or fallback was applied."""
+        flags = (self.tilt_clamped, self.thrust_saturated, self.inverted_request)
+        return any(flags) or self.invalid_input
+
+
+def attitude_from_body_z(
+    z_b_ned: np.ndarray, yaw_rad: float, zyx_yaw_exact: bool = False
+) -> np.ndarray:
+    """Rotation matrix (body FRD -> NED) with body z axis ``z_b_ned`` and yaw setpoint.
+
+    Parameters
+    ----------
+    z_b_ned : ndarray, shape (3,)
+        Unit body z axis in NED with tilt < 90 deg (``z_b[2] > 0``).
+    yaw_rad : float
+    zyx_yaw_exact : bool
+        False: DESIGN.md construction (x_c based); True: PX4 construction (y_c based, ZYX
+        yaw exactly ``yaw_rad``). See the module docstring.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        ``[x_b y_b z_b]`` as columns.
+    """
+    z_b = np.asarray(z_b_ned, dtype=float)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    if zyx_yaw_exact:
+        x_b = np.cross(np.array([-s, c, 0.0]), z_b)
+        x_b /= np.linalg.norm(x_b)
+        y_b = np.cross(z_b, x_b)
+    else:
+        y_b = np.cross(z_b, np.array([c, s, 0.0]))
+        y_b /= np.linalg.norm(y_b)
+        x_b = np.cross(y_b, z_b)
+    return np.column_stack([x_b, y_b, z_b])
+
+
+def _limit_thrust_vector(
+    u: np.ndarray, params: VehicleParams, a_max: float, a_min: float
+) -> tuple[np.ndarray, bool, bool, bool]:
+    """Apply limits 1-4 of the module docstring. Returns (u_applied, tilt, thrust, inverted)."""
+    tan_tilt = math.tan(params.tilt_max_rad)
+    up = -float(u[2])
+    h = u[0:2].astype(float)
+    h_norm = float(np.hypot(h[0], h[1]))
+    inverted = up <= 0.0
+    tilt_clamped = False
+    if up < _MIN_UP_ACC_M_S2:
+        up = _MIN_UP_ACC_M_S2
+        tilt_clamped = h_norm > 0.0
+    if h_norm > up * tan_tilt:
+        h *= up * tan_tilt / h_norm
+        h_norm = up * tan_tilt
+        tilt_clamped = True
+    thrust_saturated = False
+    mag = math.hypot(up, h_norm)
+    if mag > a_max:
+        thrust_saturated = True
+        if up >= a_max:
+            up, h, h_norm = a_max, np.zeros(2), 0.0
+        else:
+            h_new = math.sqrt(max(a_max * a_max - up * up, 0.0))
+            h *= h_new / h_norm
+            h_norm = h_new
+    elif mag < a_min:
+        thrust_saturated = True
+        scale = a_min / mag
+        up *= scale
+        h *= scale
+    return np.array([h[0], h[1], -up]), tilt_clamped, thrust_saturated, inverted
+
+
+def thrust_vector_to_setpoint(
+    u_ned_m_s2: np.ndarray,
+    yaw_rad: float,
+    params: VehicleParams,
+    curve: ThrustCurve | None = None,
+    zyx_yaw_exact: bool = False,
+) -> AttitudeSetpoint:
+    """Map a thrust acceleration vector to an attitude quaternion and normalized thrust.
+
+    Parameters
+    ----------
+    u_ned_m_s2 : ndarray, shape (3,)
+        Desired thrust acceleration (NED, m/s^2); hover is ``[0, 0, -g]``.
+    yaw_rad : float
+        Yaw setpoint psi (rad, from north towards east).
+    params : VehicleParams
+        Mass, thrust and tilt limits.
+    curve : ThrustCurve, optional
+        Thrust model used for the normalization; default ``params.thrust_curve``.
+    zyx_yaw_exact : bool
+        Yaw construction, see ``attitude_from_body_z`` (default: DESIGN.md's).
+
+    Returns
+    -------
+    AttitudeSetpoint
+        Always finite; flags report every limit applied (see the module docstring).
+    """
+    curve = params.thrust_curve if curve is None else curve
+    mass = params.mass_kg
+    u = np.asarray(u_ned_m_s2, dtype=float).reshape(-1)
+    if u.shape != (3,):
+        raise ValueError(f"u_ned_m_s2 must have shape (3,), got {u.shape}")
+    invalid = not (np.all(np.isfinite(u)) and math.isfinite(yaw_rad))
+    if invalid:
+        yaw_rad = yaw_rad if math.isfinite(yaw_rad) else 0.0
+        u = np.array([0.0, 0.0, -params.gravity_m_s2])
+    a_max = params.t_max_n / mass
+    a_min = params.t_min_n / mass
+    u_app, tilt_clamped, thrust_sat, inverted = _limit_thrust_vector(u, params, a_max, a_min)
+    mag = float(np.linalg.norm(u_app))
+    z_b = -u_app / mag
+    rot = attitude_from_body_z(z_b, yaw_rad, zyx_yaw_exact)
+    q = rotation_matrix_to_quat(rot)
+    thrust_n = mass * mag
+    thrust_norm = curve.throttle(thrust_n)
+    realized_n = curve.thrust_n(thrust_norm)
+    if not math.isclose(realized_n, thrust_n, rel_tol=1e-9, abs_tol=1e-12):
+        # The curve passed in cannot produce this thrust (curve differs from params).
+        thrust_sat = True
+        u_app = u_app * (realized_n / thrust_n)
+        thrust_n = realized_n
+    tilt = math.acos(min(1.0, max(-1.0, float(z_b[2]))))
+    return AttitudeSetpoint(
+        q_wxyz=q,
+        thrust_norm=float(thrust_norm),
+        thrust_n=float(thrust_n),
+        u_applied_ned_m_s2=u_app,
+        tilt_rad=tilt,
+        tilt_clamped=tilt_clamped and not invalid,
+        thrust_saturated=thrust_sat and not invalid,
+        inverted_request=inverted and not invalid,
+        invalid_input=invalid,
+    )
+
+
+def setpoint_to_thrust_vector(
+    q_wxyz: np.ndarray,
+    thrust_norm: float,
+    params: VehicleParams,
+    curve: ThrustCurve | None = None,
+) -> np.ndarray:
+    """Thrust acceleration vector (NED, m/s^2) realized by an attitude + normalized thrust.
+
+    Parameters
+    ----------
+    q_wxyz : ndarray, shape (4,)
+        Attitude body FRD -> NED (normalized internally).
+    thrust_norm : float
+        Normalized thrust; clipped to [0, 1].
+    params : VehicleParams
+    curve : ThrustCurve, optional
+        Default ``params.thrust_curve``.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        ``-z_b * T(thrust_norm) / mass``.
+    """
+    curve = params.thrust_curve if curve is None else curve
+    z_b = quat_to_rotation_matrix(q_wxyz)[:, 2]
+    return -z_b * curve.thrust_n(thrust_norm) / params.mass_kg
