@@ -1,0 +1,664 @@
+"""MAVLink messages <-> repc dataclasses (pure: no sockets, no clocks).
+
+Decoding: :func:`decode` turns a pymavlink message of a type the daemon consumes into a frozen
+dataclass and returns None for every other type. A message of a consumed type that cannot be
+represented (unsupported frame) raises :class:`DecodeError`.
+
+Encoding: ``encode_*`` build the pymavlink message objects the daemon sends; packing, sequence
+numbers, the source ids (component 191) and signing belong to the connection's MAVLink object.
+
+Conventions: quaternions (w, x, y, z), body frame FRD, local frame NED, SI units in names.
+Covariance handling is in :mod:`repc_companion.link.covariance`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._mav import mavlink
+from .covariance import CovarianceInfo, unpack_upper_triangle
+
+COMPANION_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+
+# SET_ATTITUDE_TARGET type_mask bits (DESIGN.md section 3).
+TYPE_MASK_IGNORE_ROLL_RATE = 1
+TYPE_MASK_IGNORE_PITCH_RATE = 2
+TYPE_MASK_IGNORE_YAW_RATE = 4
+TYPE_MASK_IGNORE_BODY_RATES = 1 | 2 | 4
+TYPE_MASK_THRUST_BODY_SET = 32
+TYPE_MASK_THROTTLE_IGNORE = 64
+TYPE_MASK_ATTITUDE_IGNORE = 128
+# Attitude + collective thrust, body rates ignored: what the Robust EPC output maps to.
+DEFAULT_ATTITUDE_TYPE_MASK = TYPE_MASK_IGNORE_BODY_RATES
+
+PX4_MAIN_MODE_OFFBOARD = 6
+PX4_MAIN_MODE_AUTO = 4
+PX4_AUTO_SUB_MODE_LOITER = 3
+PX4_AUTO_SUB_MODE_LAND = 6
+ARDUCOPTER_MODE_GUIDED_NOGPS = 20
+ARDUCOPTER_MODE_ALT_HOLD = 2
+ARDUCOPTER_MODE_LOITER = 5
+ARDUCOPTER_MODE_LAND = 9
+
+PX4_MAIN_MODES = {
+    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+    7: "STABILIZED", 8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION",
+}
+PX4_AUTO_SUB_MODES = {
+    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
+    9: "PRECLAND", 10: "VTOL_TAKEOFF",
+}
+ARDUCOPTER_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD",
+    17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+    22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL",
+}
+
+_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
+_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
+
+
+class DecodeError(ValueError):
+    """A consumed message type whose content cannot be represented (e.g. unsupported frame)."""
+
+
+def _ro(a) -> np.ndarray:
+    arr = np.array(a, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+def quat_to_rotmat(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) body -> local of the unit quaternion ``q_wxyz`` (4,).
+
+    The quaternion is normalized first; a zero or non-finite quaternion gives NaNs.
+    """
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    norm = math.sqrt(float(q @ q)) if np.all(np.isfinite(q)) else 0.0
+    if norm < 1e-9:
+        return np.full((3, 3), np.nan)
+    w, x, y, z = q / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+# --------------------------------------------------------------------------- decoded types
+
+
+@dataclass(frozen=True, slots=True)
+class Odometry:
+    """ODOMETRY (331), position and velocity in the local NED frame.
+
+    Attributes
+    ----------
+    time_usec : int
+        Sender timestamp (us, boot or epoch).
+    frame_id, child_frame_id : int
+        MAV_FRAME of the pose and of the velocity as sent (LOCAL_NED/LOCAL_FRD, BODY_FRD).
+    pos_ned_m : ndarray (3,)
+    q_wxyz : ndarray (4,)
+        Attitude body FRD -> local NED, normalized; NaN when not sent.
+    vel_ned_m_s : ndarray (3,)
+        Linear velocity in NED. When ``child_frame_id`` is BODY_FRD the sent body velocity is
+        rotated by ``q_wxyz`` (NaN if the attitude is unknown).
+    rates_frd_rad_s : ndarray (3,)
+        Body angular rates (roll, pitch, yaw speed).
+    pose_cov : ndarray (6, 6) or None
+        Covariance of (x, y, z, roll, pitch, yaw); see ``pose_cov_info``.
+    vel_cov : ndarray (6, 6) or None
+        Covariance of (vx, vy, vz, rollspeed, pitchspeed, yawspeed), linear block expressed in
+        NED (rotated with the velocity when it was sent in BODY_FRD).
+    reset_counter : int
+        Incremented by the estimator on a discontinuity (reset).
+    quality_pct : int
+        -1 = unknown/failed, 0 = bad, 100 = best.
+    estimator_type : int
+        MAV_ESTIMATOR_TYPE.
+    """
+
+    time_usec: int
+    frame_id: int
+    child_frame_id: int
+    pos_ned_m: np.ndarray
+    q_wxyz: np.ndarray
+    vel_ned_m_s: np.ndarray
+    rates_frd_rad_s: np.ndarray
+    pose_cov: np.ndarray | None
+    pose_cov_info: CovarianceInfo
+    vel_cov: np.ndarray | None
+    vel_cov_info: CovarianceInfo
+    reset_counter: int
+    quality_pct: int
+    estimator_type: int
+    src_system: int = 0
+    src_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPositionNedCov:
+    """LOCAL_POSITION_NED_COV (64).
+
+    ``cov`` is (9, 9) over (x, y, z, vx, vy, vz, ax, ay, az), rebuilt from the 45-float upper
+    triangle, or None when unknown (see ``cov_info``).
+    """
+
+    time_usec: int
+    estimator_type: int
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    acc_ned_m_s2: np.ndarray
+    cov: np.ndarray | None
+    cov_info: CovarianceInfo
+    src_system: int = 0
+    src_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeQuaternion:
+    """ATTITUDE_QUATERNION (31): ``q_wxyz`` (4,) body FRD -> NED, rates (3,) rad/s FRD."""
+
+    time_boot_ms: int
+    q_wxyz: np.ndarray
+    rates_frd_rad_s: np.ndarray
+    src_system: int = 0
+    src_component: int = 0
+
+
+# EKF_STATUS_REPORT flag bits (ArduPilot EKF_STATUS_FLAGS).
+EKF_ATTITUDE = 1
+EKF_VELOCITY_HORIZ = 2
+EKF_VELOCITY_VERT = 4
+EKF_POS_HORIZ_REL = 8
+EKF_POS_HORIZ_ABS = 16
+EKF_POS_VERT_ABS = 32
+EKF_POS_VERT_AGL = 64
+EKF_CONST_POS_MODE = 128
+EKF_PRED_POS_HORIZ_REL = 256
+EKF_PRED_POS_HORIZ_ABS = 512
+EKF_UNINITIALIZED = 1024
+EKF_GPS_GLITCH = 32768
+
+
+@dataclass(frozen=True, slots=True)
+class EkfStatusReport:
+    """EKF_STATUS_REPORT (193, ArduPilot): flags and *normalized* variances (not SI).
+
+    A normalized variance is the innovation test ratio: < 0.5 good, >= 1 the measurement is
+    being rejected. ``airspeed_variance`` is NaN when the sender omitted the extension.
+    """
+
+    flags: int
+    velocity_variance: float
+    pos_horiz_variance: float
+    pos_vert_variance: float
+    compass_variance: float
+    terrain_alt_variance: float
+    airspeed_variance: float
+    src_system: int = 0
+    src_component: int = 0
+
+    def has(self, mask: int) -> bool:
+        """True when every bit of ``mask`` is set in ``flags``."""
+        return (self.flags & mask) == mask
+
+    @property
+    def velocity_ok(self) -> bool:
+        return self.has(EKF_ATTITUDE | EKF_VELOCITY_HORIZ | EKF_VELOCITY_VERT) and not (
+            self.flags & EKF_UNINITIALIZED
+        )
+
+    @property
+    def position_rel_ok(self) -> bool:
+        return self.velocity_ok and self.has(EKF_POS_HORIZ_REL) and not (
+            self.flags & EKF_CONST_POS_MODE
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """HEARTBEAT (0) with the autopilot flavour and mode decoded.
+
+    ``flavour`` is "px4", "ardupilot" or "other". For PX4 ``px4_main_mode`` / ``px4_sub_mode``
+    come from ``custom_mode`` bits 16-23 / 24-31; for ArduPilot ``ardupilot_mode`` is
+    ``custom_mode`` (Copter numbering). ``mode_name`` is e.g. "OFFBOARD", "AUTO.LOITER",
+    "GUIDED_NOGPS" or "" when unknown.
+    """
+
+    type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    mavlink_version: int
+    flavour: str
+    px4_main_mode: int
+    px4_sub_mode: int
+    ardupilot_mode: int
+    mode_name: str
+    src_system: int = 0
+    src_component: int = 0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def is_autopilot(self) -> bool:
+        """A flight controller's heartbeat (not a GCS, companion, gimbal...)."""
+        return self.autopilot != mavlink.MAV_AUTOPILOT_INVALID and self.type not in (
+            mavlink.MAV_TYPE_GCS,
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_TYPE_GIMBAL,
+            mavlink.MAV_TYPE_ADSB,
+        )
+
+    @property
+    def in_offboard(self) -> bool:
+        """PX4 OFFBOARD or ArduPilot GUIDED_NOGPS: the companion is in control."""
+        if self.flavour == "px4":
+            return self.px4_main_mode == PX4_MAIN_MODE_OFFBOARD
+        if self.flavour == "ardupilot":
+            return self.ardupilot_mode == ARDUCOPTER_MODE_GUIDED_NOGPS
+        return False
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """COMMAND_ACK (77). ``result`` is MAV_RESULT (0 accepted, 5 in progress)."""
+
+    command: int
+    result: int
+    progress: int
+    result_param2: int
+    target_system: int
+    target_component: int
+    src_system: int = 0
+    src_component: int = 0
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mavlink.MAV_RESULT_ACCEPTED
+
+    @property
+    def in_progress(self) -> bool:
+        return self.result == mavlink.MAV_RESULT_IN_PROGRESS
+
+    @property
+    def result_name(self) -> str:
+        entry = mavlink.enums["MAV_RESULT"].get(self.result)
+        return entry.name if entry is not None else f"MAV_RESULT_{self.result}"
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """SET_ATTITUDE_TARGET (82) as sent by us (decoded for tests and the plant side)."""
+
+    time_boot_ms: int
+    target_system: int
+    target_component: int
+    type_mask: int
+    q_wxyz: np.ndarray
+    body_rates_frd_rad_s: np.ndarray
+    thrust_norm: float
+    src_system: int = 0
+    src_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandLong:
+    """COMMAND_LONG (76). ``params`` has 7 floats."""
+
+    target_system: int
+    target_component: int
+    command: int
+    confirmation: int
+    params: tuple[float, ...]
+    src_system: int = 0
+    src_component: int = 0
+
+
+Decoded = (
+    Odometry | LocalPositionNedCov | AttitudeQuaternion | EkfStatusReport | Heartbeat
+    | CommandAck | AttitudeTarget | CommandLong
+)
+
+
+# --------------------------------------------------------------------------- decoders
+
+
+def _src(msg) -> tuple[int, int]:
+    return msg.get_srcSystem(), msg.get_srcComponent()
+
+
+def decode_heartbeat_mode(autopilot: int, custom_mode: int) -> tuple[str, int, int, int, str]:
+    """(flavour, px4_main, px4_sub, ardupilot_mode, mode_name) from HEARTBEAT fields."""
+    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        name = PX4_MAIN_MODES.get(main, "")
+        if main == PX4_MAIN_MODE_AUTO and sub in PX4_AUTO_SUB_MODES:
+            name = f"AUTO.{PX4_AUTO_SUB_MODES[sub]}"
+        return "px4", main, sub, -1, name
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return "ardupilot", -1, -1, custom_mode, ARDUCOPTER_MODES.get(custom_mode, "")
+    return "other", -1, -1, -1, ""
+
+
+def _decode_odometry(msg) -> Odometry:
+    if msg.frame_id not in _POSE_FRAMES:
+        raise DecodeError(f"ODOMETRY frame_id {msg.frame_id} not LOCAL_NED/LOCAL_FRD")
+    q = np.array(msg.q, dtype=np.float64)
+    if np.all(np.isfinite(q)) and float(q @ q) > 1e-18:
+        q = q / math.sqrt(float(q @ q))
+    else:
+        q = np.full(4, np.nan)
+    vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+    vel_cov, vel_info = unpack_upper_triangle(msg.velocity_covariance, 6)
+    if msg.child_frame_id == _BODY_FRD:
+        rot = quat_to_rotmat(q)
+        vel = rot @ vel
+        if vel_cov is not None:
+            t = np.eye(6)
+            t[:3, :3] = rot
+            vel_cov = _ro(t @ vel_cov @ t.T)
+    elif msg.child_frame_id not in (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0):
+        raise DecodeError(f"ODOMETRY child_frame_id {msg.child_frame_id} not supported")
+    pose_cov, pose_info = unpack_upper_triangle(msg.pose_covariance, 6)
+    return Odometry(
+        time_usec=int(msg.time_usec),
+        frame_id=int(msg.frame_id),
+        child_frame_id=int(msg.child_frame_id),
+        pos_ned_m=_ro([msg.x, msg.y, msg.z]),
+        q_wxyz=_ro(q),
+        vel_ned_m_s=_ro(vel),
+        rates_frd_rad_s=_ro([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+        pose_cov=pose_cov,
+        pose_cov_info=pose_info,
+        vel_cov=vel_cov,
+        vel_cov_info=vel_info,
+        reset_counter=int(msg.reset_counter),
+        quality_pct=int(msg.quality),
+        estimator_type=int(msg.estimator_type),
+        src_system=_src(msg)[0],
+        src_component=_src(msg)[1],
+    )
+
+
+def _decode_lpn_cov(msg) -> LocalPositionNedCov:
+    cov, info = unpack_upper_triangle(msg.covariance, 9)
+    s, c = _src(msg)
+    return LocalPositionNedCov(
+        time_usec=int(msg.time_usec),
+        estimator_type=int(msg.estimator_type),
+        pos_ned_m=_ro([msg.x, msg.y, msg.z]),
+        vel_ned_m_s=_ro([msg.vx, msg.vy, msg.vz]),
+        acc_ned_m_s2=_ro([msg.ax, msg.ay, msg.az]),
+        cov=cov,
+        cov_info=info,
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_att_q(msg) -> AttitudeQuaternion:
+    s, c = _src(msg)
+    return AttitudeQuaternion(
+        time_boot_ms=int(msg.time_boot_ms),
+        q_wxyz=_ro([msg.q1, msg.q2, msg.q3, msg.q4]),
+        rates_frd_rad_s=_ro([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_ekf(msg) -> EkfStatusReport:
+    s, c = _src(msg)
+    airspeed = getattr(msg, "airspeed_variance", math.nan)
+    return EkfStatusReport(
+        flags=int(msg.flags),
+        velocity_variance=float(msg.velocity_variance),
+        pos_horiz_variance=float(msg.pos_horiz_variance),
+        pos_vert_variance=float(msg.pos_vert_variance),
+        compass_variance=float(msg.compass_variance),
+        terrain_alt_variance=float(msg.terrain_alt_variance),
+        airspeed_variance=float(airspeed),
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_heartbeat(msg) -> Heartbeat:
+    flavour, main, sub, ap_mode, name = decode_heartbeat_mode(msg.autopilot, msg.custom_mode)
+    s, c = _src(msg)
+    return Heartbeat(
+        type=int(msg.type),
+        autopilot=int(msg.autopilot),
+        base_mode=int(msg.base_mode),
+        custom_mode=int(msg.custom_mode),
+        system_status=int(msg.system_status),
+        mavlink_version=int(msg.mavlink_version),
+        flavour=flavour,
+        px4_main_mode=main,
+        px4_sub_mode=sub,
+        ardupilot_mode=ap_mode,
+        mode_name=name,
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_ack(msg) -> CommandAck:
+    s, c = _src(msg)
+    return CommandAck(
+        command=int(msg.command),
+        result=int(msg.result),
+        progress=int(msg.progress),
+        result_param2=int(msg.result_param2),
+        target_system=int(msg.target_system),
+        target_component=int(msg.target_component),
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_att_target(msg) -> AttitudeTarget:
+    s, c = _src(msg)
+    return AttitudeTarget(
+        time_boot_ms=int(msg.time_boot_ms),
+        target_system=int(msg.target_system),
+        target_component=int(msg.target_component),
+        type_mask=int(msg.type_mask),
+        q_wxyz=_ro(msg.q),
+        body_rates_frd_rad_s=_ro([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]),
+        thrust_norm=float(msg.thrust),
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_command_long(msg) -> CommandLong:
+    s, c = _src(msg)
+    return CommandLong(
+        target_system=int(msg.target_system),
+        target_component=int(msg.target_component),
+        command=int(msg.command),
+        confirmation=int(msg.confirmation),
+        params=(msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                msg.param7),
+        src_system=s,
+        src_component=c,
+    )
+
+
+_DECODERS = {
+    "ODOMETRY": _decode_odometry,
+    "LOCAL_POSITION_NED_COV": _decode_lpn_cov,
+    "ATTITUDE_QUATERNION": _decode_att_q,
+    "EKF_STATUS_REPORT": _decode_ekf,
+    "HEARTBEAT": _decode_heartbeat,
+    "COMMAND_ACK": _decode_ack,
+    "SET_ATTITUDE_TARGET": _decode_att_target,
+    "COMMAND_LONG": _decode_command_long,
+}
+
+CONSUMED_TYPES = frozenset(_DECODERS)
+
+
+def decode(msg) -> Decoded | None:
+    """pymavlink message -> our dataclass; None for types we do not consume (and BAD_DATA).
+
+    Raises
+    ------
+    DecodeError
+        A consumed type whose content cannot be represented (e.g. an unsupported frame).
+    """
+    fn = _DECODERS.get(msg.get_type())
+    return None if fn is None else fn(msg)
+
+
+# --------------------------------------------------------------------------- encoders
+
+
+def _check_q(q_wxyz) -> list[float]:
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"q_wxyz must be 4 finite floats, got {q_wxyz!r}")
+    norm = math.sqrt(float(q @ q))
+    if norm < 1e-6:
+        raise ValueError("q_wxyz has zero norm")
+    return (q / norm).tolist()
+
+
+def encode_set_attitude_target(
+    q_wxyz,
+    thrust_norm: float,
+    target_system: int,
+    target_component: int = AUTOPILOT_COMPONENT_ID,
+    type_mask: int = DEFAULT_ATTITUDE_TYPE_MASK,
+    time_boot_ms: int = 0,
+    body_rates_frd_rad_s=(0.0, 0.0, 0.0),
+):
+    """SET_ATTITUDE_TARGET with attitude ``q_wxyz`` (4,) body FRD -> NED and thrust 0..1.
+
+    ``thrust_norm`` is clipped to [0, 1]. THRUST_BODY_SET (32) is refused: pymavlink 2.4.50
+    has no ``thrust_body`` field, so the autopilot would read a zero thrust vector.
+
+    Raises
+    ------
+    ValueError
+        Non-finite quaternion/thrust/rates, zero quaternion, or THRUST_BODY_SET in type_mask.
+    """
+    if type_mask & TYPE_MASK_THRUST_BODY_SET:
+        raise ValueError("THRUST_BODY_SET needs thrust_body, which this pymavlink lacks")
+    if not math.isfinite(thrust_norm):
+        raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
+    rates = [float(r) for r in body_rates_frd_rad_s]
+    if len(rates) != 3 or not all(math.isfinite(r) for r in rates):
+        raise ValueError(f"body rates must be 3 finite floats, got {body_rates_frd_rad_s!r}")
+    return mavlink.MAVLink_set_attitude_target_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, type_mask,
+        _check_q(q_wxyz), rates[0], rates[1], rates[2], min(1.0, max(0.0, float(thrust_norm))),
+    )
+
+
+def encode_heartbeat(system_status: int = mavlink.MAV_STATE_ACTIVE):
+    """HEARTBEAT of the companion: MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID.
+
+    The source component (191) is the sending MAVLink object's ``srcComponent``.
+    """
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+        system_status, 3,
+    )
+
+
+def encode_command_long(
+    target_system: int,
+    command: int,
+    params=(),
+    target_component: int = AUTOPILOT_COMPONENT_ID,
+    confirmation: int = 0,
+):
+    """COMMAND_LONG; ``params`` has up to 7 floats (missing ones are 0)."""
+    p = [float(v) for v in params]
+    if len(p) > 7:
+        raise ValueError(f"COMMAND_LONG takes 7 params, got {len(p)}")
+    p += [0.0] * (7 - len(p))
+    return mavlink.MAVLink_command_long_message(
+        target_system, target_component, command, confirmation & 0xFF, *p
+    )
+
+
+# Command parameter sets: (command id, params). Pass to encode_command_long or the
+# connection's send_command_long / command.
+
+
+def cmd_arm(arm: bool, force: bool = False) -> tuple[int, tuple[float, ...]]:
+    """MAV_CMD_COMPONENT_ARM_DISARM (400); ``force`` adds the 21196 magic (bypass checks)."""
+    return mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 21196.0 if force else 0.0)
+
+
+def cmd_set_mode_px4(main_mode: int, sub_mode: int = 0) -> tuple[int, tuple[float, ...]]:
+    """MAV_CMD_DO_SET_MODE (176) for PX4: param1 = 1 (custom mode), param2 main, param3 sub."""
+    return mavlink.MAV_CMD_DO_SET_MODE, (
+        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main_mode), float(sub_mode),
+    )
+
+
+def cmd_px4_offboard() -> tuple[int, tuple[float, ...]]:
+    """PX4 OFFBOARD: DO_SET_MODE param1 = 1, param2 = 6."""
+    return cmd_set_mode_px4(PX4_MAIN_MODE_OFFBOARD)
+
+
+def cmd_set_mode_ardupilot(mode: int) -> tuple[int, tuple[float, ...]]:
+    """MAV_CMD_DO_SET_MODE (176) for ArduPilot: param1 = 1, param2 = Copter mode number."""
+    return mavlink.MAV_CMD_DO_SET_MODE, (
+        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode),
+    )
+
+
+def cmd_ardupilot_guided_nogps() -> tuple[int, tuple[float, ...]]:
+    """ArduPilot Copter GUIDED_NOGPS (mode 20)."""
+    return cmd_set_mode_ardupilot(ARDUCOPTER_MODE_GUIDED_NOGPS)
+
+
+def cmd_offboard(flavour: str) -> tuple[int, tuple[float, ...]]:
+    """The mode switch that hands control to the companion for this autopilot flavour."""
+    if flavour == "px4":
+        return cmd_px4_offboard()
+    if flavour == "ardupilot":
+        return cmd_ardupilot_guided_nogps()
+    raise ValueError(f"no offboard mode for autopilot flavour {flavour!r}")
+
+
+def cmd_set_message_interval(msg_id: int, rate_hz: float) -> tuple[int, tuple[float, ...]]:
+    """MAV_CMD_SET_MESSAGE_INTERVAL (511): param2 interval us; rate <= 0 disables (-1)."""
+    interval_us = -1.0 if rate_hz <= 0 else round(1e6 / rate_hz)
+    return mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), float(interval_us))
+
+
+def cmd_land() -> tuple[int, tuple[float, ...]]:
+    """MAV_CMD_NAV_LAND (21) at the current position (lat/lon/alt NaN = current)."""
+    nan = math.nan
+    return mavlink.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan)
+
+
+def cmd_hold(flavour: str, ardupilot_mode: int = ARDUCOPTER_MODE_ALT_HOLD):
+    """Ask the autopilot to hold on its own: PX4 AUTO.LOITER, ArduPilot ``ardupilot_mode``.
+
+    ArduPilot's default here is ALT_HOLD (2) because LOITER needs a position source the
+    GPS-denied vehicle may not have; pass LOITER (5) when it has one.
+    """
+    if flavour == "px4":
+        return cmd_set_mode_px4(PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LOITER)
+    if flavour == "ardupilot":
+        return cmd_set_mode_ardupilot(ardupilot_mode)
+    raise ValueError(f"no hold mode for autopilot flavour {flavour!r}")

@@ -1,0 +1,104 @@
+"""NaN-aware unpacking of MAVLink upper-triangle covariances (pure).
+
+MAVLink sends a symmetric n x n covariance as its upper triangle, row-major
+(``n (n + 1) / 2`` floats: (0,0), (0,1) .. (0,n-1), (1,1), (1,2) ..). Conventions handled:
+
+* first element NaN: covariance unknown (MAVLink's documented marker) -> ``None``;
+* NaN (or inf, or negative) on the diagonal: unusable -> ``None`` with a reason;
+* NaN off-diagonals (PX4 fills only the diagonal): set to 0, ``full = False``;
+* not positive semi-definite (after the above): matrix kept, ``psd = False`` with a reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Relative tolerance of the PSD test: min eigenvalue >= -PSD_RTOL * max(1, max |diag|).
+PSD_RTOL = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class CovarianceInfo:
+    """How a reported covariance was interpreted.
+
+    Attributes
+    ----------
+    known : bool
+        A matrix was produced (False: the sender marked it unknown or the diagonal is unusable).
+    full : bool
+        Every off-diagonal element was reported (False: NaN off-diagonals were replaced by 0).
+    psd : bool
+        The matrix is symmetric positive semi-definite (False when unknown).
+    reason : str
+        Empty when ``known and psd``; otherwise why not.
+    """
+
+    known: bool
+    full: bool
+    psd: bool
+    reason: str = ""
+
+    @property
+    def usable(self) -> bool:
+        """True when the matrix exists and is PSD."""
+        return self.known and self.psd
+
+
+UNKNOWN_FIRST_NAN = CovarianceInfo(False, False, False, "unknown: first element NaN")
+
+
+def triangle_length(n: int) -> int:
+    """Number of floats in the upper triangle of an n x n matrix."""
+    return n * (n + 1) // 2
+
+
+def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, CovarianceInfo]:
+    """Rebuild a symmetric (n, n) covariance from its row-major upper triangle.
+
+    Parameters
+    ----------
+    values : sequence of float, length n (n + 1) / 2
+        The MAVLink covariance field.
+    n : int
+        Matrix size (6 for ODOMETRY, 9 for LOCAL_POSITION_NED_COV).
+
+    Returns
+    -------
+    cov : ndarray (n, n) float64, read-only, or None
+        None when ``info.known`` is False.
+    info : CovarianceInfo
+    """
+    tri = np.asarray(values, dtype=np.float64)
+    if tri.shape != (triangle_length(n),):
+        raise ValueError(f"expected {triangle_length(n)} covariance floats, got {tri.shape}")
+    if np.isnan(tri[0]):
+        return None, UNKNOWN_FIRST_NAN
+    iu = np.triu_indices(n)
+    cov = np.zeros((n, n))
+    cov[iu] = tri
+    diag = np.diag(cov).copy()
+    if not np.all(np.isfinite(diag)):
+        return None, CovarianceInfo(False, False, False, "non-finite value on the diagonal")
+    if np.any(diag < 0.0):
+        return None, CovarianceInfo(False, False, False, "negative variance on the diagonal")
+    off = ~np.isfinite(cov)
+    full = not bool(off.any())
+    if not full:
+        cov[off] = 0.0
+    cov = np.triu(cov) + np.triu(cov, 1).T
+    scale = max(1.0, float(diag.max(initial=0.0)))
+    min_eig = float(np.linalg.eigvalsh(cov)[0])
+    psd = min_eig >= -PSD_RTOL * scale
+    reason = "" if psd else f"not positive semi-definite (min eigenvalue {min_eig:.3g})"
+    cov.setflags(write=False)
+    return cov, CovarianceInfo(True, full, psd, reason)
+
+
+def pack_upper_triangle(cov: np.ndarray) -> list[float]:
+    """Inverse of :func:`unpack_upper_triangle`: (n, n) -> list of n (n + 1) / 2 floats."""
+    cov = np.asarray(cov, dtype=np.float64)
+    if cov.ndim != 2 or cov.shape[0] != cov.shape[1]:
+        raise ValueError(f"covariance must be square, got {cov.shape}")
+    return cov[np.triu_indices(cov.shape[0])].tolist()

@@ -1,0 +1,107 @@
+"""Measurement noise V of the position/velocity source (DESIGN.md section 2.3), pure.
+
+The controller's belief propagation needs ``V``, the covariance of what the state source
+measures now (``C`` selects position and velocity, so V is (6, 6) over
+(x, y, z, vx, vy, vz) in NED). It is built per block (position, velocity):
+
+1. Reported covariance first. When ODOMETRY carries a usable covariance (known, PSD, see
+   :mod:`repc_companion.link.covariance`) the block uses its diagonal (pose_cov[:3, :3],
+   vel_cov[:3, :3] in NED). Off-diagonals are not used (PX4 never sends them). Each variance
+   is floored at ``sigma_best**2`` so a zero/optimistic report cannot make the belief
+   overconfident.
+2. Otherwise map the VO quality q in 0..100 to a standard deviation::
+
+       sigma(q) = sigma_best + (sigma_worst - sigma_best) * (1 - q / 100) ** exponent
+
+   (exponent 2 by default: quality falls off slowly near 100, steeply near 0), variance
+   ``sigma(q)**2`` on the three axes of the block.
+3. Quality -1 (unknown/failed), or anything outside 0..100, gives the conservative
+   ``sigma_worst``.
+
+The result says which rule produced each block (``pos_source``, ``vel_source``:
+"covariance", "quality" or "worst").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseMapping:
+    """Sigma ranges of the quality map (from config). Units in the names."""
+
+    sigma_pos_best_m: float = 0.02
+    sigma_pos_worst_m: float = 0.5
+    sigma_vel_best_m_s: float = 0.05
+    sigma_vel_worst_m_s: float = 1.0
+    exponent: float = 2.0
+
+    def __post_init__(self):
+        for best, worst in ((self.sigma_pos_best_m, self.sigma_pos_worst_m),
+                            (self.sigma_vel_best_m_s, self.sigma_vel_worst_m_s)):
+            if not (0.0 < best <= worst and np.isfinite(worst)):
+                raise ValueError(f"need 0 < sigma_best <= sigma_worst, got {best}, {worst}")
+        if not self.exponent > 0.0:
+            raise ValueError(f"exponent must be > 0, got {self.exponent}")
+
+
+@dataclass(frozen=True, slots=True)
+class MeasurementNoise:
+    """``V`` (6, 6) diagonal over (pos_ned_m, vel_ned_m_s) and where each block came from."""
+
+    V: np.ndarray
+    pos_source: str
+    vel_source: str
+
+
+def sigma_from_quality(quality_pct: int, best: float, worst: float, exponent: float = 2.0):
+    """Standard deviation for a quality 0..100; -1 / out of range -> ``worst``."""
+    if not 0 <= quality_pct <= 100:
+        return worst
+    return best + (worst - best) * (1.0 - quality_pct / 100.0) ** exponent
+
+
+def _block(cov: np.ndarray | None, usable: bool, quality_pct: int, best: float, worst: float,
+           exponent: float) -> tuple[np.ndarray, str]:
+    if cov is not None and usable:
+        d = np.diag(cov)[:3]
+        if np.all(np.isfinite(d)):
+            return np.maximum(d, best * best), "covariance"
+    if 0 <= quality_pct <= 100:
+        s = sigma_from_quality(quality_pct, best, worst, exponent)
+        return np.full(3, s * s), "quality"
+    return np.full(3, worst * worst), "worst"
+
+
+def measurement_noise(
+    quality_pct: int,
+    mapping: NoiseMapping,
+    pose_cov: np.ndarray | None = None,
+    pose_cov_usable: bool = False,
+    vel_cov: np.ndarray | None = None,
+    vel_cov_usable: bool = False,
+) -> MeasurementNoise:
+    """Build V from the reported covariances (each (6, 6) or None) and the quality.
+
+    ``*_usable`` is the covariance's ``CovarianceInfo.usable``.
+    """
+    m = mapping
+    pos, pos_src = _block(pose_cov, pose_cov_usable, quality_pct, m.sigma_pos_best_m,
+                          m.sigma_pos_worst_m, m.exponent)
+    vel, vel_src = _block(vel_cov, vel_cov_usable, quality_pct, m.sigma_vel_best_m_s,
+                          m.sigma_vel_worst_m_s, m.exponent)
+    V = np.diag(np.concatenate([pos, vel]))
+    V.setflags(write=False)
+    return MeasurementNoise(V, pos_src, vel_src)
+
+
+def measurement_noise_from_odometry(odom, mapping: NoiseMapping) -> MeasurementNoise:
+    """:func:`measurement_noise` for a decoded :class:`~repc_companion.link.codec.Odometry`."""
+    return measurement_noise(
+        odom.quality_pct, mapping,
+        odom.pose_cov, odom.pose_cov_info.usable,
+        odom.vel_cov, odom.vel_cov_info.usable,
+    )
