@@ -19,8 +19,11 @@ translational controller relies on, is exact.
 
 Limits (vertical-component priority, the altitude-first choice):
 
-1. Thrust pointing at or below the horizon (``-u_z <= eps``; the vehicle would have to be
-   inverted) is replaced by a small upward vertical component: level-ish, minimum thrust.
+1. Thrust pointing at or below the horizon (``-u_z <= 0``; the vehicle would have to be
+   inverted) gets a tiny upward component instead. With limits 2 and 4 this yields minimum
+   thrust tilted at ``tilt_max`` towards the requested horizontal direction (the least
+   upward, most horizontal thrust available), or level minimum thrust when the request has
+   no horizontal part (e.g. ``u = 0``).
 2. Tilt above ``tilt_max``: the horizontal part is scaled down, the vertical kept.
 3. ``|u| > T_max / mass``: the horizontal part is reduced first, keeping the vertical; if the
    vertical alone exceeds the limit, the thrust is vertical at ``T_max``.
@@ -42,6 +45,10 @@ from repc_companion.vehicle.thrust_curve import ThrustCurve
 
 # Smallest upward thrust acceleration used to define a direction (m/s^2).
 _MIN_UP_ACC_M_S2 = 1e-6
+# Horizontal requests below this are treated as "no horizontal direction" (m/s^2).
+_MIN_HORIZONTAL_M_S2 = 1e-12
+# Requests are shrunk (direction kept) to this magnitude before any norm is taken (m/s^2).
+_MAX_REQUEST_M_S2 = 1e6
 
 
 @dataclass(frozen=True)
@@ -125,17 +132,22 @@ def _limit_thrust_vector(
     u: np.ndarray, params: VehicleParams, a_max: float, a_min: float
 ) -> tuple[np.ndarray, bool, bool, bool]:
     """Apply limits 1-4 of the module docstring. Returns (u_applied, tilt, thrust, inverted)."""
+    u = u.astype(float)
+    big = float(np.max(np.abs(u)))
+    if big > _MAX_REQUEST_M_S2:
+        # Far beyond any limit: shrink (direction kept) so that norms cannot overflow.
+        u *= _MAX_REQUEST_M_S2 / big
     tan_tilt = math.tan(params.tilt_max_rad)
     up = -float(u[2])
-    h = u[0:2].astype(float)
-    h_norm = float(np.hypot(h[0], h[1]))
+    h_norm = math.hypot(float(u[0]), float(u[1]))
+    h_dir = u[0:2] / h_norm if h_norm > _MIN_HORIZONTAL_M_S2 else np.zeros(2)
+    if not h_norm > _MIN_HORIZONTAL_M_S2:
+        h_norm = 0.0
     inverted = up <= 0.0
     tilt_clamped = False
     if up < _MIN_UP_ACC_M_S2:
         up = _MIN_UP_ACC_M_S2
-        tilt_clamped = h_norm > 0.0
     if h_norm > up * tan_tilt:
-        h *= up * tan_tilt / h_norm
         h_norm = up * tan_tilt
         tilt_clamped = True
     thrust_saturated = False
@@ -143,16 +155,15 @@ def _limit_thrust_vector(
     if mag > a_max:
         thrust_saturated = True
         if up >= a_max:
-            up, h, h_norm = a_max, np.zeros(2), 0.0
+            up, h_norm = a_max, 0.0
         else:
-            h_new = math.sqrt(max(a_max * a_max - up * up, 0.0))
-            h *= h_new / h_norm
-            h_norm = h_new
+            h_norm = math.sqrt(max(a_max * a_max - up * up, 0.0))
     elif mag < a_min:
         thrust_saturated = True
         scale = a_min / mag
         up *= scale
-        h *= scale
+        h_norm *= scale
+    h = h_dir * h_norm
     return np.array([h[0], h[1], -up]), tilt_clamped, thrust_saturated, inverted
 
 
