@@ -218,7 +218,7 @@ def thrust_vector_to_setpoint(
         thrust_sat = True
         u_app = u_app * (realized_n / thrust_n)
         thrust_n = realized_n
-    tilt = math.acos(min(1.0, max(-1.0, float(z_b[2]))))
+    tilt = math.atan2(math.hypot(float(z_b[0]), float(z_b[1])), float(z_b[2]))
     return AttitudeSetpoint(
         q_wxyz=q,
         thrust_norm=float(thrust_norm),
@@ -254,6 +254,11 @@ def setpoint_to_thrust_vector(
     -------
     ndarray, shape (3,)
         ``-z_b * T(thrust_norm) / mass``.
+
+    Raises
+    ------
+    ValueError
+        If ``q_wxyz`` has a zero or non-finite norm.
     """
     curve = params.thrust_curve if curve is None else curve
     z_b = quat_to_rotation_matrix(q_wxyz)[:, 2]
