@@ -1,0 +1,143 @@
+"""The condensed QP of eqs. 11-12 in deviations from (x* = mu_0, u*).
+
+``CondensedProblem`` holds everything that depends only on (A, B, Q, R, G): it is built once
+per model version and reused; per cycle only the vectors h and gamma are formed (``vectors``).
+
+    x = Bc u + c,  c_k = sum_{i<k} A^i c~                                   (eq. 11-12)
+    H = Bc^T Q Bc + R,  h = Bc^T Q (c - r) - R u_c
+    Gamma = [Gx Bc; Gu],  gamma = [g~x - Gx c; g~u]
+
+Row layout of Gamma: state rows stage-major (row k*rx + j constrains x_{k+1}), then input rows
+(N*rx + k*ru + j constrains u_k). ``row_stage`` and ``row_kind`` record it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+
+class CondensedProblem:
+    """Model-dependent matrices of the condensed QP.
+
+    Parameters
+    ----------
+    a : (n, n), b : (n, m)
+    q : (n, n) stage weight, r : (m, m), q_terminal : (n, n)
+    horizon : N
+    gx : (rx, n) state-constraint rows, gu : (ru, m) input-constraint rows
+    """
+
+    def __init__(self, a, b, q, r, q_terminal, horizon: int, gx, gu):
+        n, m = b.shape
+        N = horizon
+        self.n, self.m, self.N = n, m, N
+        self.rx, self.ru = gx.shape[0], gu.shape[0]
+        # Powers of A and the prediction matrices.
+        powers = [np.eye(n)]
+        for _ in range(N):
+            powers.append(a @ powers[-1])
+        bc = np.zeros((N * n, N * m))
+        for k in range(N):
+            for j in range(k + 1):
+                bc[k * n : (k + 1) * n, j * m : (j + 1) * m] = powers[k - j] @ b
+        phi = np.zeros((N * n, n))
+        acc = np.zeros((n, n))
+        for k in range(N):
+            acc = acc + powers[k]
+            phi[k * n : (k + 1) * n] = acc
+        qbar = scipy.linalg.block_diag(*([q] * (N - 1) + [q_terminal]))
+        rbar = scipy.linalg.block_diag(*([r] * N))
+        self.Bc, self.Phi, self.Rbar = bc, phi, rbar
+        bq = bc.T @ qbar
+        self.H = bq @ bc + rbar
+        self.H = 0.5 * (self.H + self.H.T)
+        gxbar = np.kron(np.eye(N), gx)
+        gubar = np.kron(np.eye(N), gu)
+        # h = Fc c~ - Fr r - Rbar (1_N kron u_c) as one product with [c~; r; u_c].
+        ruc = rbar @ np.tile(np.eye(m), (N, 1))
+        self.Fh = np.hstack([bq @ phi, -bq, -ruc])                  # (Nm, n + Nn + m)
+        # gamma_x = g~x - (1_N kron Gx) x* - Gx Phi c~ as one product with [x*; c~].
+        self.Fgx = np.hstack([np.tile(gx, (N, 1)), gxbar @ phi])    # (N rx, 2n)
+        gus = np.tile(gu, (N, 1))
+        self.Fgu = gus                                              # (N ru, m)
+        self.Gamma = np.vstack([gxbar @ bc, gubar]) if (self.rx + self.ru) else np.zeros((0, N * m))
+        self.gx, self.gu = gx, gu
+        self.rows = self.Gamma.shape[0]
+        self.row_stage = np.concatenate(
+            [np.repeat(np.arange(N), self.rx), np.repeat(np.arange(N), self.ru)]
+        ).astype(np.int64)
+        self.row_kind = np.concatenate(
+            [np.zeros(N * self.rx, np.int8), np.ones(N * self.ru, np.int8)]
+        )
+        self.row_local = np.concatenate(
+            [np.tile(np.arange(self.rx), N), np.tile(np.arange(self.ru), N)]
+        ).astype(np.int64)
+        # Factorization and the dual-space Gram matrix used by every database entry.
+        self.chol = scipy.linalg.cho_factor(self.H, lower=True)
+        self.Hinv = scipy.linalg.cho_solve(self.chol, np.eye(N * m))
+        self.Hinv = 0.5 * (self.Hinv + self.Hinv.T)
+        self.W = self.Hinv @ self.Gamma.T          # (Nm, rows) = H^-1 Gamma^T
+        self.Gram = self.Gamma @ self.W            # (rows, rows) = Gamma H^-1 Gamma^T
+        self.Gram = 0.5 * (self.Gram + self.Gram.T)
+        # L^-1 Gamma^T (H = L L^T): its columns span the dual space; rank tests use it.
+        self.LinvGT = scipy.linalg.solve_triangular(self.chol[0], self.Gamma.T, lower=True)
+
+    @property
+    def nu(self) -> int:
+        return self.N * self.m
+
+    def vectors(self, c_tilde, r_dev, u_c, gx_tight, gu_tight, x_star, u_star):
+        """Per-cycle (h (Nm,), gamma (rows,)).
+
+        Parameters
+        ----------
+        c_tilde : (n,) model constant term incl. rho^
+        r_dev : (N, n) reference minus x*
+        u_c : (m,) compensation input (deviation), repeated over the horizon
+        gx_tight : (N, rx) tightened state limits per stage (absolute, for x_1..x_N)
+        gu_tight : (N, ru) tightened input limits per stage (absolute, for u_0..u_{N-1})
+        x_star : (n,), u_star : (m,)
+        """
+        h = self.Fh @ np.concatenate([c_tilde, r_dev.reshape(-1), u_c])
+        gam_x = gx_tight.reshape(-1) - self.Fgx @ np.concatenate([x_star, c_tilde])
+        gam_u = gu_tight.reshape(-1) - self.Fgu @ u_star
+        return h, np.concatenate([gam_x, gam_u])
+
+    def shift_rows(self, rows: np.ndarray, keep_tail: bool) -> np.ndarray:
+        """The time-shifted active set: stage k -> k-1, stage-0 rows dropped.
+
+        With ``keep_tail`` the rows active at the last stage stay active there too.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        stage = self.row_stage[rows]
+        kind = self.row_kind[rows]
+        local = self.row_local[rows]
+        keep = stage > 0
+        ns = stage[keep] - 1
+        out = [self._row_index(kind[keep], ns, local[keep])]
+        if keep_tail:
+            tail = stage == self.N - 1
+            out.append(self._row_index(kind[tail], stage[tail], local[tail]))
+        return np.unique(np.concatenate(out))
+
+    def _row_index(self, kind, stage, local):
+        state_idx = stage * self.rx + local
+        input_idx = self.N * self.rx + stage * self.ru + local
+        return np.where(kind == 0, state_idx, input_idx).astype(np.int64)
+
+
+def soft_qp(prob: CondensedProblem, rho_linear: float, rho_quadratic: float):
+    """Matrices of the slack-softened QP over z = [u (Nm); s (N rx)] (state rows only soft).
+
+    Returns (H_s, Gamma_s, h_extra (N rx,)); the per-cycle vectors are
+    h_s = [h; rho_linear * 1] and gamma_s = [gamma_x; gamma_u; 0].
+    """
+    nx_rows = prob.N * prob.rx
+    nu = prob.nu
+    hs = scipy.linalg.block_diag(prob.H, rho_quadratic * np.eye(nx_rows))
+    top = np.hstack([prob.Gamma[:nx_rows], -np.eye(nx_rows)])
+    mid = np.hstack([prob.Gamma[nx_rows:], np.zeros((prob.N * prob.ru, nx_rows))])
+    bot = np.hstack([np.zeros((nx_rows, nu)), -np.eye(nx_rows)])
+    gs = np.vstack([top, mid, bot])
+    return hs, gs, np.full(nx_rows, rho_linear)

@@ -1,0 +1,369 @@
+"""The experience database of Robust EPC (paper sect. 2.3 eqs. 13-16, sect. 2.5, Alg. 1).
+
+An entry is an active set ``a`` (row indices of Gamma) plus metadata. For the current QP
+(H, h, Gamma, gamma) the entry's controller solves
+
+    [H  Gamma_a^T; Gamma_a  0] [u; lambda_a] = [-h; gamma_a]            (eqs. 14, 16)
+
+It is optimal iff lambda_a >= -eps_dual and Gamma_i u <= gamma_i + eps_primal for i not in a.
+With u_unc = -H^-1 h, r = Gamma u_unc - gamma and the dual Gram matrix G = Gamma H^-1 Gamma^T
+(cached per model version by ``CondensedProblem``):
+
+    lambda_a = (G_aa)^-1 r_a,   Gamma u - gamma = r - G_:a lambda_a,
+    u = u_unc - H^-1 Gamma_a^T lambda_a
+
+so a query touches only vectors. Entries are grouped into size buckets whose (G_aa)^-1 are
+stacked, so the dual test of every entry is one batched product; the primal test (Gamma-sized)
+runs only for dual-feasible entries, in decreasing importance. The last hit and its time-shifted
+active set are tried before any scan (consecutive QPs mostly share them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from repc_companion.control.condensed import CondensedProblem
+
+_BUCKET_SIZES = (0, 4, 8, 16, 24, 32, 48, 64, 96, 128)
+
+
+@dataclass
+class Entry:
+    """One stored controller: an active set and its bookkeeping."""
+
+    id: int
+    active: tuple[int, ...]
+    importance: float
+    created: float
+    hits: int = 0
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "active": list(self.active), "importance": self.importance,
+                "created": self.created, "hits": self.hits}
+
+
+@dataclass
+class QueryResult:
+    """Outcome of one database query.
+
+    hit : an entry (or a derived time-shifted set, then stored) is optimal
+    entry_id : the entry applied, -1 on a miss
+    u : (Nm,) optimal input sequence in deviations (None on a miss)
+    derived : the hit came from the time-shifted last active set, which is now stored
+    dual_checks, primal_checks : how many entries were tested
+    """
+
+    hit: bool
+    entry_id: int = -1
+    u: np.ndarray | None = None
+    lam: np.ndarray | None = None
+    derived: bool = False
+    dual_checks: int = 0
+    primal_checks: int = 0
+
+
+@dataclass
+class _Bucket:
+    size: int
+    ids: list = field(default_factory=list)
+    idx: np.ndarray | None = None        # (E, size) row indices, padded with `rows`
+    minv: np.ndarray | None = None       # (E, size, size) (G_aa)^-1, identity in the padding
+    lens: np.ndarray | None = None
+    pos: dict = field(default_factory=dict)
+    dirty: bool = True
+
+
+def _bucket_size(k: int) -> int:
+    for s in _BUCKET_SIZES:
+        if k <= s:
+            return s
+    return int(2 ** np.ceil(np.log2(k)))
+
+
+class ExperienceDatabase:
+    """Active-set controller table with importance ordering and bounded capacity.
+
+    Parameters
+    ----------
+    capacity : maximum number of entries (least important evicted)
+    eps_primal, eps_dual : KKT tolerances
+    dependence_tol : relative pivot below which active rows count as linearly dependent
+    max_primal_checks : bound on primal tests per query (bounded query time)
+    """
+
+    def __init__(self, capacity: int = 300, eps_primal: float = 1e-8, eps_dual: float = 1e-9,
+                 dependence_tol: float = 1e-9, max_primal_checks: int = 64):
+        if capacity < 1:
+            raise ValueError(f"database capacity must be >= 1, got {capacity!r}")
+        if not (eps_primal >= 0 and eps_dual >= 0):
+            raise ValueError(f"KKT tolerances must be >= 0, got {eps_primal!r}, {eps_dual!r}")
+        self.capacity = int(capacity)
+        self.eps_primal = float(eps_primal)
+        self.eps_dual = float(eps_dual)
+        self.dependence_tol = float(dependence_tol)
+        self.max_primal_checks = int(max_primal_checks)
+        self._entries: dict[int, Entry] = {}
+        self._by_set: dict[tuple[int, ...], int] = {}
+        self._next_id = 0
+        self._buckets: dict[int, _Bucket] = {}
+        self._prob: CondensedProblem | None = None
+        self._gram_ext: np.ndarray | None = None
+        self._r_ext: np.ndarray | None = None
+        self.last_hit: int = -1
+        self.changes = 0  # bumps whenever entries are added/evicted (telemetry "db on change")
+
+    # ----------------------------------------------------------------- bookkeeping
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def entries(self) -> list[Entry]:
+        """Entries in decreasing importance."""
+        return sorted(self._entries.values(), key=lambda e: -e.importance)
+
+    def get(self, entry_id: int) -> Entry | None:
+        return self._entries.get(entry_id)
+
+    def find(self, active) -> int:
+        return self._by_set.get(tuple(sorted(int(i) for i in active)), -1)
+
+    def set_problem(self, prob: CondensedProblem) -> None:
+        """Attach the problem of the current model version (invalidates stacked factors)."""
+        if prob is self._prob:
+            return
+        self._prob = prob
+        rows = prob.rows
+        g = np.zeros((rows + 1, rows + 1))
+        g[:rows, :rows] = prob.Gram
+        g[rows, rows] = 1.0
+        self._gram_ext = g
+        self._r_ext = np.zeros(rows + 1)
+        for b in self._buckets.values():
+            b.dirty = True
+
+    def _bucket_remove(self, entry: Entry) -> None:
+        b = self._buckets[_bucket_size(len(entry.active))]
+        b.ids.remove(entry.id)
+        b.dirty = True
+
+    def _bucket_add(self, entry: Entry) -> None:
+        s = _bucket_size(len(entry.active))
+        b = self._buckets.setdefault(s, _Bucket(s))
+        b.ids.append(entry.id)
+        b.dirty = True
+
+    def _rebuild(self, b: _Bucket) -> None:
+        prob = self._prob
+        pad = prob.rows
+        E = len(b.ids)
+        idx = np.full((E, b.size), pad, dtype=np.int64)
+        lens = np.zeros(E, dtype=np.int64)
+        for i, eid in enumerate(b.ids):
+            a = self._entries[eid].active
+            idx[i, : len(a)] = a
+            lens[i] = len(a)
+        if b.size:
+            blocks = self._gram_ext[idx[:, :, None], idx[:, None, :]]
+            valid = np.arange(b.size)[None, :] < lens[:, None]
+            both = valid[:, :, None] & valid[:, None, :]
+            blocks = np.where(both, blocks, np.eye(b.size)[None])
+            try:
+                minv = np.linalg.inv(blocks) if E else np.zeros((0, b.size, b.size))
+            except np.linalg.LinAlgError:
+                minv = np.stack([np.linalg.pinv(blk) for blk in blocks])
+        else:
+            minv = np.zeros((E, 0, 0))
+        b.idx, b.minv, b.lens, b.dirty = idx, minv, lens, False
+        b.pos = {eid: i for i, eid in enumerate(b.ids)}
+
+    # ----------------------------------------------------------------- KKT tests
+    def _primal(self, r: np.ndarray, idx: np.ndarray, lam: np.ndarray) -> bool:
+        if idx.size:
+            s = r - self._prob.Gram[:, idx] @ lam
+            s[idx] = 0.0
+        else:
+            s = r
+        return bool(s.max(initial=-np.inf) <= self.eps_primal)
+
+    def _solution(self, u_unc, idx, lam):
+        if idx.size:
+            return u_unc - self._prob.W[:, idx] @ lam
+        return u_unc.copy()
+
+    def check_set(self, active, u_unc: np.ndarray, r: np.ndarray):
+        """KKT test of an arbitrary active set. Returns (optimal, u or None, lam or None)."""
+        idx = np.asarray(active, dtype=np.int64)
+        if idx.size:
+            block = self._prob.Gram[np.ix_(idx, idx)]
+            try:
+                lam = np.linalg.solve(block, r[idx])
+            except np.linalg.LinAlgError:
+                return False, None, None
+            if lam.min() < -self.eps_dual or not np.all(np.isfinite(lam)):
+                return False, None, None
+        else:
+            lam = np.zeros(0)
+        if not self._primal(r, idx, lam):
+            return False, None, None
+        return True, self._solution(u_unc, idx, lam), lam
+
+    def _check_entry(self, eid: int, u_unc, r):
+        e = self._entries[eid]
+        b = self._buckets[_bucket_size(len(e.active))]
+        if b.dirty:
+            self._rebuild(b)
+        pos = b.pos[eid]
+        k = int(b.lens[pos])
+        idx = b.idx[pos, :k]
+        lam = b.minv[pos, :k, :k] @ r[idx] if k else np.zeros(0)
+        if k and lam.min() < -self.eps_dual:
+            return False, None, None
+        if not self._primal(r, idx, lam):
+            return False, None, None
+        return True, self._solution(u_unc, idx, lam), lam
+
+    # ----------------------------------------------------------------- query
+    def query(self, h: np.ndarray, gamma: np.ndarray, now: float,
+              try_shifted: bool = True) -> QueryResult:
+        """Find an optimal stored controller for the QP (H, h, Gamma, gamma) (Alg. 1, 8-15)."""
+        prob = self._prob
+        u_unc = -(prob.Hinv @ h)
+        r = prob.Gamma @ u_unc - gamma
+        checks = 0
+        # 1. The last hit, then its time shift (the active set one step later).
+        last = self._entries.get(self.last_hit)
+        if last is not None:
+            checks += 1
+            ok, u, lam = self._check_entry(last.id, u_unc, r)
+            if ok:
+                return self._hit(last, u, lam, now, checks, 0)
+            if try_shifted:
+                for keep_tail in (True, False):
+                    shifted = tuple(int(i) for i in prob.shift_rows(last.active, keep_tail))
+                    eid = self._by_set.get(shifted, -1)
+                    checks += 1
+                    if eid >= 0:
+                        ok, u, lam = self._check_entry(eid, u_unc, r)
+                        if ok:
+                            return self._hit(self._entries[eid], u, lam, now, checks, 0)
+                    else:
+                        ok, u, lam = self.check_set(shifted, u_unc, r)
+                        if ok:
+                            new_id, _ = self.add(shifted, now)
+                            if new_id >= 0:
+                                res = self._hit(self._entries[new_id], u, lam, now, checks, 0)
+                                res.derived = True
+                                return res
+        # 2. Batched dual test of every entry, primal tests in decreasing importance.
+        r_ext = self._r_ext
+        r_ext[:-1] = r
+        cand_ids: list[int] = []
+        cand_lam: list[np.ndarray] = []
+        cand_idx: list[np.ndarray] = []
+        for b in self._buckets.values():
+            if not b.ids:
+                continue
+            if b.dirty:
+                self._rebuild(b)
+            if b.size:
+                lam_all = np.matmul(b.minv, r_ext[b.idx][:, :, None])[:, :, 0]
+                ok = lam_all.min(axis=1) >= -self.eps_dual
+            else:
+                lam_all = np.zeros((len(b.ids), 0))
+                ok = np.ones(len(b.ids), dtype=bool)
+            for pos in np.flatnonzero(ok):
+                k = int(b.lens[pos])
+                cand_ids.append(b.ids[pos])
+                cand_lam.append(lam_all[pos, :k])
+                cand_idx.append(b.idx[pos, :k])
+        dual_checks = len(self._entries)
+        if cand_ids:
+            imp = np.array([self._entries[i].importance for i in cand_ids])
+            order = np.argsort(-imp, kind="stable")[: self.max_primal_checks]
+            for j, c in enumerate(order):
+                if self._primal(r, cand_idx[c], cand_lam[c]):
+                    e = self._entries[cand_ids[c]]
+                    u = self._solution(u_unc, cand_idx[c], cand_lam[c])
+                    return self._hit(e, u, cand_lam[c], now, checks + dual_checks, j + 1)
+            return QueryResult(False, dual_checks=checks + dual_checks,
+                               primal_checks=len(order))
+        return QueryResult(False, dual_checks=checks + dual_checks)
+
+    def _hit(self, e: Entry, u, lam, now, dual_checks, primal_checks) -> QueryResult:
+        e.importance = float(now)  # Alg. 1 line 11
+        e.hits += 1
+        self.last_hit = e.id
+        return QueryResult(True, e.id, u, lam, dual_checks=dual_checks,
+                           primal_checks=primal_checks)
+
+    # ----------------------------------------------------------------- insertion
+    def independent_subset(self, active, lam=None) -> tuple[int, ...]:
+        """Largest linearly independent subset of ``active`` (pivoted QR of L^-1 Gamma_a^T),
+        preferring rows with larger multipliers."""
+        idx = np.asarray(active, dtype=np.int64)
+        if idx.size == 0:
+            return ()
+        if lam is not None:
+            idx = idx[np.argsort(-np.asarray(lam), kind="stable")]
+        prob = self._prob
+        v = prob.LinvGT[:, idx]
+        _q, rr, piv = scipy.linalg.qr(v, mode="economic", pivoting=True)
+        d = np.abs(np.diag(rr))
+        if d.size == 0 or d[0] == 0:
+            return ()
+        rank = int(np.sum(d > self.dependence_tol * d[0]))
+        return tuple(sorted(int(i) for i in idx[piv[:rank]]))
+
+    def is_independent(self, active) -> bool:
+        return len(self.independent_subset(active)) == len(active)
+
+    def add(self, active, now: float) -> tuple[int, str]:
+        """Store an active set (Alg. 1 lines 20-23). Returns (entry id or -1, reason)."""
+        key = tuple(sorted(int(i) for i in active))
+        if key in self._by_set:
+            return self._by_set[key], "exists"
+        if self._prob is not None:
+            if any(i < 0 or i >= self._prob.rows for i in key):
+                return -1, "row index outside the problem"
+            if not self.is_independent(key):
+                return -1, "linearly dependent active rows"
+        if len(self._entries) >= self.capacity:
+            victim = min(self._entries.values(), key=lambda e: e.importance)
+            self.remove(victim.id)
+        e = Entry(self._next_id, key, float(now), float(now))
+        self._next_id += 1
+        self._entries[e.id] = e
+        self._by_set[key] = e.id
+        self._bucket_add(e)
+        self.changes += 1
+        return e.id, "added"
+
+    def remove(self, entry_id: int) -> None:
+        e = self._entries.pop(entry_id)
+        del self._by_set[e.active]
+        self._bucket_remove(e)
+        if self.last_hit == entry_id:
+            self.last_hit = -1
+        self.changes += 1
+
+    def clear(self) -> None:
+        for eid in list(self._entries):
+            self.remove(eid)
+
+    # ----------------------------------------------------------------- state
+    def to_dict(self) -> dict:
+        return {"next_id": self._next_id, "entries": [e.to_dict() for e in self.entries()]}
+
+    def load_dict(self, data: dict) -> None:
+        self.clear()
+        for d in sorted(data.get("entries", []), key=lambda d: d["importance"]):
+            key = tuple(sorted(int(i) for i in d["active"]))
+            e = Entry(int(d["id"]), key, float(d["importance"]), float(d["created"]),
+                      int(d.get("hits", 0)))
+            self._entries[e.id] = e
+            self._by_set[key] = e.id
+            self._bucket_add(e)
+        self._next_id = max([int(data.get("next_id", 0))] + [e + 1 for e in self._entries])
+        self.changes += 1

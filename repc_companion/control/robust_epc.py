@@ -1,0 +1,457 @@
+"""The Robust EPC facade: one ``step()`` per control cycle (paper Alg. 1, DESIGN.md section 2).
+
+    ctrl = RobustEPC(model, settings)
+    result = ctrl.step(Estimate(x, cov), reference, correction)
+
+``step`` never raises on bad numbers: it returns a ``ControlResult`` whose ``status`` says what
+happened and whose ``u_applied`` is always finite. New controllers are solved off the control
+path (``take_requests`` / ``merge``) or, for offline simulation, inline or after a delay.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from repc_companion.control.condensed import CondensedProblem, soft_qp
+from repc_companion.control.correction import ModelCorrection
+from repc_companion.control.database import ExperienceDatabase
+from repc_companion.control.discretize import Discretizer
+from repc_companion.control.lqr import dare_gain, finite_horizon_lqr
+from repc_companion.control.qp import make_backend
+from repc_companion.control.settings import EPCSettings
+from repc_companion.control.solver_jobs import Solver, SolveRequest, SolveResult
+from repc_companion.control.tube import (
+    BeliefPropagator,
+    box_bounds,
+    chi2_quantile,
+    covariance_problem,
+    diag_bounds,
+    input_covariances,
+    input_variances,
+    normal_quantile,
+    tighten_box,
+    tighten_marginal,
+)
+from repc_companion.vehicle.base import DynamicsModel
+
+
+class Status(StrEnum):
+    OK = "ok"                          # database hit
+    INTERMEDIATE = "intermediate"      # miss: the short-horizon soft QP was applied
+    ONLINE_QP = "online_qp"            # R-MPC baseline solved its QP
+    REACTIVE = "reactive"              # reactive baseline
+    RECOVERY = "recovery"              # x0 outside the nominal set: intermediate with slack
+    BAD_ESTIMATE = "bad_estimate"      # NaN/Inf state: hover/neutral output
+    BAD_COVARIANCE = "bad_covariance"  # invalid covariance: fallback bound used
+    BAD_REFERENCE = "bad_reference"    # NaN/Inf or mis-shaped reference: hold position
+    BAD_CORRECTION = "bad_correction"  # non-finite learned correction: ignored
+    TIGHTENED_EMPTY = "tightened_empty"  # bounds leave no feasible set: soft QP
+    SOLVER_FAILED = "solver_failed"    # the online QP failed: neutral output
+
+
+GOOD = frozenset({Status.OK, Status.INTERMEDIATE, Status.ONLINE_QP, Status.REACTIVE})
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimator output for one cycle.
+
+    x : (n,) mean; cov : (n, n) covariance of the controlled states;
+    meas_cov : (p, p) measurement noise of the position/velocity source now, or None.
+    """
+
+    x: np.ndarray
+    cov: np.ndarray
+    meas_cov: np.ndarray | None = None
+
+
+@dataclass
+class ControlResult:
+    """What one cycle decided. Arrays: u_applied (m,), mu0 (n,), delta_x (N+1, n),
+    delta_u (N, m), u_sequence (N m,) in deviations (None for reactive)."""
+
+    status: Status
+    reason: str
+    u_applied: np.ndarray
+    mu0: np.ndarray
+    delta_x: np.ndarray
+    delta_u: np.ndarray
+    controller_index: int = -1
+    hit: bool = False
+    derived: bool = False
+    saturated: bool = False
+    u_sequence: np.ndarray | None = None
+    timings_us: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status in GOOD
+
+
+class RobustEPC:
+    """Robust EPC and its baselines for one model (see ``EPCSettings.for_mode``)."""
+
+    def __init__(self, model: DynamicsModel, settings: EPCSettings,
+                 database: ExperienceDatabase | None = None):
+        if (settings.n, settings.m) != (model.n, model.m):
+            raise ValueError(f"settings are for n={settings.n}, m={settings.m} but the model has "
+                             f"n={model.n}, m={model.m}")
+        self.model = model
+        self.s = settings
+        self.disc = Discretizer(model, settings.dt_s)
+        self.db = database or ExperienceDatabase(settings.capacity, settings.eps_primal,
+                                                 settings.eps_dual,
+                                                 max_primal_checks=settings.max_primal_checks)
+        self.level = (chi2_quantile(settings.alpha, model.n)
+                      if settings.tightening == "box" else normal_quantile(settings.alpha))
+        self._gx = settings.state_constraints.G
+        self._gx_lim = settings.state_constraints.g
+        self._gu = settings.input_constraints.G
+        self._gu_lim = settings.input_constraints.g
+        self._box_x = settings.state_constraints.box_bounds()
+        self._box_u = settings.input_constraints.box_bounds()
+        self._width_x = self._width_matrix(settings.state_constraints)
+        self._width_u = self._width_matrix(settings.input_constraints)
+        self._sat = self._box_u if settings.input_constraints.rows else None
+        self._ver = None
+        self._online = make_backend(settings.online_backend)
+        self._solver = Solver(settings.solver_backend, settings.active_tol)
+        self._pending: deque = deque()
+        self._ready: deque = deque()
+        self.step_count = 0
+        self._u_star_safe = model.nominal_input(np.zeros(model.n))
+        self.stats = {"hits": 0, "misses": 0, "derived": 0, "added": 0, "rejected": 0,
+                      "solve_failed": 0, "dropped_requests": 0}
+
+    # ------------------------------------------------------------ model caches
+    def _model_caches(self, x_lin, u_lin):
+        dm = self.disc.linearize(x_lin, u_lin)
+        ver = self.disc.version
+        if ver != self._ver:
+            s = self.s
+            q_term = s.q
+            if s.terminal == "dare":
+                q_term = dare_gain(dm.A, dm.B, s.q, s.r)[1]
+            self._gains = finite_horizon_lqr(dm.A, dm.B, s.q, s.r, s.horizon, q_term)
+            self._k_inf = dare_gain(dm.A, dm.B, s.q, s.r)[0] if s.controller == "reactive" \
+                else self._gains[0]
+            self._prob = CondensedProblem(dm.A, dm.B, s.q, s.r, q_term, s.horizon,
+                                          self._gx, self._gu)
+            ni = min(s.intermediate_horizon, s.horizon)
+            self._prob_i = CondensedProblem(dm.A, dm.B, s.q, s.r, q_term, ni, self._gx, self._gu)
+            hs, gs, self._slack_h = soft_qp(
+                self._prob if s.controller == "online-qp" else self._prob_i,
+                s.slack_linear, s.slack_quadratic)
+            self._soft_H, self._soft_G = hs, gs
+            self._online.setup(hs, gs, key=("soft", ver))
+            self.db.set_problem(self._prob)
+            self._belief = BeliefPropagator(dm.A, dm.B, self._gains, s.process_noise,
+                                            s.meas_matrix)
+            self._ver = ver
+        return dm
+
+    # ------------------------------------------------------------ bounds
+    def _bounds(self, sigma0, a, b, meas_cov):
+        """Tightened limits per stage and the delta bounds (eqs. 3, 7-9)."""
+        s = self.s
+        N, n, m = s.horizon, self.model.n, self.model.m
+        if s.uncertainty == "none":
+            dx = np.zeros((N + 1, n))
+            du = np.zeros((N, m))
+            return np.tile(self._gx_lim, (N, 1)), np.tile(self._gu_lim, (N, 1)), dx, du
+        if s.uncertainty == "fixed":
+            dx = np.tile(s.fixed_delta_x, (N + 1, 1))
+            if s.fixed_delta_u is not None:
+                du = np.tile(s.fixed_delta_u, (N, 1))
+            else:
+                sig = np.diag(s.fixed_delta_x ** 2 / self.level)
+                du = box_bounds(input_covariances(self._gains, np.broadcast_to(
+                    sig, (N + 1, n, n))), self.level)
+            return (tighten_box(self._gx, self._gx_lim, dx[1:]),
+                    tighten_box(self._gu, self._gu_lim, du), dx, du)
+        v = s.meas_noise if meas_cov is None else meas_cov
+        sigma = self._belief.propagate(sigma0, v)
+        dx = box_bounds(sigma, self.level)
+        du = diag_bounds(input_variances(self._gains, sigma), self.level)
+        if s.tightening == "box":
+            gx_t = tighten_box(self._gx, self._gx_lim, dx[1:])
+            gu_t = tighten_box(self._gu, self._gu_lim, du)
+        else:
+            gx_t = tighten_marginal(self._gx, self._gx_lim, sigma[1:], self.level)
+            ucov = input_covariances(self._gains, sigma)
+            gu_t = tighten_marginal(self._gu, self._gu_lim, ucov, self.level)
+        return gx_t, gu_t, dx, du
+
+    # ------------------------------------------------------------ eq. 19
+    def _initial_mean(self, x0, g0_tight):
+        """mu_0 by eq. 19. Returns (mu0, where) with where in inside|projected|outside|empty."""
+        G = self._gx
+        if G.shape[0] == 0 or np.all(G @ x0 <= g0_tight):
+            return x0, "inside"
+        if not np.all(G @ x0 <= self._gx_lim):
+            return x0, "outside"
+        if self._box_x is not None:
+            lo, hi = self.s.state_constraints._box_from(g0_tight)
+            if np.any(lo > hi):
+                return x0, "empty"
+            return np.clip(x0, lo, hi), "projected"
+        return self._project_polytope(x0, g0_tight)
+
+    def _project_polytope(self, x0, g):
+        """Euclidean projection onto {G z <= g} (a small QP) for non-box state sets."""
+        backend = make_backend("daqp")
+        n = x0.shape[0]
+        backend.setup(np.eye(n), self._gx)
+        sol = backend.solve(-x0, g)
+        if not sol.ok:
+            return x0, "empty"
+        return sol.z, "projected"
+
+    # ------------------------------------------------------------ the cycle
+    def step(self, estimate: Estimate, reference, correction: ModelCorrection | None = None
+             ) -> ControlResult:
+        """One control cycle. ``reference``: (N', n) absolute states r_1.. (padded/truncated
+        to N). Never raises on bad numbers."""
+        t0 = time.perf_counter_ns()
+        s = self.s
+        n, m, N = self.model.n, self.model.m, s.horizon
+        self.step_count += 1
+        now = float(self.step_count)
+        self._merge_ready()
+        status, reason = None, ""
+        x0 = np.asarray(estimate.x, dtype=float).reshape(-1)
+        if x0.shape != (n,) or not math.isfinite(x0.sum()):
+            return self._neutral(Status.BAD_ESTIMATE, "state estimate is not a finite "
+                                 f"({n},) vector", t0)
+        u_star = np.asarray(self.model.nominal_input(x0), dtype=float)
+        if not math.isfinite(u_star.sum()):
+            return self._neutral(Status.BAD_ESTIMATE, "nominal input is not finite", t0)
+        self._u_star_safe = u_star
+        cov = np.asarray(estimate.cov, dtype=float)
+        problem = covariance_problem(cov) if cov.shape == (n, n) else f"shape {cov.shape}"
+        if problem is not None:
+            status, reason = Status.BAD_COVARIANCE, problem
+            cov = s.fallback_cov if s.fallback_cov is not None else np.diag(
+                (s.fixed_delta_x if s.fixed_delta_x is not None else np.full(n, 0.1)) ** 2
+                / self.level)
+        meas_cov = estimate.meas_cov
+        if meas_cov is not None:
+            meas_cov = np.asarray(meas_cov, dtype=float)
+            p = s.meas_matrix.shape[0]
+            if meas_cov.shape != (p, p) or covariance_problem(meas_cov) is not None:
+                status = status or Status.BAD_COVARIANCE
+                reason = reason or "measurement covariance invalid; default used"
+                meas_cov = None
+        ref = self._reference(reference, x0)
+        if ref is None:
+            status, reason = status or Status.BAD_REFERENCE, reason or "reference not finite"
+            ref = np.tile(x0, (N, 1))  # hold where we are
+        if correction is None:
+            corr = ModelCorrection.zero(n, m)
+        elif (not correction.is_finite() or correction.rho_hat.shape != (n,)
+              or correction.u_comp.shape != (m,)):
+            status, reason = status or Status.BAD_CORRECTION, reason or "correction ignored"
+            corr = ModelCorrection.zero(n, m)
+        else:
+            corr = correction
+        # Stage-0 bound -> mu_0 (eq. 19) -> linearize about (mu_0, u*) (sect. 2.3).
+        t1 = time.perf_counter_ns()
+        if s.uncertainty == "belief":
+            d0 = box_bounds(cov, self.level) if s.tightening == "box" else None
+            g0 = (tighten_box(self._gx, self._gx_lim, d0[None])[0] if d0 is not None else
+                  tighten_marginal(self._gx, self._gx_lim, cov[None], self.level)[0])
+        elif s.uncertainty == "fixed":
+            g0 = tighten_box(self._gx, self._gx_lim, s.fixed_delta_x[None])[0]
+        else:
+            g0 = self._gx_lim
+        mu0, where = (x0, "inside") if s.controller == "reactive" else \
+            self._initial_mean(x0, g0)
+        dm = self._model_caches(mu0, u_star)
+        gx_t, gu_t, dx, du = self._bounds(cov, dm.A, dm.B, meas_cov)
+        t2 = time.perf_counter_ns()
+        c_tilde = dm.c0 + corr.rho_hat                                # eq. 2
+        timings = {"bounds_us": (t2 - t1) / 1e3}
+        if s.controller == "reactive":
+            u_dev = corr.u_comp - self._k_inf @ (mu0 - ref[0])
+            u_seq, idx, hit, derived = None, -1, False, False
+            st = Status.REACTIVE
+        else:
+            prob = self._prob
+            h, gamma = prob.vectors(c_tilde, ref - mu0, corr.u_comp, gx_t, gu_t, mu0, u_star)
+            t3 = time.perf_counter_ns()
+            timings["build_us"] = (t3 - t2) / 1e3
+            hit = derived = False
+            idx = -1
+            u_seq = None
+            empty = where == "empty" or self._limits_empty(gx_t, gu_t)
+            if s.controller == "experience" and where != "outside" and not empty:
+                q = self.db.query(h, gamma, now)
+                timings["query_us"] = (time.perf_counter_ns() - t3) / 1e3
+                if q.hit:
+                    hit, derived, idx, u_seq = True, q.derived, q.entry_id, q.u
+                    self.stats["hits"] += 1
+                    self.stats["derived"] += int(derived)
+                    st = Status.OK
+                else:
+                    self.stats["misses"] += 1
+                    self._request(prob, h, gamma)
+            if u_seq is None:
+                t4 = time.perf_counter_ns()
+                u_seq = self._soft_solve(c_tilde, ref, corr, gx_t, gu_t, mu0, u_star, h, gamma)
+                timings["intermediate_us"] = (time.perf_counter_ns() - t4) / 1e3
+                if u_seq is None:
+                    return self._neutral(Status.SOLVER_FAILED, "online QP failed", t0, mu0,
+                                         dx, du)
+                st = (Status.ONLINE_QP if s.controller == "online-qp" else
+                      Status.RECOVERY if where == "outside" else
+                      Status.TIGHTENED_EMPTY if empty else Status.INTERMEDIATE)
+                if st in (Status.RECOVERY, Status.TIGHTENED_EMPTY):
+                    reason = reason or ("state outside the nominal set" if where == "outside"
+                                        else "tightened set is empty")
+            u_dev = u_seq[:m]
+        # Applied command: u_0 + u* - K_0 (x0 - mu0) (DESIGN.md 2.10), saturated to the box.
+        u_app = u_dev + u_star - self._gains[0] @ (x0 - mu0)
+        u_app, sat = self._saturate(u_app)
+        if not math.isfinite(u_app.sum()):
+            return self._neutral(Status.SOLVER_FAILED, "non-finite command", t0, mu0, dx, du)
+        if status is not None and st in GOOD:
+            st = status
+        self._after_step()
+        timings["step_us"] = (time.perf_counter_ns() - t0) / 1e3
+        return ControlResult(st, reason, u_app, mu0, dx, du, idx, hit, derived, sat, u_seq,
+                             timings)
+
+    def _reference(self, reference, x0):
+        n, N = self.model.n, self.s.horizon
+        try:
+            ref = np.asarray(reference, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if ref.ndim == 1 and ref.shape[0] == n:
+            ref = ref[None, :]
+        if ref.ndim != 2 or ref.shape[1] != n or ref.shape[0] == 0:
+            return None
+        if not np.all(np.isfinite(ref)):
+            return None
+        if ref.shape[0] < N:
+            ref = np.vstack([ref, np.repeat(ref[-1:], N - ref.shape[0], axis=0)])
+        return ref[:N]
+
+    @staticmethod
+    def _width_matrix(poly):
+        """(rows, pairs) matrix D with (limits @ D)_p = upper_p - lower_p for box pairs."""
+        pairs = poly.box_pairs()
+        if pairs is None:
+            return None
+        up, cu, lo, cl = pairs
+        d = np.zeros((poly.rows, up.shape[0]))
+        d[up, np.arange(up.shape[0])] = 1.0 / cu
+        d[lo, np.arange(up.shape[0])] -= 1.0 / cl
+        return d
+
+    def _limits_empty(self, gx_t, gu_t) -> bool:
+        """Some stage's tightened box has a lower limit above its upper limit."""
+        for width, lim in ((self._width_x, gx_t), (self._width_u, gu_t)):
+            if width is not None and (lim @ width).min() < 0:
+                return True
+        return False
+
+    def _soft_solve(self, c_tilde, ref, corr, gx_t, gu_t, mu0, u_star, h_full, gam_full):
+        """The slack-softened QP: R-MPC's online solve or the intermediate controller."""
+        s = self.s
+        if s.controller == "online-qp":
+            prob, h, gamma = self._prob, h_full, gam_full
+        else:
+            prob = self._prob_i
+            ni = prob.N
+            h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, corr.u_comp, gx_t[:ni], gu_t[:ni],
+                                    mu0, u_star)
+        nxr = prob.N * prob.rx
+        hs = np.concatenate([h, self._slack_h])
+        gs = np.concatenate([gamma, np.zeros(nxr)])
+        sol = self._online.solve(hs, gs)
+        if not sol.ok or not np.all(np.isfinite(sol.z)):
+            return None
+        return sol.z[: prob.nu]
+
+    def _saturate(self, u):
+        if self._sat is not None:
+            lo, hi = self._sat
+            uc = np.minimum(np.maximum(u, lo), hi)
+            return uc, bool((uc != u).any())
+        return u, False
+
+    def _neutral(self, status, reason, t0, mu0=None, dx=None, du=None) -> ControlResult:
+        n, m, N = self.model.n, self.model.m, self.s.horizon
+        u, _ = self._saturate(np.array(self._u_star_safe, dtype=float))
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(m)
+        return ControlResult(
+            status, reason, u, np.zeros(n) if mu0 is None else mu0,
+            np.zeros((N + 1, n)) if dx is None else dx, np.zeros((N, m)) if du is None else du,
+            timings_us={"step_us": (time.perf_counter_ns() - t0) / 1e3})
+
+    # ------------------------------------------------------------ new controllers
+    def _request(self, prob, h, gamma):
+        if len(self._pending) >= self.s.max_pending:
+            self._pending.popleft()
+            self.stats["dropped_requests"] += 1
+        self._pending.append(SolveRequest(self.step_count, self._ver, prob.H, prob.Gamma,
+                                          h.copy(), gamma.copy()))
+
+    def take_requests(self) -> list[SolveRequest]:
+        """Hand the pending solves to a worker (solve_mode='worker')."""
+        out = list(self._pending)
+        self._pending.clear()
+        return out
+
+    def make_solver(self) -> Solver:
+        """A solver with its own workspace, for a worker thread or process."""
+        return Solver(self.s.solver_backend, self.s.active_tol)
+
+    def _after_step(self):
+        mode = self.s.solve_mode
+        if mode == "worker" or not self._pending:
+            return
+        for req in self.take_requests():
+            res = self._solver.solve(req)
+            if mode == "inline":
+                self.merge(res)
+            else:
+                self._ready.append((req.step + self.s.solve_delay_steps, res))
+
+    def _merge_ready(self):
+        while self._ready and self._ready[0][0] < self.step_count:
+            self.merge(self._ready.popleft()[1])
+
+    def merge(self, result: SolveResult) -> int:
+        """Store a solved active set after re-checking it (Alg. 1 lines 20-23).
+
+        Returns the new entry id, or -1 when it was rejected (failed solve, dependent rows
+        that do not reduce to an optimal independent set, stale model version)."""
+        if not result.ok:
+            self.stats["solve_failed"] += 1
+            return -1
+        req = result.request
+        if req.version != self._ver:
+            self.stats["rejected"] += 1
+            return -1
+        active = result.active
+        u_unc = -(self._prob.Hinv @ req.h)
+        r = self._prob.Gamma @ u_unc - req.gamma
+        if not self.db.is_independent(active):
+            active = self.db.independent_subset(active, result.lam[list(active)])
+        ok, _u, _lam = self.db.check_set(active, u_unc, r)
+        if not ok:
+            self.stats["rejected"] += 1
+            return -1
+        eid, why = self.db.add(active, float(self.step_count))
+        if eid >= 0 and why == "added":
+            self.stats["added"] += 1
+        return eid

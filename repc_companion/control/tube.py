@@ -1,0 +1,196 @@
+"""Belief propagation, chance-constraint bounds and constraint tightening (DESIGN.md 2.3-2.5).
+
+Everything here is per cycle and allocation-bounded: shapes are fixed by (n, m, N).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2, norm
+
+
+def chi2_quantile(alpha: float, dof: int) -> float:
+    """chi2.ppf(1 - alpha, dof): the ellipsoid level of eqs. 7-8."""
+    return float(chi2.ppf(1.0 - alpha, dof))
+
+
+def normal_quantile(alpha: float) -> float:
+    """Phi^-1(1 - alpha): the per-row quantile of the `marginal` tightening."""
+    return float(norm.ppf(1.0 - alpha))
+
+
+def propagate_belief(a, b, gains, sigma0, w, c, v):
+    """Covariance of the state under the ancillary loop (eq. 3 with A - B K_k).
+
+    P_k = A_cl Sigma_k A_cl^T + W; L_k = C P_k C^T + V;
+    Sigma_{k+1} = P_k - P_k C^T L_k^{-1} C P_k.
+
+    Parameters
+    ----------
+    a : (n, n), b : (n, m), gains : (N, m, n) ancillary gains K_k
+    sigma0 : (n, n) current estimator covariance
+    w : (n, n) process noise per period; c : (p, n); v : (p, p) measurement noise
+
+    Returns
+    -------
+    sigma : ndarray, shape (N + 1, n, n); sigma[0] = sigma0.
+    """
+    horizon = gains.shape[0]
+    n = a.shape[0]
+    out = np.empty((horizon + 1, n, n))
+    out[0] = sigma0
+    s = sigma0
+    has_meas = c.shape[0] > 0
+    for k in range(horizon):
+        acl = a - b @ gains[k]
+        p = acl @ s @ acl.T + w
+        if has_meas:
+            pct = p @ c.T
+            ell = c @ pct + v
+            s = p - pct @ np.linalg.solve(ell, pct.T)
+            s = 0.5 * (s + s.T)
+        else:
+            s = p
+        out[k + 1] = s
+    return out
+
+
+def box_bounds(sigma: np.ndarray, level: float) -> np.ndarray:
+    """delta = sqrt(level * diag(Sigma)) (eq. 7). ``sigma`` (..., n, n) -> (..., n)."""
+    return diag_bounds(np.diagonal(sigma, axis1=-2, axis2=-1), level)
+
+
+def diag_bounds(var: np.ndarray, level: float) -> np.ndarray:
+    """delta = sqrt(level * var) for variances ``var`` (any shape), negatives clipped."""
+    return np.sqrt(level * np.maximum(var, 0.0))
+
+
+def input_covariances(gains: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """K_k Sigma_k K_k^T for k = 0..N-1: (N, m, n), (N+1, n, n) -> (N, m, m)."""
+    ks = gains @ sigma[: gains.shape[0]]
+    return ks @ np.transpose(gains, (0, 2, 1))
+
+
+def input_variances(gains: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """diag(K_k Sigma_k K_k^T) for k = 0..N-1, shape (N, m) (what eq. 8 needs)."""
+    return ((gains @ sigma[: gains.shape[0]]) * gains).sum(axis=2)
+
+
+def tighten_box(G: np.ndarray, g: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """g~_j = g_j - sum_i |G_ji| delta_i (eq. 9 with |G|: right for lower-bound rows too).
+
+    ``G`` (r, d), ``g`` (r,), ``delta`` (K, d) per stage -> (K, r).
+    """
+    return g[None, :] - delta @ np.abs(G).T
+
+
+def tighten_marginal(G: np.ndarray, g: np.ndarray, cov: np.ndarray, quantile: float):
+    """g~_j = g_j - Phi^-1(1-alpha) sqrt(G_j Sigma G_j^T) per row and stage.
+
+    ``cov`` (K, d, d) -> (K, r). A per-constraint guarantee, less conservative than the box.
+    """
+    var = ((G[None] @ cov) * G[None]).sum(axis=2)
+    return g[None, :] - quantile * np.sqrt(np.maximum(var, 0.0))
+
+
+def covariance_problem(sigma: np.ndarray, sym_tol: float = 1e-9, psd_tol: float = 1e-12):
+    """Why ``sigma`` (n, n) is not a usable covariance, or None if it is."""
+    if sigma.ndim != 2 or sigma.shape[0] != sigma.shape[1]:
+        return f"covariance has shape {sigma.shape}, expected square"
+    if not np.isfinite(sigma.sum()):
+        return "covariance has NaN/Inf entries"
+    scale = max(1.0, float(np.abs(sigma).max()))
+    if np.abs(sigma - sigma.T).max() > sym_tol * scale:
+        return "covariance is not symmetric"
+    d = np.diagonal(sigma)
+    if d.min() < 0:
+        return f"covariance has a negative variance ({d.min():.3g})"
+    # Semidefinite test by a Cholesky factorization of a slightly inflated matrix (cheap in the
+    # loop); only when it fails is the smallest eigenvalue computed for the message.
+    jitter = psd_tol * scale + 1e-15 + 1e-12 * float(d.max())
+    try:
+        np.linalg.cholesky(sigma + jitter * np.eye(sigma.shape[0]))
+    except np.linalg.LinAlgError:
+        ev_min = float(np.linalg.eigvalsh(0.5 * (sigma + sigma.T))[0])
+        return f"covariance is not positive semidefinite (min eigenvalue {ev_min:.3g})"
+    return None
+
+
+class BeliefPropagator:
+    """Fast belief propagation for one model version: the same recursion as
+    ``propagate_belief`` written as a linear fractional map.
+
+    With Sigma_k = X_k Y_k^-1 and S = C^T V^-1 C, one step of eq. 3 under the ancillary loop
+    (A_k = A - B K_k) is linear in (X, Y):
+
+        X_{k+1} = A_k X_k + W A_k^-T Y_k
+        Y_{k+1} = A_k^-T Y_k + S X_{k+1}
+
+    so Sigma_1..Sigma_N = X_k Y_k^-1 with [X_k; Y_k] = Pi_k [Sigma_0; I]. The products Pi_k are
+    cached per measurement noise V; a cycle costs one batched product and one batched solve.
+    Falls back to the direct recursion when A_k is (nearly) singular or the result is not a
+    valid covariance.
+
+    Parameters
+    ----------
+    a : (n, n), b : (n, m), gains : (N, m, n), w : (n, n), c : (p, n)
+    """
+
+    def __init__(self, a, b, gains, w, c, cond_max: float = 1e8):
+        self.a, self.b, self.gains, self.w, self.c = a, b, gains, w, c
+        N, n = gains.shape[0], a.shape[0]
+        self.N, self.n = N, n
+        acl = a[None] - np.einsum("ij,kjl->kil", b, gains)
+        self.ok = bool(np.all(np.linalg.cond(acl) < cond_max))
+        if self.ok:
+            ainv_t = np.transpose(np.linalg.inv(acl), (0, 2, 1))
+            self._top = np.concatenate([acl, np.einsum("ij,kjl->kil", w, ainv_t)], axis=2)
+            self._ainv_t = ainv_t
+        self._v_key = None
+        self._pi = None
+
+    def _products(self, v):
+        n, N = self.n, self.N
+        if self.c.shape[0]:
+            s = self.c.T @ np.linalg.solve(v, self.c)
+        else:
+            s = np.zeros((n, n))
+        bottom = np.einsum("ij,kjl->kil", s, self._top)
+        bottom[:, :, n:] += self._ainv_t
+        m = np.concatenate([self._top, bottom], axis=1)     # (N, 2n, 2n)
+        pi = np.empty((N, 2 * n, 2 * n))
+        acc = np.eye(2 * n)
+        for k in range(N):
+            acc = m[k] @ acc
+            scale = np.max(np.abs(acc))
+            pi[k] = acc
+            if scale > 1e100:
+                return None
+        return pi
+
+    def propagate(self, sigma0, v):
+        """Sigma_0..Sigma_N, shape (N + 1, n, n), for covariance ``sigma0`` and noise ``v``."""
+        if not self.ok:
+            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        key = v.tobytes()
+        if key != self._v_key:
+            self._pi = self._products(v)
+            self._v_key = key
+        if self._pi is None:
+            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        n = self.n
+        z0 = np.concatenate([sigma0, np.eye(n)], axis=0)      # (2n, n)
+        z = self._pi @ z0                                      # (N, 2n, n)
+        x, y = z[:, :n], z[:, n:]
+        # Sigma_k = X_k Y_k^-1  <=>  Sigma_k^T = Y_k^-T X_k^T (Sigma symmetric)
+        try:
+            sig = np.linalg.solve(np.transpose(y, (0, 2, 1)), np.transpose(x, (0, 2, 1)))
+        except np.linalg.LinAlgError:
+            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        out = np.empty((self.N + 1, n, n))
+        out[0] = sigma0
+        np.add(sig, np.transpose(sig, (0, 2, 1)), out=out[1:])
+        out[1:] *= 0.5
+        if not np.isfinite(out.sum()) or np.diagonal(out, axis1=1, axis2=2).min() < -1e-12:
+            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        return out
