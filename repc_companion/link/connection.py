@@ -1,0 +1,532 @@
+"""Asyncio MAVLink 2 connection to the autopilot (the daemon's MAVLink edge).
+
+Receiving never blocks the event loop: the pymavlink socket is non-blocking and is drained by
+an ``add_reader`` callback (at most ``max_msgs_per_wakeup`` messages per wake-up), so a new
+ODOMETRY is decoded and handed to listeners in the same loop iteration it arrives in, without
+a thread hop. Links without a pollable descriptor fall back to polling every
+``poll_interval_s``.
+
+What the daemon gets:
+
+* latest-value slots per consumed message type (:meth:`latest`) with the monotonic receive
+  time and a per-type count; the main slot holds what the autopilot (target system,
+  component 1) sent; :meth:`latest_from` gives any other source;
+* listeners (:meth:`subscribe`) called synchronously on arrival, e.g. to wake the control
+  cycle on ODOMETRY (lockstep SITL sends the state and waits for the setpoint), and
+  :meth:`next_message` to await the next one;
+* :class:`LinkCounters`: received, decoded, ignored, dropped-malformed, unsigned-refused,
+  bad-signature, decode errors, send errors ...;
+* 1 Hz heartbeats as MAV_TYPE_ONBOARD_CONTROLLER from component 191;
+* autopilot discovery (:meth:`wait_autopilot`), commands with COMMAND_ACK
+  (:meth:`command`), message intervals, attitude setpoints (:meth:`send_attitude_target`:
+  non-blocking, never raises; failures are counted and reported by the return value);
+* optional MAVLink 2 signing from a key file; unsigned or badly signed incoming messages are
+  then refused and counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+from . import codec
+from ._mav import mavlink, mavutil
+from .signing import load_signing_key
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[object, float], None]
+
+
+@dataclass(slots=True)
+class Slot:
+    """Latest value of one message type: ``value``, monotonic receive time, count so far."""
+
+    value: object
+    t_rx_s: float
+    count: int
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """Counters of the connection (monotonically increasing)."""
+
+    received: int = 0  # every message object the parser produced, malformed included
+    decoded: int = 0  # turned into one of our dataclasses
+    ignored: int = 0  # well-formed but of a type the daemon does not consume
+    dropped_malformed: int = 0  # BAD_DATA (CRC, framing, length) other than signature refusals
+    unsigned_refused: int = 0  # signing on, message unsigned
+    bad_signature: int = 0  # signing on, signature/timestamp wrong
+    decode_errors: int = 0  # consumed type that could not be represented (e.g. frame)
+    recv_errors: int = 0  # socket errors while reading
+    listener_errors: int = 0  # exceptions raised by subscribe() callbacks
+    sent: int = 0
+    send_errors: int = 0  # socket errors while writing (never raised)
+    send_no_peer: int = 0  # nothing to send to yet (udpin before any packet; no target)
+    send_rejected: int = 0  # invalid setpoint refused by the encoder
+    heartbeats_sent: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class MavlinkConnection:
+    """MAVLink 2 link over a pymavlink URL (``udpin:``, ``udpout:``, ``tcp:``, serial device).
+
+    Parameters
+    ----------
+    url : str
+        pymavlink connection string, e.g. ``"udpin:127.0.0.1:14540"``.
+    source_system : int
+        Our system id (usually the autopilot's, so the autopilot accepts our setpoints).
+    source_component : int
+        191 = MAV_COMP_ID_ONBOARD_COMPUTER.
+    signing_key_path : path or None
+        32-byte key file (raw or hex). When given, outgoing messages are signed and unsigned
+        incoming messages are refused and counted.
+    target_system : int or None
+        Autopilot system id; None = the first autopilot heartbeat (component 1) found.
+    target_component : int
+        Autopilot component id (1).
+    heartbeat_hz : float
+        Companion heartbeat rate; 0 disables.
+    baud : int
+        Serial links only.
+    max_msgs_per_wakeup : int
+        Bound on the work one reader wake-up does before yielding to the loop.
+    poll_interval_s : float
+        Polling period for links without a selectable descriptor.
+    clock : callable
+        Monotonic seconds (injectable for tests).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        source_system: int,
+        source_component: int = codec.COMPANION_COMPONENT_ID,
+        signing_key_path=None,
+        *,
+        target_system: int | None = None,
+        target_component: int = codec.AUTOPILOT_COMPONENT_ID,
+        heartbeat_hz: float = 1.0,
+        baud: int = 921600,
+        max_msgs_per_wakeup: int = 256,
+        poll_interval_s: float = 0.002,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self.url = url
+        self.source_system = int(source_system)
+        self.source_component = int(source_component)
+        self.target_system = target_system
+        self.target_component = int(target_component)
+        self.heartbeat_hz = float(heartbeat_hz)
+        self.counters = LinkCounters()
+        self.autopilot: codec.Heartbeat | None = None
+        self.last_error: str = ""
+        self._signing_key = load_signing_key(signing_key_path) if signing_key_path else None
+        self._baud = baud
+        self._max_per_wakeup = max(1, int(max_msgs_per_wakeup))
+        self._poll_interval_s = poll_interval_s
+        self._clock = clock
+        self._t0 = clock()
+        self._file = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._reader_fd: int | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._slots: dict[type, Slot] = {}
+        self._slots_by_src: dict[tuple[type, int, int], Slot] = {}
+        self._listeners: dict[type, list[Listener]] = {}
+        self._autopilot_waiters: list[asyncio.Future] = []
+        self._ack_queues: dict[int, list[asyncio.Queue]] = {}
+        self._badsig_seen = 0
+        self._udp_dest: tuple[str, int] | None = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def open(self) -> MavlinkConnection:
+        """Open the link (in a worker thread: TCP connect may retry), start reader + heartbeat."""
+        self._loop = asyncio.get_running_loop()
+        self._file = await asyncio.to_thread(
+            mavutil.mavlink_connection, self.url, baud=self._baud,
+            source_system=self.source_system, source_component=self.source_component,
+            autoreconnect=True,
+        )
+        f = self._file
+        if isinstance(f, mavutil.mavudp) and not f.udp_server:
+            host, port = f.destination_addr
+            self._udp_dest = (socket.gethostbyname(host), int(port))
+        if self._signing_key is not None:
+            f.setup_signing(self._signing_key, sign_outgoing=True,
+                            allow_unsigned_callback=self._refuse_unsigned)
+        self._register_reader()
+        if self._reader_fd is None:
+            self._tasks.append(asyncio.create_task(self._poll_loop(), name="mavlink-poll"))
+        if self.heartbeat_hz > 0:
+            self._tasks.append(asyncio.create_task(self._heartbeat_loop(), name="mavlink-hb"))
+        return self
+
+    async def close(self) -> None:
+        """Stop heartbeats and reading, fail pending waits, close the socket. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._unregister_reader()
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+        for fut in self._autopilot_waiters:
+            if not fut.done():
+                fut.cancel()
+        if self._file is not None:
+            try:
+                self._file.close()
+            except Exception as e:  # closing must not raise
+                self.last_error = f"close: {e!r}"
+
+    async def __aenter__(self) -> MavlinkConnection:
+        return await self.open()
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """Bound (host, port) of the socket, e.g. for ``udpin:127.0.0.1:0``; None if none."""
+        port = getattr(self._file, "port", None)
+        try:
+            return port.getsockname() if port is not None else None
+        except OSError:
+            return None
+
+    # ------------------------------------------------------------------ receiving
+
+    def _register_reader(self) -> None:
+        fd = getattr(self._file, "fd", None)
+        if fd is None or self._loop is None:
+            return
+        try:
+            self._loop.add_reader(fd, self._on_readable)
+            self._reader_fd = fd
+        except (OSError, ValueError, NotImplementedError) as e:
+            self.last_error = f"add_reader: {e!r}"
+            self._reader_fd = None
+
+    def _unregister_reader(self) -> None:
+        if self._reader_fd is not None and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(self._reader_fd)
+        self._reader_fd = None
+
+    async def _poll_loop(self) -> None:
+        while True:
+            self._on_readable()
+            await asyncio.sleep(self._poll_interval_s)
+
+    def _on_readable(self) -> None:
+        f = self._file
+        for _ in range(self._max_per_wakeup):
+            try:
+                msg = f.recv_msg()
+            except Exception as e:  # socket trouble: count, never propagate into the loop
+                self.counters.recv_errors += 1
+                self.last_error = f"recv: {e!r}"
+                break
+            if msg is None:
+                break
+            self._handle(msg, self._clock())
+        if self._reader_fd is not None and getattr(f, "fd", None) != self._reader_fd:
+            self._unregister_reader()  # tcpin accepted / tcp reconnected: new descriptor
+            self._register_reader()
+
+    def _refuse_unsigned(self, mav, msg_id: int) -> bool:
+        badsig = mav.signing.badsig_count
+        if badsig != self._badsig_seen:
+            self._badsig_seen = badsig
+            self.counters.bad_signature += 1
+        else:
+            self.counters.unsigned_refused += 1
+        return False
+
+    def _is_from_autopilot(self, value) -> bool:
+        if value.src_component != self.target_component:
+            return False
+        return self.target_system is None or value.src_system == self.target_system
+
+    def _handle(self, msg, t_rx: float) -> None:
+        c = self.counters
+        c.received += 1
+        if msg.get_type() == "BAD_DATA":
+            if "signature" not in str(getattr(msg, "reason", "")).lower():
+                c.dropped_malformed += 1
+            return
+        try:
+            value = codec.decode(msg)
+        except Exception as e:  # DecodeError or a broken field: never into the loop
+            c.decode_errors += 1
+            self.last_error = f"decode {msg.get_type()}: {e!r}"
+            return
+        if value is None:
+            c.ignored += 1
+            return
+        c.decoded += 1
+        cls = type(value)
+        key = (cls, value.src_system, value.src_component)
+        prev = self._slots_by_src.get(key)
+        self._slots_by_src[key] = Slot(value, t_rx, 1 if prev is None else prev.count + 1)
+        if cls is codec.Heartbeat and value.is_autopilot:
+            self._on_autopilot_heartbeat(value)
+        if not self._is_from_autopilot(value):
+            return
+        prev = self._slots.get(cls)
+        self._slots[cls] = Slot(value, t_rx, 1 if prev is None else prev.count + 1)
+        if cls is codec.CommandAck:
+            self._on_ack(value)
+        for cb in self._listeners.get(cls, ()):
+            try:
+                cb(value, t_rx)
+            except Exception as e:
+                c.listener_errors += 1
+                self.last_error = f"listener: {e!r}"
+
+    def _on_autopilot_heartbeat(self, hb: codec.Heartbeat) -> None:
+        if hb.src_component != self.target_component:
+            return
+        if self.target_system is None:
+            self.target_system = hb.src_system
+        if hb.src_system != self.target_system:
+            return
+        first = self.autopilot is None
+        self.autopilot = hb
+        if first and self.heartbeat_hz > 0 and self.send(codec.encode_heartbeat()):
+            self.counters.heartbeats_sent += 1  # udpin: the peer is known only now
+        for fut in self._autopilot_waiters:
+            if not fut.done():
+                fut.set_result(hb)
+        self._autopilot_waiters.clear()
+
+    def _on_ack(self, ack: codec.CommandAck) -> None:
+        if ack.target_system not in (0, self.source_system):
+            return
+        for q in self._ack_queues.get(ack.command, ()):
+            q.put_nowait(ack)
+
+    # ------------------------------------------------------------------ daemon API: state
+
+    def latest(self, cls: type) -> Slot | None:
+        """Latest autopilot-originated value of dataclass ``cls`` (e.g. ``codec.Odometry``)."""
+        return self._slots.get(cls)
+
+    def latest_from(self, cls: type, src_system: int, src_component: int) -> Slot | None:
+        """Latest value of ``cls`` from any given source (e.g. a VO component)."""
+        return self._slots_by_src.get((cls, src_system, src_component))
+
+    def age_s(self, cls: type) -> float:
+        """Seconds since the latest autopilot ``cls`` arrived (inf if never)."""
+        slot = self._slots.get(cls)
+        return float("inf") if slot is None else self._clock() - slot.t_rx_s
+
+    def subscribe(self, cls: type, callback: Listener) -> Callable[[], None]:
+        """Call ``callback(value, t_rx_s)`` in the loop on each autopilot ``cls``.
+
+        The callback must be quick (set an event, store a reference). Returns an
+        unsubscribe function.
+        """
+        lst = self._listeners.setdefault(cls, [])
+        lst.append(callback)
+
+        def unsubscribe() -> None:
+            with contextlib.suppress(ValueError):
+                lst.remove(callback)
+
+        return unsubscribe
+
+    async def next_message(self, cls: type, timeout_s: float) -> Slot | None:
+        """Wait for the next autopilot ``cls``; None on timeout."""
+        fut = asyncio.get_running_loop().create_future()
+
+        def cb(value, t_rx):
+            if not fut.done():
+                fut.set_result(Slot(value, t_rx, 0))
+
+        unsub = self.subscribe(cls, cb)
+        try:
+            return await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            return None
+        finally:
+            unsub()
+
+    async def wait_autopilot(self, timeout_s: float) -> codec.Heartbeat | None:
+        """Heartbeat of the autopilot (target system or first found, component 1); None on
+        timeout."""
+        if self.autopilot is not None:
+            return self.autopilot
+        fut = asyncio.get_running_loop().create_future()
+        self._autopilot_waiters.append(fut)
+        try:
+            return await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            return None
+        finally:
+            with contextlib.suppress(ValueError):
+                self._autopilot_waiters.remove(fut)
+
+    # ------------------------------------------------------------------ sending
+
+    def _write(self, buf: bytes) -> bool:
+        f = self._file
+        try:
+            if isinstance(f, mavutil.mavudp):
+                if f.udp_server:
+                    clients = list(f.clients)
+                    if not clients:
+                        self.counters.send_no_peer += 1
+                        return False
+                    for addr in clients:
+                        f.port.sendto(buf, addr)
+                else:
+                    f.port.sendto(buf, self._udp_dest)
+            else:
+                f.write(buf)
+        except OSError as e:  # EAGAIN on a full buffer, unreachable, closed socket ...
+            self.counters.send_errors += 1
+            self.last_error = f"send: {e!r}"
+            return False
+        self.counters.sent += 1
+        return True
+
+    def send(self, msg) -> bool:
+        """Pack (sequence, ids, signature) and write one message. Never raises."""
+        if self._file is None or self._closed:
+            self.counters.send_no_peer += 1
+            return False
+        mav = self._file.mav
+        try:
+            buf = msg.pack(mav)
+        except Exception as e:
+            self.counters.send_errors += 1
+            self.last_error = f"pack: {e!r}"
+            return False
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return self._write(buf)
+
+    def time_boot_ms(self) -> int:
+        """Milliseconds since this connection object was created (our 'boot')."""
+        return int((self._clock() - self._t0) * 1000.0)
+
+    def send_attitude_target(self, q_wxyz, thrust_norm: float,
+                             type_mask: int = codec.DEFAULT_ATTITUDE_TYPE_MASK) -> bool:
+        """Send SET_ATTITUDE_TARGET (attitude ``q_wxyz`` (4,) FRD -> NED, thrust 0..1).
+
+        Non-blocking; never raises. Returns False (and counts) when the values are invalid,
+        no autopilot is known yet, or the socket refused the datagram.
+        """
+        if self.target_system is None:
+            self.counters.send_no_peer += 1
+            return False
+        try:
+            msg = codec.encode_set_attitude_target(
+                q_wxyz, thrust_norm, self.target_system, self.target_component, type_mask,
+                self.time_boot_ms())
+        except ValueError as e:
+            self.counters.send_rejected += 1
+            self.last_error = f"setpoint: {e}"
+            return False
+        return self.send(msg)
+
+    def send_command_long(self, command: int, params=(), confirmation: int = 0,
+                          target_system: int | None = None,
+                          target_component: int | None = None) -> bool:
+        """Send COMMAND_LONG without waiting. Never raises on I/O."""
+        ts = self.target_system if target_system is None else target_system
+        if ts is None:
+            self.counters.send_no_peer += 1
+            return False
+        tc = self.target_component if target_component is None else target_component
+        try:
+            msg = codec.encode_command_long(ts, command, params, tc, confirmation)
+        except ValueError as e:
+            self.counters.send_rejected += 1
+            self.last_error = f"command: {e}"
+            return False
+        return self.send(msg)
+
+    async def command(self, command: int, params=(), *, timeout_s: float = 1.0,
+                      retries: int = 2) -> codec.CommandAck | None:
+        """Send COMMAND_LONG and return its final COMMAND_ACK (None when none came).
+
+        Resent up to ``retries`` times (confirmation 0, 1, ...) when no ACK arrives within
+        ``timeout_s``; an IN_PROGRESS ACK extends the wait without resending.
+        """
+        q: asyncio.Queue = asyncio.Queue()
+        self._ack_queues.setdefault(command, []).append(q)
+        try:
+            for attempt in range(retries + 1):
+                self.send_command_long(command, params, confirmation=attempt)
+                while True:
+                    try:
+                        ack = await asyncio.wait_for(q.get(), timeout_s)
+                    except TimeoutError:
+                        break
+                    if not ack.in_progress:
+                        return ack
+            return None
+        finally:
+            self._ack_queues[command].remove(q)
+
+    async def command_pair(self, cmd: tuple[int, tuple[float, ...]], **kw):
+        """:meth:`command` for the ``codec.cmd_*`` (command, params) tuples."""
+        return await self.command(cmd[0], cmd[1], **kw)
+
+    async def request_message_interval(self, msg_id: int, rate_hz: float,
+                                       timeout_s: float = 1.0) -> codec.CommandAck | None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``rate_hz`` (<= 0 disables)."""
+        return await self.command_pair(codec.cmd_set_message_interval(msg_id, rate_hz),
+                                       timeout_s=timeout_s)
+
+    async def arm(self, arm: bool = True, force: bool = False, timeout_s: float = 1.0):
+        return await self.command_pair(codec.cmd_arm(arm, force), timeout_s=timeout_s)
+
+    def _flavour(self) -> str:
+        return self.autopilot.flavour if self.autopilot is not None else "other"
+
+    async def set_offboard_mode(self, timeout_s: float = 1.0) -> codec.CommandAck | None:
+        """PX4 OFFBOARD or ArduPilot GUIDED_NOGPS, from the discovered autopilot flavour.
+
+        Stream setpoints for > 1 s before calling this (PX4 refuses OFFBOARD otherwise).
+        """
+        return await self.command_pair(codec.cmd_offboard(self._flavour()), timeout_s=timeout_s)
+
+    async def land(self, timeout_s: float = 1.0) -> codec.CommandAck | None:
+        return await self.command_pair(codec.cmd_land(), timeout_s=timeout_s)
+
+    async def hold(self, timeout_s: float = 1.0, **kw) -> codec.CommandAck | None:
+        """Autopilot-side hold (PX4 AUTO.LOITER, ArduPilot ALT_HOLD by default)."""
+        return await self.command_pair(codec.cmd_hold(self._flavour(), **kw),
+                                       timeout_s=timeout_s)
+
+    async def _heartbeat_loop(self) -> None:
+        period = 1.0 / self.heartbeat_hz
+        hb = codec.encode_heartbeat(mavlink.MAV_STATE_ACTIVE)
+        next_t = self._clock()
+        while True:
+            if self.send(hb):
+                self.counters.heartbeats_sent += 1
+            next_t += period
+            delay = next_t - self._clock()
+            if delay < 0:  # we fell behind (suspended loop): do not burst to catch up
+                next_t = self._clock()
+                delay = 0.0
+            await asyncio.sleep(delay)

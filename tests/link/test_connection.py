@@ -1,0 +1,288 @@
+"""MavlinkConnection against an in-test pymavlink peer on 127.0.0.1 (bounded counts/time)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+
+import numpy as np
+import pytest
+
+from repc_companion.link import codec
+from repc_companion.link._mav import mavlink
+from repc_companion.link.connection import MavlinkConnection
+
+from .peer import FakeAutopilot
+
+NAN = math.nan
+KEY = bytes(range(32))
+
+
+def run(coro, timeout_s=10.0):
+    return asyncio.run(asyncio.wait_for(coro, timeout_s))
+
+
+@contextlib.asynccontextmanager
+async def linked(peer_kw=None, **conn_kw):
+    """Companion on udpin:127.0.0.1:0, peer sending to it; both closed on exit."""
+    conn = MavlinkConnection("udpin:127.0.0.1:0", source_system=1, **conn_kw)
+    peer = None
+    try:
+        await conn.open()
+        peer = FakeAutopilot(**(peer_kw or {})).start(conn.local_address)
+        yield conn, peer
+    finally:
+        if peer is not None:
+            peer.close()
+        await conn.close()
+
+
+async def peer_wait(peer, mtype, count=1, timeout_s=2.0):
+    """peer.wait_for without blocking the event loop."""
+    loop = asyncio.get_running_loop()
+    return await loop.run_in_executor(None, peer.wait_for, mtype, count, timeout_s)
+
+
+def odometry(i=0, quality=90):
+    cov = np.full((6, 6), NAN)
+    np.fill_diagonal(cov, 0.01)
+    tri = cov[np.triu_indices(6)].tolist()
+    return mavlink.MAVLink_odometry_message(
+        1000 + i, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, i * 0.01, 0, -1,
+        [1, 0, 0, 0], 0.5, 0, 0, 0, 0, 0, tri, tri, 0, mavlink.MAV_ESTIMATOR_TYPE_VIO, quality)
+
+
+def test_discovery_heartbeat_slots_and_counters():
+    async def main():
+        async with linked() as (conn, peer):
+            hb = await conn.wait_autopilot(2.0)
+            assert hb is not None and hb.src_system == 1 and hb.src_component == 1
+            assert hb.flavour == "px4" and hb.mode_name == "POSCTL"
+            assert conn.target_system == 1
+            peer.send(odometry(1))
+            slot = await conn.next_message(codec.Odometry, 2.0)
+            assert slot is not None and slot.value.time_usec == 1001
+            latest = conn.latest(codec.Odometry)
+            assert latest.count == 1 and latest.value.pos_ned_m[2] == -1
+            assert 0.0 <= conn.age_s(codec.Odometry) < 1.0
+            assert time.monotonic() - latest.t_rx_s < 1.0
+            # the companion heartbeats as component 191, onboard controller, autopilot invalid
+            hbs = await peer_wait(peer, "HEARTBEAT")
+            assert hbs, "no companion heartbeat"
+            m = hbs[0]
+            assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)
+            assert m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+            assert m.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+            # unconsumed type counted as ignored, not as decoded
+            peer.send(mavlink.MAVLink_system_time_message(1, 2))
+            await asyncio.sleep(0.05)
+            c = conn.counters
+            assert c.ignored >= 1 and c.decoded >= 2 and c.received >= c.decoded + c.ignored
+            assert c.heartbeats_sent >= 1
+    run(main())
+
+
+def test_heartbeat_rate_is_1hz():
+    async def main():
+        async with linked(heartbeat_hz=1.0) as (_conn, peer):
+            await asyncio.sleep(2.3)
+            n = len(peer.of_type("HEARTBEAT"))
+            assert n in (2, 3, 4), n  # t = 0, 1, 2 s (+ jitter)
+    run(main())
+
+
+def test_wait_autopilot_times_out_without_peer():
+    async def main():
+        conn = MavlinkConnection("udpin:127.0.0.1:0", source_system=1, heartbeat_hz=0)
+        try:
+            await conn.open()
+            t = time.monotonic()
+            assert await conn.wait_autopilot(0.2) is None
+            assert time.monotonic() - t < 1.0
+            # no autopilot known yet: setpoints are refused, counted, never raised
+            assert conn.send_attitude_target([1, 0, 0, 0], 0.5) is False
+            assert conn.counters.send_no_peer == 1
+        finally:
+            await conn.close()
+    run(main())
+
+
+def test_non_autopilot_sources_do_not_fill_the_main_slot():
+    async def main():
+        async with linked(peer_kw=dict(compid=197, heartbeat_hz=0)) as (conn, peer):
+            peer.send(odometry(5))  # a VO component, not the autopilot
+            await asyncio.sleep(0.1)
+            assert conn.latest(codec.Odometry) is None
+            s = conn.latest_from(codec.Odometry, 1, 197)
+            assert s is not None and s.value.time_usec == 1005
+    run(main())
+
+
+def test_lockstep_odometry_wakes_setpoint_and_round_trip_latency():
+    """The plant sends ODOMETRY and waits for the setpoint: the listener hook answers."""
+    n_cycles = 200
+
+    async def main():
+        async with linked() as (conn, peer):
+            assert await conn.wait_autopilot(2.0) is not None
+
+            def on_odom(od, t_rx):
+                conn.send_attitude_target([1, 0, 0, 0], 0.5 + od.time_usec * 1e-6)
+
+            conn.subscribe(codec.Odometry, on_odom)
+            rtts = []
+            for i in range(n_cycles):
+                t0 = time.perf_counter()
+                peer.send(odometry(i))
+                got = await peer_wait(peer, "SET_ATTITUDE_TARGET", i + 1)
+                assert len(got) >= i + 1, f"no setpoint for cycle {i}"
+                rtts.append(time.perf_counter() - t0)
+            sp = peer.of_type("SET_ATTITUDE_TARGET")[-1]
+            assert sp.get_srcComponent() == 191 and sp.target_system == 1
+            assert sp.type_mask == codec.DEFAULT_ATTITUDE_TYPE_MASK
+            assert sp.thrust == pytest.approx(0.5 + (1000 + n_cycles - 1) * 1e-6, abs=1e-6)
+            assert conn.latest(codec.Odometry).count == n_cycles
+            p50, p99 = np.percentile(rtts, [50, 99]) * 1e6
+            print(f"lockstep ODOMETRY->SET_ATTITUDE_TARGET rtt: p50 {p50:.0f} us p99 {p99:.0f} us")
+            assert p50 < 20_000
+    run(main(), timeout_s=30)
+
+
+def test_command_ack_accept_fail_in_progress_retry_and_timeout():
+    async def main():
+        peer_kw = dict(
+            ack_results={mavlink.MAV_CMD_NAV_LAND: mavlink.MAV_RESULT_DENIED},
+            ack_in_progress_first={mavlink.MAV_CMD_COMPONENT_ARM_DISARM},
+            ignore_first={mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 1,
+                          mavlink.MAV_CMD_DO_SET_MODE: 99},
+        )
+        async with linked(peer_kw=peer_kw) as (conn, peer):
+            await conn.wait_autopilot(2.0)
+            ack = await conn.arm(True, timeout_s=0.5)
+            assert ack is not None and ack.accepted and not ack.in_progress
+            ack = await conn.land(timeout_s=0.5)
+            assert ack is not None and ack.result == mavlink.MAV_RESULT_DENIED
+            # first one ignored: the retry (confirmation 1) is acknowledged
+            ack = await conn.request_message_interval(331, 100.0, timeout_s=0.2)
+            assert ack is not None and ack.accepted
+            sent = [m for m in peer.of_type("COMMAND_LONG") if m.command == 511]
+            assert [m.confirmation for m in sent] == [0, 1]
+            assert sent[0].param2 == pytest.approx(10_000)
+            t = time.monotonic()
+            assert await conn.set_offboard_mode(timeout_s=0.1) is None  # never acknowledged
+            assert time.monotonic() - t < 1.0
+    run(main())
+
+
+@pytest.mark.parametrize(("autopilot", "custom0", "param2", "mode_name"), [
+    (mavlink.MAV_AUTOPILOT_PX4, 3 << 16, 6, "OFFBOARD"),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 20, "GUIDED_NOGPS"),
+])
+def test_offboard_handshake_per_flavour(autopilot, custom0, param2, mode_name):
+    async def main():
+        async with linked(peer_kw=dict(autopilot=autopilot, custom_mode=custom0)) as (conn, peer):
+            hb = await conn.wait_autopilot(2.0)
+            assert not hb.in_offboard
+            ack = await conn.set_offboard_mode(timeout_s=0.5)
+            assert ack is not None and ack.accepted
+            cmd = peer.of_type("COMMAND_LONG")[-1]
+            assert (cmd.command, cmd.param1, cmd.param2) == (176, 1, param2)
+            for _ in range(50):
+                await asyncio.sleep(0.02)
+                if conn.autopilot.in_offboard:
+                    break
+            assert conn.autopilot.mode_name == mode_name and conn.autopilot.in_offboard
+    run(main())
+
+
+def test_malformed_and_decode_errors_are_counted_not_raised():
+    async def main():
+        async with linked(peer_kw=dict(heartbeat_hz=0)) as (conn, peer):
+            good = odometry(1).pack(peer.mav)
+            bad_crc = bytearray(good)
+            bad_crc[-1] ^= 0xFF
+            peer.send_raw(bytes(bad_crc))
+            peer.send_raw(b"\x00garbage-not-mavlink")
+            flu = mavlink.MAVLink_odometry_message(
+                1, mavlink.MAV_FRAME_LOCAL_FLU, mavlink.MAV_FRAME_BODY_FRD, 0, 0, 0, [1, 0, 0, 0],
+                0, 0, 0, 0, 0, 0, [NAN] * 21, [NAN] * 21, 0, 0, 100)
+            peer.send(flu)
+            peer.send(odometry(2))
+            assert await conn.next_message(codec.Odometry, 2.0) is not None
+            c = conn.counters
+            assert c.dropped_malformed >= 2, c
+            assert c.decode_errors == 1, c
+            assert conn.latest(codec.Odometry).value.time_usec == 1002
+    run(main())
+
+
+def test_invalid_setpoint_and_socket_error_are_counted_not_raised():
+    async def main():
+        async with linked() as (conn, _peer):
+            await conn.wait_autopilot(2.0)
+            assert conn.send_attitude_target([NAN, 0, 0, 0], 0.5) is False
+            assert conn.counters.send_rejected == 1
+            conn._file.port.close()  # simulate a dead socket under the loop
+            assert conn.send_attitude_target([1, 0, 0, 0], 0.5) is False
+            assert conn.counters.send_errors >= 1
+    run(main())
+
+
+def test_udpout_to_a_listening_autopilot():
+    async def main():
+        peer = FakeAutopilot(heartbeat_hz=0).start(None)  # learns our address from our packets
+        conn = MavlinkConnection(f"udpout:127.0.0.1:{peer.address[1]}", source_system=1,
+                                 heartbeat_hz=5.0)
+        try:
+            await conn.open()
+            assert await peer_wait(peer, "HEARTBEAT")
+            peer.send(peer.heartbeat())
+            hb = await conn.wait_autopilot(2.0)
+            assert hb is not None and hb.flavour == "px4"
+            assert conn.send_attitude_target([1, 0, 0, 0], 0.4)
+            await peer_wait(peer, "SET_ATTITUDE_TARGET")
+            assert peer.of_type("SET_ATTITUDE_TARGET")
+        finally:
+            peer.close()
+            await conn.close()
+    run(main())
+
+
+def test_signing_refuses_unsigned_and_accepts_signed(tmp_path):
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(KEY.hex() + "\n")
+
+    async def main():
+        # unsigned autopilot: everything refused and counted, no discovery
+        async with linked(peer_kw=dict(heartbeat_hz=50), signing_key_path=key_file) as (conn, _):
+            assert await conn.wait_autopilot(0.3) is None
+            assert conn.counters.unsigned_refused >= 5
+            assert conn.counters.decoded == 0
+        # wrongly keyed autopilot: bad signatures
+        async with linked(peer_kw=dict(heartbeat_hz=50, signing_key=bytes(32)),
+                          signing_key_path=key_file) as (conn, _):
+            assert await conn.wait_autopilot(0.3) is None
+            assert conn.counters.bad_signature >= 5 and conn.counters.decoded == 0
+        # same key: accepted, and our outgoing traffic is signed
+        async with linked(peer_kw=dict(signing_key=KEY), signing_key_path=key_file) as (conn,
+                                                                                        peer):
+            assert await conn.wait_autopilot(2.0) is not None
+            assert conn.counters.unsigned_refused == 0
+            hbs = await peer_wait(peer, "HEARTBEAT")
+            assert hbs and hbs[0].get_signed()
+            assert peer.rx.signing.goodsig_count >= 1
+    run(main(), timeout_s=15)
+
+
+def test_signing_key_file_formats(tmp_path):
+    from repc_companion.link.signing import load_signing_key
+
+    (tmp_path / "raw").write_bytes(KEY)
+    (tmp_path / "hex").write_text("  " + KEY.hex().upper() + "\n")
+    (tmp_path / "bad").write_text("too short")
+    assert load_signing_key(tmp_path / "raw") == KEY
+    assert load_signing_key(tmp_path / "hex") == KEY
+    with pytest.raises(ValueError, match="32 raw bytes or 64 hex"):
+        load_signing_key(tmp_path / "bad")
