@@ -1,0 +1,112 @@
+"""The experience database on disk (the paper's M_prior, DESIGN.md section 6).
+
+Format: JSON ``{"format": "repc-experience-db", "version": 1, "signature": {...},
+"database": {...}}``. The signature records the problem layout (n, m, N and the constraint
+rows, hashed) so that active sets, which are row indices, are never applied to a different
+problem: a mismatched or unreadable file raises ``DatabaseFileError`` with a clear message and
+is left untouched. Writes are atomic (temp file in the same folder, fsync, rename, fsync of the
+folder), so a crash leaves either the old or the new file, never a torn one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from repc_companion.control.database import ExperienceDatabase
+from repc_companion.control.settings import EPCSettings
+
+FORMAT = "repc-experience-db"
+VERSION = 1
+
+
+class DatabaseFileError(Exception):
+    """A database file that cannot be used (unreadable, wrong format, other problem)."""
+
+
+def problem_signature(settings: EPCSettings) -> dict:
+    """What an active set's row indices mean: dimensions, horizon and constraint rows."""
+    h = hashlib.sha256()
+    for arr in (settings.state_constraints.G, settings.input_constraints.G):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        h.update(str(arr.shape).encode())
+    return {
+        "n": int(settings.n),
+        "m": int(settings.m),
+        "horizon": int(settings.horizon),
+        "state_rows": int(settings.state_constraints.rows),
+        "input_rows": int(settings.input_constraints.rows),
+        "constraint_rows_sha256": h.hexdigest(),
+    }
+
+
+def save_database(path, db: ExperienceDatabase, signature: dict) -> None:
+    """Write ``db`` to ``path`` atomically."""
+    path = Path(path)
+    payload = {"format": FORMAT, "version": VERSION, "signature": signature,
+               "database": db.to_dict()}
+    data = json.dumps(payload, separators=(",", ":")).encode()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def load_database(path, db: ExperienceDatabase, signature: dict) -> int:
+    """Fill ``db`` from ``path``; returns the number of entries loaded.
+
+    Raises ``FileNotFoundError`` when there is no file and ``DatabaseFileError`` when the file
+    is unreadable, of another format or version, or was written for another problem layout.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        payload = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatabaseFileError(f"{path}: not a readable database file ({exc})") from None
+    fmt = payload.get("format") if isinstance(payload, dict) else None
+    if fmt != FORMAT:
+        raise DatabaseFileError(f"{path}: not a repc experience database (format {fmt!r})")
+    if payload.get("version") != VERSION:
+        raise DatabaseFileError(f"{path}: database version {payload.get('version')!r}, this "
+                                f"build reads version {VERSION}")
+    stored = payload.get("signature")
+    if stored != signature:
+        stored_d = stored if isinstance(stored, dict) else {}
+        diffs = [f"{k}: file {stored_d.get(k)!r} vs now {signature[k]!r}"
+                 for k in signature if stored_d.get(k) != signature[k]]
+        raise DatabaseFileError(f"{path}: written for another problem layout ({'; '.join(diffs)})")
+    data = payload.get("database")
+    try:
+        entries = data["entries"]
+        rows = signature["horizon"] * (signature["state_rows"] + signature["input_rows"])
+        for e in entries:
+            active = [int(i) for i in e["active"]]
+            if any(i < 0 or i >= rows for i in active) or len(set(active)) != len(active):
+                raise ValueError(f"entry {e.get('id')!r} has row indices outside 0..{rows - 1}")
+            float(e["importance"])
+            float(e["created"])
+        db.load_dict(data)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DatabaseFileError(f"{path}: malformed database entries ({exc})") from None
+    return len(db)
