@@ -1,0 +1,72 @@
+"""The autopilot's onboard estimator: a linear Kalman filter (filterpy) on
+x = [p_ned_m (3), v_ned_m_s (3), accel_bias_ned_m_s2 (3)], driven by the IMU mean acceleration
+at the control period and corrected by position (mocap) or position + velocity (VO) with the
+measurement variance in force. Its mean and 6x6 [p, v] covariance are what ODOMETRY reports.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from repc_sim.sensors import Measurement
+
+
+class NavEstimator:
+    """Linear KF; see module docstring. dt_s is the prediction period."""
+
+    def __init__(
+        self,
+        dt_s: float,
+        accel_noise_m_s2: float,
+        bias_walk_m_s2: float,
+        bias_init_sigma_m_s2: float,
+        pos0_ned_m: np.ndarray,
+        pos0_sigma_m: float,
+        vel0_sigma_m_s: float,
+    ):
+        i3 = np.eye(3)
+        z3 = np.zeros((3, 3))
+        kf = KalmanFilter(dim_x=9, dim_z=3, dim_u=3)
+        kf.F = np.block([[i3, dt_s * i3, -0.5 * dt_s**2 * i3], [z3, i3, -dt_s * i3], [z3, z3, i3]])
+        kf.B = np.vstack([0.5 * dt_s**2 * i3, dt_s * i3, z3])
+        g = np.vstack([0.5 * dt_s**2 * i3, dt_s * i3, z3])
+        kf.Q = accel_noise_m_s2**2 * (g @ g.T)
+        kf.Q[6:, 6:] += bias_walk_m_s2**2 * i3
+        kf.x = np.concatenate([np.asarray(pos0_ned_m, float), np.zeros(6)])
+        kf.P = np.diag(
+            [pos0_sigma_m**2] * 3 + [vel0_sigma_m_s**2] * 3 + [bias_init_sigma_m_s2**2] * 3
+        )
+        self._kf = kf
+        self._h_pos = np.hstack([i3, z3, z3])
+        self._h_pos_vel = np.hstack([np.eye(6), np.zeros((6, 3))])
+
+    def predict(self, accel_ned_m_s2: np.ndarray) -> None:
+        """Propagate one period with the (3,) measured NED acceleration (gravity removed)."""
+        self._kf.predict(u=accel_ned_m_s2)
+
+    def update(self, meas: Measurement) -> None:
+        """Fuse a (3,) position or (6,) position+velocity measurement with its variance."""
+        h = self._h_pos if meas.z.shape[0] == 3 else self._h_pos_vel
+        self._kf.update(meas.z, R=np.diag(meas.var), H=h)
+
+    @property
+    def pos_ned_m(self) -> np.ndarray:
+        """(3,) position mean."""
+        return self._kf.x[0:3].copy()
+
+    @property
+    def vel_ned_m_s(self) -> np.ndarray:
+        """(3,) velocity mean."""
+        return self._kf.x[3:6].copy()
+
+    @property
+    def accel_bias_ned_m_s2(self) -> np.ndarray:
+        """(3,) estimated accelerometer bias."""
+        return self._kf.x[6:9].copy()
+
+    @property
+    def cov_pv(self) -> np.ndarray:
+        """(6, 6) covariance of [p, v] (symmetrized)."""
+        p = self._kf.P[:6, :6]
+        return 0.5 * (p + p.T)

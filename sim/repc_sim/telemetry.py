@@ -1,0 +1,174 @@
+"""Builders of the autopilot's outgoing telemetry messages from the world state.
+
+Frames: ODOMETRY frame_id = MAV_FRAME_LOCAL_NED (pose in local NED, origin at the start point on
+the ground) and child_frame_id = MAV_FRAME_LOCAL_NED: the velocity and its covariance are in
+NED (not body). pose_covariance / velocity_covariance are the upper triangles (row-major, 21) of
+the 6x6 [x, y, z, roll, pitch, yaw] and [vx, vy, vz, p, q, r] covariances; the estimator's p-v
+cross terms cannot be carried by ODOMETRY (they are in LOCAL_POSITION_NED_COV). With
+``diagonal_only`` only the diagonal is filled and the rest is NaN, as PX4 does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from repc_sim.mav import mavlink
+from repc_sim.world import World
+
+ATT_VAR_RAD2 = math.radians(0.5) ** 2  # reported attitude variance (attitude from the AHRS)
+RATE_VAR_RAD2_S2 = math.radians(0.5) ** 2
+MAV_TYPE = {
+    4: mavlink.MAV_TYPE_QUADROTOR,
+    6: mavlink.MAV_TYPE_HEXAROTOR,
+    8: mavlink.MAV_TYPE_OCTOROTOR,
+}
+
+
+def upper_triangle(m: np.ndarray, diagonal_only: bool) -> list[float]:
+    """Row-major upper triangle of a square (n, n) matrix as a list of n(n+1)/2 floats."""
+    n = m.shape[0]
+    out = []
+    for i in range(n):
+        for j in range(i, n):
+            out.append(float(m[i, j]) if (i == j or not diagonal_only) else math.nan)
+    return out
+
+
+def _cov6(block3: np.ndarray, tail_var: float) -> np.ndarray:
+    c = np.zeros((6, 6))
+    c[:3, :3] = block3
+    c[3, 3] = c[4, 4] = c[5, 5] = tail_var
+    return c
+
+
+def time_usec(world: World) -> int:
+    return round(world.t_s * 1e6)
+
+
+def time_boot_ms(world: World) -> int:
+    return round(world.t_s * 1e3)
+
+
+def heartbeat(mav, world: World):
+    ap = world.autopilot
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if ap.armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    if ap.behaviour in ("offboard", "guided_nogps", "hold", "land", "takeoff"):
+        base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    state = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
+    vtype = MAV_TYPE.get(world.vehicle.rotor_count, mavlink.MAV_TYPE_GENERIC)
+    return mav.heartbeat_encode(
+        vtype, world.flavour.mav_autopilot, base, ap.mode.custom_mode, state
+    )
+
+
+def sys_status(mav, world: World):
+    sensors = (
+        mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+        | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+        | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+        | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    )
+    return mav.sys_status_encode(sensors, sensors, sensors, 200, 16000, 500, 100, 0, 0, 0, 0, 0, 0)
+
+
+def extended_sys_state(mav, world: World):
+    ap = world.autopilot
+    if world.body.landed:
+        landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+    elif ap.behaviour == "land":
+        landed = mavlink.MAV_LANDED_STATE_LANDING
+    elif ap.behaviour == "takeoff":
+        landed = mavlink.MAV_LANDED_STATE_TAKEOFF
+    else:
+        landed = mavlink.MAV_LANDED_STATE_IN_AIR
+    return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def attitude_quaternion(mav, world: World):
+    q = world.body.q_wxyz
+    w = world.body.omega_frd_rad_s
+    return mav.attitude_quaternion_encode(time_boot_ms(world), *map(float, q), *map(float, w))
+
+
+def local_position_ned(mav, world: World):
+    p = world.estimator.pos_ned_m
+    v = world.estimator.vel_ned_m_s
+    return mav.local_position_ned_encode(time_boot_ms(world), *map(float, p), *map(float, v))
+
+
+def local_position_ned_cov(mav, world: World):
+    est = world.estimator
+    c = np.full((9, 9), 0.0)
+    c[:6, :6] = est.cov_pv
+    var_a = world.scenario.sensors.imu.accel_noise_m_s2**2
+    c[6, 6] = c[7, 7] = c[8, 8] = var_a
+    a = world.accel_meas_ned_m_s2 - est.accel_bias_ned_m_s2
+    return mav.local_position_ned_cov_encode(
+        time_usec(world),
+        mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+        *map(float, est.pos_ned_m),
+        *map(float, est.vel_ned_m_s),
+        *map(float, a),
+        upper_triangle(c, False)[:45],
+    )
+
+
+def odometry(mav, world: World, diagonal_only: bool):
+    est = world.estimator
+    cov = est.cov_pv
+    pose = upper_triangle(_cov6(cov[:3, :3], ATT_VAR_RAD2), diagonal_only)
+    vel = upper_triangle(_cov6(cov[3:, 3:], RATE_VAR_RAD2_S2), diagonal_only)
+    return mav.odometry_encode(
+        time_usec(world),
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        *map(float, est.pos_ned_m),
+        [float(x) for x in world.body.q_wxyz],
+        *map(float, est.vel_ned_m_s),
+        *map(float, world.body.omega_frd_rad_s),
+        pose,
+        vel,
+        0,
+        mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+        int(world.last_meas.quality),
+    )
+
+
+EKF_GATE_VEL_M_S = 0.5
+EKF_GATE_POS_M = 0.5
+
+
+def ekf_status_report(mav, world: World):
+    """ArduPilot-style normalized variances: sqrt(variance) / gate (1.0 = at the gate)."""
+    cov = world.estimator.cov_pv
+    flags = (
+        mavlink.EKF_ATTITUDE
+        | mavlink.EKF_VELOCITY_HORIZ
+        | mavlink.EKF_VELOCITY_VERT
+        | mavlink.EKF_POS_HORIZ_REL
+        | mavlink.EKF_POS_VERT_ABS
+        | mavlink.EKF_PRED_POS_HORIZ_REL
+    )
+    vel = math.sqrt(max(cov[3, 3], cov[4, 4], cov[5, 5])) / EKF_GATE_VEL_M_S
+    ph = math.sqrt(max(cov[0, 0], cov[1, 1])) / EKF_GATE_POS_M
+    pv = math.sqrt(cov[2, 2]) / EKF_GATE_POS_M
+    return mav.ekf_status_report_encode(flags, vel, ph, pv, 0.0, 0.0, 0.0)
+
+
+def autopilot_version(mav, world: World):
+    caps = (
+        mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+        | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    )
+    sw = (
+        (1 << 24) | (14 << 16) | 255 if world.flavour.name == "px4" else (4 << 24) | (5 << 16) | 255
+    )
+    return mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
