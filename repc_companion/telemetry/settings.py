@@ -1,0 +1,79 @@
+"""Telemetry settings and the Zenoh configuration built from them (pure; no zenoh import).
+
+The service's config maps its YAML onto :class:`TelemetrySettings`. Anything beyond the
+common knobs (TLS, access control, timeouts...) is passed through verbatim as
+``(config path, raw json5)`` pairs in ``json5_overrides``, e.g.
+``("transport/link/tls/root_ca_certificate", '"/etc/repc/ca.pem"')`` or
+``("access_control", '{"enabled": true, ...}')``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from .keys import vehicle_keys
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetrySettings:
+    """What the publisher needs. Defaults: peer mode listening on loopback, no scouting.
+
+    Attributes
+    ----------
+    vehicle_id : str
+        Key prefix ``repc/<vehicle_id>/``.
+    enabled : bool
+        False: the publisher is a counting no-op (no session).
+    mode : str
+        Zenoh mode, "peer" (default), "client" (needs a router) or "router".
+    listen_endpoints, connect_endpoints : tuple of str
+        Zenoh locators, e.g. ``"tcp/127.0.0.1:7447"``.
+    multicast_scouting : bool
+        Zenoh multicast discovery (off by default: explicit endpoints only).
+    json5_overrides : tuple of (str, str)
+        Raw json5 fragments inserted last (TLS, ACL, ...).
+    queue_size : int
+        Bound of the publish queue (oldest dropped first).
+    tube_max_hz : float
+        Rate limit of ``tube`` (0 = unlimited).
+    express : bool
+        Zenoh express (no batching: lower latency).
+    close_timeout_s : float
+        Bound on ``close()``.
+    """
+
+    vehicle_id: str = "vehicle1"
+    enabled: bool = True
+    mode: str = "peer"
+    listen_endpoints: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect_endpoints: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    json5_overrides: tuple[tuple[str, str], ...] = ()
+    queue_size: int = 512
+    tube_max_hz: float = 10.0
+    express: bool = True
+    close_timeout_s: float = 2.0
+
+    def __post_init__(self):
+        vehicle_keys(self.vehicle_id)
+        if self.mode not in MODES:
+            raise ValueError(f"telemetry mode must be one of {MODES}, got {self.mode!r}")
+        if self.queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        if self.tube_max_hz < 0 or self.close_timeout_s <= 0:
+            raise ValueError("tube_max_hz must be >= 0 and close_timeout_s > 0")
+
+
+def zenoh_config_fragments(s: TelemetrySettings) -> list[tuple[str, str]]:
+    """The ``(path, json5)`` pairs inserted into ``zenoh.Config`` in order."""
+    frags = [
+        ("mode", json.dumps(s.mode)),
+        ("scouting/multicast/enabled", json.dumps(bool(s.multicast_scouting))),
+        ("listen/endpoints", json.dumps(list(s.listen_endpoints))),
+        ("connect/endpoints", json.dumps(list(s.connect_endpoints))),
+    ]
+    frags.extend((str(k), str(v)) for k, v in s.json5_overrides)
+    return frags
