@@ -48,10 +48,12 @@ class FlightLog:
     queue_size : int
         Bound of the write queue.
     compression : "zstd", "lz4" or "none"
+    start : bool
+        Start the writer thread now (default); otherwise :meth:`start` (tests).
     """
 
     def __init__(self, path, vehicle_id: str = "vehicle1", *, queue_size: int = 8192,
-                 compression: str = "zstd"):
+                 compression: str = "zstd", start: bool = True):
         self.path = os.fspath(path)
         self.keys = vehicle_keys(vehicle_id)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -77,7 +79,15 @@ class FlightLog:
         self.last_error = ""
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="repc-flightlog", daemon=True)
-        self._thread.start()
+        self._started = False
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        """Start the writer thread. Idempotent."""
+        if not self._started:
+            self._started = True
+            self._thread.start()
 
     def _channel_id(self, topic: str) -> int:
         cid = self._channels.get(topic)
@@ -125,6 +135,7 @@ class FlightLog:
             return True
         self._stop = True
         self._wake.set()
+        self.start()  # a never-started log still gets its summary written
         self._thread.join(timeout_s)
         self._closed = not self._thread.is_alive()
         return self._closed
