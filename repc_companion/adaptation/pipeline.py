@@ -1,0 +1,145 @@
+"""Once-per-cycle adaptation: residual, learner update, filtered correction (paper sect. 2.4).
+
+The daemon calls, every control cycle k (in this order)::
+
+    status = adapt.observe(x_k, u_prev, x_prev)   # learn rho_k = x_k - x~_k at zeta_{k-1}
+    corr = adapt.correction(x_k, u_prev)           # low-pass-filtered ModelCorrection
+    result = ctrl.step(estimate, reference, corr)
+
+``x~_k = f_d(x_{k-1}, u_{k-1})`` is the nominal discrete prediction (eq. 1/2 without rho^).
+Neither call raises on bad numbers: a bad sample is rejected (learner state untouched) and a bad
+prediction holds the filter.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+
+from repc_companion.adaptation.learner import Learner
+from repc_companion.adaptation.lowpass import LowPassFilter
+from repc_companion.adaptation.settings import AdaptationSettings
+from repc_companion.adaptation.status import SampleStatus
+from repc_companion.control.correction import ModelCorrection
+
+Predictor = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+class Adaptation:
+    """Residual learner + output low-pass filter + mapping to ``ModelCorrection``.
+
+    Parameters
+    ----------
+    settings : AdaptationSettings
+    learner : Learner or None
+        None for ``kind = none`` (the correction is then always zero).
+    predictor : callable (x (n,), u (m,)) -> x_next (n,)
+        Nominal discrete model f_d.
+    b_d : ndarray, shape (n, m)
+        Discrete input matrix used to map the learned residual to rho^ and u_c.
+    dt_s : float
+        Control period (s).
+
+    Attributes
+    ----------
+    counts : collections.Counter
+        SampleStatus -> number of samples (diagnostics).
+    """
+
+    def __init__(self, settings: AdaptationSettings, learner: Learner | None,
+                 predictor: Predictor, b_d: np.ndarray, dt_s: float) -> None:
+        b_d = np.asarray(b_d, dtype=float)
+        self.n, self.m = b_d.shape
+        idx = np.asarray(settings.learned_outputs, dtype=int)
+        if idx.max() >= self.n:
+            raise ValueError(
+                f"adaptation.learned_outputs={settings.learned_outputs!r} indexes beyond the "
+                f"state dimension n={self.n}"
+            )
+        self.settings = settings
+        self.learner = learner
+        self.predictor = predictor
+        self.b_d = b_d
+        self._idx = idx
+        # d = pinv(B_rows) rho_learned: least-squares input disturbance (m, p)
+        self._d_from_rho = np.linalg.pinv(b_d[idx, :])
+        self.filter = LowPassFilter(idx.shape[0], settings.lowpass_cutoff_hz, dt_s)
+        self.counts: Counter[SampleStatus] = Counter()
+        self.last_residual = np.zeros(idx.shape[0])
+
+    @property
+    def enabled(self) -> bool:
+        return self.learner is not None
+
+    def _zeta(self, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """(x (n,), u (m,)) -> zeta (n + m,) or None if shapes/values are bad."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if x.shape != (self.n,) or u.shape != (self.m,):
+            return None
+        return np.concatenate([x, u])
+
+    def observe(self, x_k: np.ndarray, u_prev: np.ndarray, x_prev: np.ndarray) -> SampleStatus:
+        """Learn from the transition (x_prev, u_prev) -> x_k. Returns the sample's status."""
+        status = self._observe(x_k, u_prev, x_prev)
+        self.counts[status] += 1
+        return status
+
+    def _observe(self, x_k, u_prev, x_prev) -> SampleStatus:
+        if self.learner is None:
+            return SampleStatus.DISABLED
+        zeta = self._zeta(x_prev, u_prev)
+        x_k = np.asarray(x_k, dtype=float)
+        if zeta is None or x_k.shape != (self.n,):
+            return SampleStatus.REJECTED_SHAPE
+        if not (np.isfinite(zeta).all() and np.isfinite(x_k).all()):
+            return SampleStatus.REJECTED_NONFINITE
+        x_pred = np.asarray(self.predictor(zeta[: self.n], zeta[self.n :]), dtype=float)
+        rho = x_k[self._idx] - x_pred[self._idx]  # rho_k = x_k - x~_k on the learned rows
+        if not np.isfinite(rho).all():
+            return SampleStatus.REJECTED_NONFINITE
+        if np.abs(rho).max() > self.settings.max_abs_residual:
+            return SampleStatus.REJECTED_OUTLIER  # e.g. right after an estimator reset
+        self.last_residual = rho
+        return self.learner.update(zeta, rho)
+
+    def correction(self, x_k: np.ndarray, u_prev: np.ndarray) -> ModelCorrection:
+        """Filtered correction for this cycle; call exactly once per cycle (steps the filter).
+
+        The learner is queried at zeta = (x_k, u_prev): the input about to be applied is not
+        known yet, and the previous one is its best proxy at 100 Hz.
+        """
+        if self.learner is None:
+            return ModelCorrection.zero(self.n, self.m)
+        zeta = self._zeta(x_k, u_prev)
+        raw = None
+        if zeta is not None and np.isfinite(zeta).all():
+            raw = self.learner.predict(zeta)
+        if raw is None or not np.isfinite(raw).all():
+            raw = self.filter.y  # hold: the filter output stays where it is
+        lim = self.settings.max_abs_residual
+        rho_learned = self.filter.step(np.clip(raw, -lim, lim))
+        return self._to_correction(rho_learned)
+
+    def _to_correction(self, rho_learned: np.ndarray) -> ModelCorrection:
+        """Learned residual (p,) -> ModelCorrection (rho^ (n,), u_c (m,))."""
+        if self.settings.mapping == "input_disturbance":
+            return ModelCorrection.from_input_disturbance(self.b_d, self._d_from_rho @ rho_learned)
+        rho_full = np.zeros(self.n)
+        rho_full[self._idx] = rho_learned
+        return ModelCorrection.from_residual(self.b_d, rho_full)
+
+    def reset(self, clear: bool = False) -> None:
+        """Reset hook (e.g. after an estimator reset or a mode change).
+
+        ``clear=False`` re-anchors: the learned model and the filtered output are kept, only
+        transient state (the observer's predictor error) is dropped. ``clear=True`` forgets
+        everything learned and zeros the filter, so the correction restarts from zero.
+        """
+        if self.learner is not None:
+            self.learner.reset(clear=clear)
+        if clear:
+            self.filter.reset()
+            self.last_residual = np.zeros(self._idx.shape[0])
