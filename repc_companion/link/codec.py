@@ -73,16 +73,17 @@ def _ro(a) -> np.ndarray:
     return arr
 
 
-def quat_to_rotmat(q_wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) body -> local of the unit quaternion ``q_wxyz`` (4,).
+def quat_to_rotmat(q_wxyz) -> np.ndarray:
+    """Rotation matrix (3, 3) body -> local of the quaternion ``q_wxyz`` (4,).
 
     The quaternion is normalized first; a zero or non-finite quaternion gives NaNs.
     """
-    q = np.asarray(q_wxyz, dtype=np.float64)
-    norm = math.sqrt(float(q @ q)) if np.all(np.isfinite(q)) else 0.0
-    if norm < 1e-9:
+    w, x, y, z = (float(v) for v in q_wxyz)
+    n2 = w * w + x * x + y * y + z * z
+    if not (math.isfinite(n2) and n2 > 1e-18):
         return np.full((3, 3), np.nan)
-    w, x, y, z = q / norm
+    inv = 1.0 / math.sqrt(n2)
+    w, x, y, z = w * inv, x * inv, y * inv, z * inv
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -355,9 +356,11 @@ def decode_heartbeat_mode(autopilot: int, custom_mode: int) -> tuple[str, int, i
 def _decode_odometry(msg) -> Odometry:
     if msg.frame_id not in _POSE_FRAMES:
         raise DecodeError(f"ODOMETRY frame_id {msg.frame_id} not LOCAL_NED/LOCAL_FRD")
-    q = np.array(msg.q, dtype=np.float64)
-    if np.all(np.isfinite(q)) and float(q @ q) > 1e-18:
-        q = q / math.sqrt(float(q @ q))
+    qw, qx, qy, qz = (float(v) for v in msg.q)
+    n2 = qw * qw + qx * qx + qy * qy + qz * qz
+    if math.isfinite(n2) and n2 > 1e-18:
+        inv = 1.0 / math.sqrt(n2)
+        q = np.array([qw * inv, qx * inv, qy * inv, qz * inv])
     else:
         q = np.full(4, np.nan)
     vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
@@ -365,10 +368,12 @@ def _decode_odometry(msg) -> Odometry:
     if msg.child_frame_id == _BODY_FRD:
         rot = quat_to_rotmat(q)
         vel = rot @ vel
-        if vel_cov is not None:
-            t = np.eye(6)
-            t[:3, :3] = rot
-            vel_cov = _ro(t @ vel_cov @ t.T)
+        if vel_cov is not None:  # linear block R S R^T, cross block R S_vw, angular as is
+            c = np.array(vel_cov)
+            c[:3, :3] = rot @ c[:3, :3] @ rot.T
+            c[:3, 3:] = rot @ c[:3, 3:]
+            c[3:, :3] = c[:3, 3:].T
+            vel_cov = _ro(c)
     elif msg.child_frame_id not in (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0):
         raise DecodeError(f"ODOMETRY child_frame_id {msg.child_frame_id} not supported")
     pose_cov, pose_info = unpack_upper_triangle(msg.pose_covariance, 6)

@@ -54,6 +54,19 @@ def triangle_length(n: int) -> int:
     return n * (n + 1) // 2
 
 
+_INDEX_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, positions of the diagonal in the triangle) for size n, cached."""
+    idx = _INDEX_CACHE.get(n)
+    if idx is None:
+        rows, cols = np.triu_indices(n)
+        idx = (rows, cols, np.flatnonzero(rows == cols))
+        _INDEX_CACHE[n] = idx
+    return idx
+
+
 def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, CovarianceInfo]:
     """Rebuild a symmetric (n, n) covariance from its row-major upper triangle.
 
@@ -70,28 +83,32 @@ def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, Covariance
         None when ``info.known`` is False.
     info : CovarianceInfo
     """
-    tri = np.asarray(values, dtype=np.float64)
-    if tri.shape != (triangle_length(n),):
-        raise ValueError(f"expected {triangle_length(n)} covariance floats, got {tri.shape}")
-    if np.isnan(tri[0]):
+    tri = np.array(values, dtype=np.float64)
+    rows, cols, dpos = _indices(n)
+    if tri.shape != rows.shape:
+        raise ValueError(f"expected {rows.size} covariance floats, got {tri.shape}")
+    if tri[0] != tri[0]:  # NaN
         return None, UNKNOWN_FIRST_NAN
-    iu = np.triu_indices(n)
-    cov = np.zeros((n, n))
-    cov[iu] = tri
-    diag = np.diag(cov).copy()
-    if not np.all(np.isfinite(diag)):
+    diag = tri[dpos]
+    if not np.isfinite(diag).all():
         return None, CovarianceInfo(False, False, False, "non-finite value on the diagonal")
-    if np.any(diag < 0.0):
+    if (diag < 0.0).any():
         return None, CovarianceInfo(False, False, False, "negative variance on the diagonal")
-    off = ~np.isfinite(cov)
-    full = not bool(off.any())
+    bad = ~np.isfinite(tri)
+    full = not bad.any()
     if not full:
-        cov[off] = 0.0
-    cov = np.triu(cov) + np.triu(cov, 1).T
-    scale = max(1.0, float(diag.max(initial=0.0)))
-    min_eig = float(np.linalg.eigvalsh(cov)[0])
-    psd = min_eig >= -PSD_RTOL * scale
-    reason = "" if psd else f"not positive semi-definite (min eigenvalue {min_eig:.3g})"
+        tri[bad] = 0.0
+    cov = np.empty((n, n))
+    cov[rows, cols] = tri
+    cov[cols, rows] = tri
+    tri[dpos] = 0.0
+    if not tri.any():  # diagonal matrix with a non-negative diagonal: PSD, no eig needed
+        psd, reason = True, ""
+    else:
+        scale = max(1.0, float(diag.max()))
+        min_eig = float(np.linalg.eigvalsh(cov)[0])
+        psd = min_eig >= -PSD_RTOL * scale
+        reason = "" if psd else f"not positive semi-definite (min eigenvalue {min_eig:.3g})"
     cov.setflags(write=False)
     return cov, CovarianceInfo(True, full, psd, reason)
 

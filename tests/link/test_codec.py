@@ -233,3 +233,17 @@ def test_quat_to_rotmat_matches_yaw():
     r = codec.quat_to_rotmat(_yaw_quat(math.pi / 2))
     np.testing.assert_allclose(r @ [1, 0, 0], [0, 1, 0], atol=1e-12)
     assert np.all(np.isnan(codec.quat_to_rotmat(np.zeros(4))))
+
+
+def test_body_velocity_full_covariance_is_rotated_with_cross_terms():
+    q = _yaw_quat(0.7)
+    a = np.arange(36, dtype=float).reshape(6, 6) / 40.0
+    c_body = a @ a.T + 0.1 * np.eye(6)
+    msg = through_wire(_odom_msg([0, 0, 0], q, [1.0, 0.5, 0.0], child=mavlink.MAV_FRAME_BODY_FRD,
+                                 vel_cov=pack_upper_triangle(c_body)))
+    od = codec.decode(msg)
+    t = np.eye(6)
+    t[:3, :3] = codec.quat_to_rotmat(od.q_wxyz)
+    np.testing.assert_allclose(od.vel_cov, t @ _f32(c_body) @ t.T, rtol=1e-6, atol=1e-7)
+    assert od.vel_cov_info.usable and od.vel_cov_info.full
+    np.testing.assert_allclose(od.vel_cov, od.vel_cov.T)
