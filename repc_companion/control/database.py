@@ -20,7 +20,7 @@ active set are tried before any scan (consecutive QPs mostly share them).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -65,15 +65,62 @@ class QueryResult:
     primal_checks: int = 0
 
 
-@dataclass
 class _Bucket:
-    size: int
-    ids: list = field(default_factory=list)
-    idx: np.ndarray | None = None        # (E, size) row indices, padded with `rows`
-    minv: np.ndarray | None = None       # (E, size, size) (G_aa)^-1, identity in the padding
-    lens: np.ndarray | None = None
-    pos: dict = field(default_factory=dict)
-    dirty: bool = True
+    """Entries of one padded size with their stacked (G_aa)^-1, kept in preallocated arrays:
+    adding or removing an entry touches one slot (no restacking in the loop)."""
+
+    def __init__(self, size: int, pad: int):
+        self.size = size
+        self.count = 0
+        self.ids: list[int] = []
+        self.pos: dict[int, int] = {}
+        self.pad = pad
+        self._alloc(8)
+        self.dirty = False          # True: factors invalid (model version changed)
+
+    def _alloc(self, cap: int):
+        old = (self.idx[: self.count], self.minv[: self.count], self.lens[: self.count]) \
+            if self.count else None
+        self.idx = np.full((cap, self.size), self.pad, dtype=np.int64)
+        self.minv = np.zeros((cap, self.size, self.size))
+        self.lens = np.zeros(cap, dtype=np.int64)
+        if old is not None:
+            self.idx[: self.count], self.minv[: self.count], self.lens[: self.count] = old
+
+    def add(self, eid: int, active: tuple[int, ...], minv_block):
+        if self.count == self.idx.shape[0]:
+            self._alloc(2 * self.idx.shape[0])
+        i = self.count
+        k = len(active)
+        self.idx[i] = self.pad
+        self.idx[i, :k] = active
+        self.lens[i] = k
+        self.minv[i] = np.eye(self.size)
+        if minv_block is not None:
+            self.minv[i, :k, :k] = minv_block
+        self.ids.append(eid)
+        self.pos[eid] = i
+        self.count += 1
+
+    def remove(self, eid: int):
+        i = self.pos.pop(eid)
+        last = self.count - 1
+        if i != last:
+            moved = self.ids[last]
+            self.idx[i], self.minv[i], self.lens[i] = self.idx[last], self.minv[last], \
+                self.lens[last]
+            self.ids[i] = moved
+            self.pos[moved] = i
+        self.ids.pop()
+        self.count -= 1
+
+    def repad(self, pad: int):
+        """A new problem may have another row count: move the padding index."""
+        if pad != self.pad:
+            for i in range(self.count):
+                self.idx[i, self.lens[i]:] = pad
+            self.idx[self.count:] = pad
+            self.pad = pad
 
 
 def _bucket_size(k: int) -> int:
@@ -112,6 +159,7 @@ class ExperienceDatabase:
         self._prob: CondensedProblem | None = None
         self._gram_ext: np.ndarray | None = None
         self._r_ext: np.ndarray | None = None
+        self._cols: dict[int, np.ndarray] = {}  # entry -> G[:, a], per model version
         self.last_hit: int = -1
         self.changes = 0  # bumps whenever entries are added/evicted (telemetry "db on change")
 
@@ -140,48 +188,57 @@ class ExperienceDatabase:
         g[rows, rows] = 1.0
         self._gram_ext = g
         self._r_ext = np.zeros(rows + 1)
+        self._cols.clear()
         for b in self._buckets.values():
+            b.repad(rows)
             b.dirty = True
 
     def _bucket_remove(self, entry: Entry) -> None:
-        b = self._buckets[_bucket_size(len(entry.active))]
-        b.ids.remove(entry.id)
-        b.dirty = True
+        self._buckets[_bucket_size(len(entry.active))].remove(entry.id)
+
+    def _block_inverse(self, active) -> np.ndarray | None:
+        if self._prob is None or not active:
+            return None
+        idx = np.asarray(active, dtype=np.int64)
+        block = self._prob.Gram[np.ix_(idx, idx)]
+        try:
+            return np.linalg.inv(block)
+        except np.linalg.LinAlgError:
+            return np.linalg.pinv(block)
 
     def _bucket_add(self, entry: Entry) -> None:
         s = _bucket_size(len(entry.active))
-        b = self._buckets.setdefault(s, _Bucket(s))
-        b.ids.append(entry.id)
-        b.dirty = True
+        pad = self._prob.rows if self._prob is not None else 0
+        b = self._buckets.get(s)
+        if b is None:
+            b = self._buckets[s] = _Bucket(s, pad)
+            b.dirty = self._prob is None
+        b.add(entry.id, entry.active, None if b.dirty else self._block_inverse(entry.active))
 
     def _rebuild(self, b: _Bucket) -> None:
-        prob = self._prob
-        pad = prob.rows
-        E = len(b.ids)
-        idx = np.full((E, b.size), pad, dtype=np.int64)
-        lens = np.zeros(E, dtype=np.int64)
-        for i, eid in enumerate(b.ids):
-            a = self._entries[eid].active
-            idx[i, : len(a)] = a
-            lens[i] = len(a)
-        if b.size:
+        """Recompute every factor of a bucket (after a model change), batched."""
+        E, size = b.count, b.size
+        if E and size:
+            idx = b.idx[:E]
             blocks = self._gram_ext[idx[:, :, None], idx[:, None, :]]
-            valid = np.arange(b.size)[None, :] < lens[:, None]
+            valid = np.arange(size)[None, :] < b.lens[:E, None]
             both = valid[:, :, None] & valid[:, None, :]
-            blocks = np.where(both, blocks, np.eye(b.size)[None])
+            blocks = np.where(both, blocks, np.eye(size)[None])
             try:
-                minv = np.linalg.inv(blocks) if E else np.zeros((0, b.size, b.size))
+                b.minv[:E] = np.linalg.inv(blocks)
             except np.linalg.LinAlgError:
-                minv = np.stack([np.linalg.pinv(blk) for blk in blocks])
-        else:
-            minv = np.zeros((E, 0, 0))
-        b.idx, b.minv, b.lens, b.dirty = idx, minv, lens, False
-        b.pos = {eid: i for i, eid in enumerate(b.ids)}
+                b.minv[:E] = np.stack([np.linalg.pinv(blk) for blk in blocks])
+        b.dirty = False
 
     # ----------------------------------------------------------------- KKT tests
-    def _primal(self, r: np.ndarray, idx: np.ndarray, lam: np.ndarray) -> bool:
+    def _primal(self, r: np.ndarray, idx: np.ndarray, lam: np.ndarray, eid: int = -1) -> bool:
         if idx.size:
-            s = r - self._prob.Gram[:, idx] @ lam
+            cols = self._cols.get(eid) if eid >= 0 else None
+            if cols is None:
+                cols = np.ascontiguousarray(self._prob.Gram[:, idx])
+                if eid >= 0:
+                    self._cols[eid] = cols
+            s = r - cols @ lam
             s[idx] = 0.0
         else:
             s = r
@@ -220,7 +277,7 @@ class ExperienceDatabase:
         lam = b.minv[pos, :k, :k] @ r[idx] if k else np.zeros(0)
         if k and lam.min() < -self.eps_dual:
             return False, None, None
-        if not self._primal(r, idx, lam):
+        if not self._primal(r, idx, lam, eid):
             return False, None, None
         return True, self._solution(u_unc, idx, lam), lam
 
@@ -256,34 +313,45 @@ class ExperienceDatabase:
                                 res = self._hit(self._entries[new_id], u, lam, now, checks, 0)
                                 res.derived = True
                                 return res
-        # 2. Batched dual test of every entry, primal tests in decreasing importance.
+        # 2. Batched dual test of every entry; primal tests of the dual-feasible ones, those
+        # whose active set covers most of the rows the unconstrained optimum violates first,
+        # then in decreasing importance. (The QP is strictly convex: every optimal entry gives
+        # the same u, so the order only decides which index is reported.)
         r_ext = self._r_ext
         r_ext[:-1] = r
+        violated = r_ext > self.eps_primal
+        n_viol = int(violated.sum())
         cand_ids: list[int] = []
         cand_lam: list[np.ndarray] = []
         cand_idx: list[np.ndarray] = []
+        cand_unc: list[np.ndarray] = []
         for b in self._buckets.values():
-            if not b.ids:
+            E = b.count
+            if not E:
                 continue
             if b.dirty:
                 self._rebuild(b)
             if b.size:
-                lam_all = np.matmul(b.minv, r_ext[b.idx][:, :, None])[:, :, 0]
+                idx = b.idx[:E]
+                lam_all = np.matmul(b.minv[:E], r_ext[idx][:, :, None])[:, :, 0]
                 ok = lam_all.min(axis=1) >= -self.eps_dual
+                uncovered = n_viol - violated[idx].sum(axis=1)
             else:
-                lam_all = np.zeros((len(b.ids), 0))
-                ok = np.ones(len(b.ids), dtype=bool)
+                lam_all = np.zeros((E, 0))
+                ok = np.ones(E, dtype=bool)
+                uncovered = np.full(E, n_viol)
             for pos in np.flatnonzero(ok):
                 k = int(b.lens[pos])
                 cand_ids.append(b.ids[pos])
                 cand_lam.append(lam_all[pos, :k])
                 cand_idx.append(b.idx[pos, :k])
+                cand_unc.append(uncovered[pos])
         dual_checks = len(self._entries)
         if cand_ids:
             imp = np.array([self._entries[i].importance for i in cand_ids])
-            order = np.argsort(-imp, kind="stable")[: self.max_primal_checks]
+            order = np.lexsort((-imp, np.array(cand_unc)))[: self.max_primal_checks]
             for j, c in enumerate(order):
-                if self._primal(r, cand_idx[c], cand_lam[c]):
+                if self._primal(r, cand_idx[c], cand_lam[c], cand_ids[c]):
                     e = self._entries[cand_ids[c]]
                     u = self._solution(u_unc, cand_idx[c], cand_lam[c])
                     return self._hit(e, u, cand_lam[c], now, checks + dual_checks, j + 1)
@@ -343,6 +411,7 @@ class ExperienceDatabase:
     def remove(self, entry_id: int) -> None:
         e = self._entries.pop(entry_id)
         del self._by_set[e.active]
+        self._cols.pop(entry_id, None)
         self._bucket_remove(e)
         if self.last_hit == entry_id:
             self.last_hit = -1

@@ -125,6 +125,7 @@ class RobustEPC:
         self._pending: deque = deque()
         self._ready: deque = deque()
         self.step_count = 0
+        self.last_qp: tuple[np.ndarray, np.ndarray] | None = None  # (h, gamma) of the last cycle
         self._u_star_safe = model.nominal_input(np.zeros(model.n))
         self.stats = {"hits": 0, "misses": 0, "derived": 0, "added": 0, "rejected": 0,
                       "solve_failed": 0, "dropped_requests": 0}
@@ -284,6 +285,7 @@ class RobustEPC:
         else:
             prob = self._prob
             h, gamma = prob.vectors(c_tilde, ref - mu0, corr.u_comp, gx_t, gu_t, mu0, u_star)
+            self.last_qp = (h, gamma)
             t3 = time.perf_counter_ns()
             timings["build_us"] = (t3 - t2) / 1e3
             hit = derived = False

@@ -1,0 +1,165 @@
+"""`repc-companion bench`: the Robust EPC decision against daqp and OSQP on the same QPs.
+
+For each case a closed loop is flown with Robust EPC in it (the database grows online up to its
+capacity, new controllers solved inline so the run is deterministic for a seed). The run is
+flown twice with the same seed, which reproduces the same QPs: once in a tight loop and once
+paced (each step waits for the next 10 ms deadline, as the 100 Hz loop does). The recorded QPs
+(H, h, Gamma, gamma) are then replayed on a hot-started ``daqp.Model`` and a warm-started OSQP,
+tight and paced. Figures: p50/p99 of the database decision (all, hits; a miss costs the scan
+plus the intermediate controller), daqp, OSQP and the whole step (bounds + QP build +
+decision), hit rate after lap 2, and max |u_database - u_daqp| over hits.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+
+from repc_companion.bench.cases import CASES, DT_S, Case
+from repc_companion.control.qp import DaqpBackend, OsqpBackend
+from repc_companion.control.robust_epc import Estimate, RobustEPC
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--case", action="append", choices=sorted(CASES),
+                   help="case to run (repeatable; default: all)")
+    p.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--quick", action="store_true",
+                   help="fewer laps and paced samples (a smoke run, not the reported figures)")
+    p.add_argument("--no-paced", action="store_true", help="tight loop only")
+    p.add_argument("--capacity", type=int, default=None, help="database capacity override")
+
+
+def _pct(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"p50": None, "p99": None}
+    return {"p50": round(float(np.percentile(v, 50)), 2),
+            "p99": round(float(np.percentile(v, 99)), 2)}
+
+
+class _Pacer:
+    """Sleeps until the next 10 ms deadline of a monotonic clock (or does nothing)."""
+
+    def __init__(self, paced: bool, period_s: float = DT_S):
+        self.paced = paced
+        self.period = period_s
+        self.next = time.monotonic() + period_s
+
+    def wait(self):
+        if not self.paced:
+            return
+        delay = self.next - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        self.next = max(self.next + self.period, time.monotonic())
+
+
+def fly(case: Case, seed: int, paced: bool, record: bool):
+    """One closed loop. Returns per-step rows (and the QPs when ``record``)."""
+    rng = np.random.default_rng(seed)
+    ctrl = RobustEPC(case.model, case.settings)
+    x = case.x0.astype(float).copy()
+    steps = round(case.duration_s / DT_S)
+    rows, qps = [], []
+    pacer = _Pacer(paced)
+    n = case.model.n
+    for k in range(steps):
+        t = k * DT_S
+        sig = case.estimate_sigma(x)
+        est = Estimate(x + rng.normal(0.0, 1.0, n) * sig, np.diag(sig ** 2))
+        ref = case.reference(t, case.settings.horizon)
+        pacer.wait()
+        res = ctrl.step(est, ref)
+        tm = res.timings_us
+        miss = not res.hit
+        rows.append({
+            "t": t, "lap": int(case.lap(t)), "hit": res.hit, "status": res.status.value,
+            "query_us": tm.get("query_us", 0.0) + (tm.get("intermediate_us", 0.0) if miss
+                                                    else 0.0),
+            "step_us": tm["step_us"], "idx": res.controller_index,
+            "u": res.u_sequence.copy() if (record and res.hit) else None,
+        })
+        if record and ctrl._prob is not None:
+            qps.append((ctrl._ver, ctrl._prob.H, ctrl._prob.Gamma, *ctrl.last_qp))
+        x = ctrl.disc.predict(x, res.u_applied) + rng.normal(0.0, 1.0, n) * case.process_sigma
+    return ctrl, rows, qps
+
+
+def replay(qps, backend, paced: bool):
+    """Solve each recorded QP on one backend instance (hot/warm start across steps)."""
+    times, sols = [], []
+    pacer = _Pacer(paced)
+    for ver, H, G, h, g in qps:
+        backend.setup(H, G, key=ver)
+        pacer.wait()
+        t0 = time.perf_counter_ns()
+        sol = backend.solve(h, g)
+        times.append((time.perf_counter_ns() - t0) / 1e3)
+        sols.append(sol.z if sol.ok else None)
+    return times, sols
+
+
+def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None) -> list[dict]:
+    case = CASES[name](**({"laps": 2} if quick and name != "ground_robot" else {}))
+    if capacity:
+        import dataclasses
+        case.settings = dataclasses.replace(case.settings, capacity=capacity)
+    out = []
+    ctrl, rows, qps = fly(case, seed, paced=False, record=True)
+    _, daqp_sols = replay(qps, DaqpBackend(), paced=False)
+    diff = 0.0
+    for row, ref in zip(rows, daqp_sols):
+        if row["u"] is not None and ref is not None:
+            diff = max(diff, float(np.max(np.abs(row["u"] - ref))))
+    modes = [False, True] if paced_too else [False]
+    for paced in modes:
+        if paced:
+            ctrl_p, rows_p, _ = fly(case, seed, paced=True, record=False)
+        else:
+            ctrl_p, rows_p = ctrl, rows
+        sample = qps if not (paced and quick) else qps[:: max(1, len(qps) // 300)]
+        daqp_us, _ = replay(sample, DaqpBackend(), paced)
+        osqp_us, _ = replay(sample, OsqpBackend(eps=1e-5), paced)
+        late = [r for r in rows_p if r["lap"] >= 2] or rows_p
+        out.append({
+            "case": name, "capacity": case.settings.capacity, "db_size": len(ctrl_p.db),
+            "paced": paced, "steps": len(rows_p),
+            "hit_rate": round(sum(r["hit"] for r in late) / len(late), 4),
+            "hit_rate_all": round(sum(r["hit"] for r in rows_p) / len(rows_p), 4),
+            "epc_query_us": _pct([r["query_us"] for r in rows_p]),
+            "epc_hit_us": _pct([r["query_us"] for r in rows_p if r["hit"]]),
+            "epc_miss_us": _pct([r["query_us"] for r in rows_p if not r["hit"]]),
+            "daqp_us": _pct(daqp_us), "osqp_us": _pct(osqp_us),
+            "step_us": _pct([r["step_us"] for r in rows_p]),
+            "max_abs_diff": diff,
+            "derived": ctrl_p.stats["derived"], "added": ctrl_p.stats["added"],
+        })
+    return out
+
+
+def run(args) -> int:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    names = args.case or list(CASES)
+    results = []
+    for name in names:
+        results.extend(run_case(name, args.seed, args.quick, not args.no_paced, args.capacity))
+    if args.json:
+        print(json.dumps(results, indent=1))
+        return 0
+    head = (f"{'case':18s} {'paced':5s} {'db':>4s} {'hit>2':>6s} {'query p50/p99':>15s} "
+            f"{'hit p50/p99':>15s} {'daqp p50/p99':>15s} {'osqp p50/p99':>15s} "
+            f"{'step p50/p99':>15s} {'max|du|':>8s}")
+    print(head)
+    for r in results:
+        def f(d):
+            return f"{d['p50']:.0f}/{d['p99']:.0f}" if d["p50"] is not None else "-"
+        print(f"{r['case']:18s} {r['paced']!s:5s} {r['db_size']:4d} {r['hit_rate']:6.3f} "
+              f"{f(r['epc_query_us']):>15s} {f(r['epc_hit_us']):>15s} {f(r['daqp_us']):>15s} "
+              f"{f(r['osqp_us']):>15s} {f(r['step_us']):>15s} {r['max_abs_diff']:8.1e}")
+    print("times in microseconds; hit>2: hit rate from lap 2 on (0-based laps 2..)")
+    return 0
