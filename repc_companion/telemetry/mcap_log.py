@@ -182,6 +182,8 @@ class FlightLog:
             except Exception as e:
                 self.errors += 1
                 self.last_error = f"write {topic}: {e!r}"
+            # Yield the GIL between items so the control loop never waits behind a burst.
+            time.sleep(0)
 
 
 def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[dict]]:

@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping
 import zenoh
 
 from .keys import CHANNELS, vehicle_keys
-from .schema import to_json_bytes
+from .schema import event_message, to_json_bytes
 from .settings import TelemetrySettings, zenoh_config_fragments
 
 STARTING, UP, DEGRADED, DISABLED, CLOSED = "starting", "up", "degraded", "disabled", "closed"
@@ -77,6 +77,7 @@ class TelemetryPublisher:
         self.publish_errors = 0  # exceptions inside publish_* (bad payload); never raised
         self.snapshot_queries = 0
         self.last_put_error = ""
+        self._degraded_reported = False
         self._thread: threading.Thread | None = None
         if not settings.enabled:
             self._ready.set()
@@ -123,6 +124,15 @@ class TelemetryPublisher:
             "publish_errors": self.publish_errors,
             "snapshot_queries": self.snapshot_queries,
         }
+
+    def degraded_event(self, t_s: float) -> dict | None:
+        """Once, after the publisher degraded: an ``events`` payload describing why (for the
+        flight log and the supervisor). None otherwise."""
+        if self._state != DEGRADED or self._degraded_reported:
+            return None
+        self._degraded_reported = True
+        return event_message(t_s, kind="telemetry_degraded", severity="warning",
+                             message=self._error, data={"mode": self.settings.mode})
 
     def close(self, timeout_s: float | None = None) -> bool:
         """Flush what is queued, undeclare, close the session; bounded by ``timeout_s``
@@ -291,3 +301,5 @@ class TelemetryPublisher:
             except Exception as e:
                 self.put_errors += 1
                 self.last_put_error = f"put {channel}: {e!r}"
+            # Yield the GIL between items so the control loop never waits behind a burst.
+            time.sleep(0)

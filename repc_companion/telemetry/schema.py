@@ -2,9 +2,13 @@
 
 Every payload is a JSON object with ``"schema": "repc.v1"``, ``"type"`` (the channel) and
 ``"t_s"`` (seconds on the daemon's clock: monotonic in flight, simulated time in lockstep
-SITL). Arrays are nested lists; NaN and +-inf become ``null``. The builders validate shapes,
-copy numpy arrays into plain lists (so the caller may reuse its buffers) and return dicts;
-:func:`to_json_bytes` encodes them. Field reference: ``docs/telemetry.md``.
+SITL). Arrays are nested lists; NaN and +-inf become ``null``. Field reference:
+``docs/telemetry.md``.
+
+The builders run in the control loop, so they only validate shapes and take read-only
+float64 copies of the arrays (the caller may reuse its buffers): a few microseconds. The
+conversion to JSON (lists, NaN -> null) happens in :func:`to_json_bytes`, which the
+publisher and the flight log call on their background threads.
 """
 
 from __future__ import annotations
@@ -46,11 +50,23 @@ def jsonable(obj):
     raise TypeError(f"cannot encode {type(obj).__name__} as repc.v1 JSON")
 
 
+def _default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} as repc.v1 JSON")
+
+
 def to_json_bytes(payload: Mapping) -> bytes:
-    """Compact UTF-8 JSON; NaN/inf anywhere become null (never invalid JSON)."""
+    """Compact UTF-8 JSON; NaN/inf anywhere become null (never invalid JSON).
+
+    Raises TypeError for objects that have no JSON form.
+    """
     try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
-    except (ValueError, TypeError):
+        return json.dumps(payload, separators=(",", ":"), allow_nan=False,
+                          default=_default).encode()
+    except ValueError:  # a non-finite float somewhere: take the slow, sanitizing path
         return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False).encode()
 
 
@@ -65,21 +81,28 @@ def parse(data: bytes | str) -> dict:
 def _vec(x, shape: tuple[int, ...], name: str):
     if x is None:
         return None
-    a = np.asarray(x, dtype=np.float64)
+    a = np.array(x, dtype=np.float64)  # a copy: the caller may reuse its buffer
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
-    return jsonable(a)
+    a.flags.writeable = False
+    return a
 
 
 def _mat(x, ncols: int, name: str):
-    a = np.asarray(x, dtype=np.float64)
+    a = np.array(x, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != ncols:
         raise ValueError(f"{name}: expected shape (k, {ncols}), got {a.shape}")
-    return jsonable(a)
+    a.flags.writeable = False
+    return a
+
+
+def _num(x) -> float | None:
+    f = float(x)
+    return f if math.isfinite(f) else None
 
 
 def _head(kind: str, t_s: float) -> dict:
-    return {"schema": SCHEMA, "type": kind, "t_s": jsonable(float(t_s))}
+    return {"schema": SCHEMA, "type": kind, "t_s": _num(t_s)}
 
 
 def state_message(
@@ -117,7 +140,7 @@ def state_message(
         cov_diag=_vec(cov_diag, (6,), "cov_diag"),
         cov_source=str(cov_source),
         vo_quality_pct=int(vo_quality_pct),
-        age_s=None if age_s is None else jsonable(float(age_s)),
+        age_s=None if age_s is None else _num(age_s),
         reset_counter=None if reset_counter is None else int(reset_counter),
     )
     return d
@@ -164,11 +187,11 @@ def control_message(
         setpoint_pos_ned_m=_vec(setpoint_pos_ned_m, (3,), "setpoint_pos_ned_m"),
         setpoint_vel_ned_m_s=_vec(setpoint_vel_ned_m_s, (3,), "setpoint_vel_ned_m_s"),
         q_wxyz_cmd=_vec(q_wxyz_cmd, (4,), "q_wxyz_cmd"),
-        thrust_norm=None if thrust_norm is None else jsonable(float(thrust_norm)),
+        thrust_norm=None if thrust_norm is None else _num(thrust_norm),
         controller_index=int(controller_index),
         hit=bool(hit),
-        query_us=jsonable(float(query_us)),
-        cycle_us=jsonable(float(cycle_us)),
+        query_us=_num(query_us),
+        cycle_us=_num(cycle_us),
         mode=str(mode),
         status=str(status),
     )
@@ -196,7 +219,7 @@ def tube_message(t_s: float, *, delta_x, delta_u, alpha: float | None = None) ->
         n=int(dx.shape[1]), m=int(du.shape[1]), horizon=int(du.shape[0]),
         delta_x=_mat(dx, dx.shape[1], "delta_x"),
         delta_u=_mat(du, du.shape[1], "delta_u"),
-        alpha=None if alpha is None else jsonable(float(alpha)),
+        alpha=None if alpha is None else _num(alpha),
     )
     return d
 
@@ -208,9 +231,9 @@ def db_entry(index: int, active_set: Sequence[int], importance: float, hits: int
     return {
         "index": int(index),
         "active_set": [int(i) for i in active_set],
-        "importance": jsonable(float(importance)),
+        "importance": _num(importance),
         "hits": int(hits),
-        "created_s": jsonable(float(created_s)),
+        "created_s": _num(created_s),
     }
 
 

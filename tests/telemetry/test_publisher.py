@@ -156,6 +156,9 @@ def test_unreachable_router_costs_publish_nothing_client_mode():
         assert worst < 0.02 and mean < 200e-6, (worst, mean)
         assert pub.wait_ready(5.0) is False and pub.state == DEGRADED
         assert "zenoh open failed" in pub.error
+        ev = pub.degraded_event(1.0)
+        assert ev["kind"] == "telemetry_degraded" and "zenoh open failed" in ev["message"]
+        assert pub.degraded_event(2.0) is None  # reported once
         assert pub.publish_state(payload) is False  # counting no-op
         total = sum(pub.dropped.values()) + pub.published["state"]
         assert pub.dropped["state"] >= 1 and total == 2001
