@@ -5,15 +5,18 @@ per-rotor throttle commands. Torques are computed in physical units (J * angular
 command), then allocated to rotors with the pseudo-inverse of the allocation matrix; the
 collective part keeps every rotor at the commanded normalized throttle, so the rotor thrust
 curve (vehicle.py) applies to the `thrust` a companion sends.
+
+It runs at the physics rate (500 Hz) on plain floats: numpy's per-call overhead on 3-vectors
+would dominate the lockstep speed.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from repc_sim.frames import cross3, quat_conj, quat_mul
 from repc_sim.vehicle import VehicleParams
 
 
@@ -33,77 +36,107 @@ class AttitudeCommand:
     motors_off: bool = False
 
 
+def _clip(x: float, lim: float) -> float:
+    return lim if x > lim else (-lim if x < -lim else x)
+
+
 class AttitudeController:
-    """Attitude P + rate PID + mixer for one vehicle."""
+    """Attitude P + rate PID + mixer for one vehicle (plain-float implementation)."""
 
     def __init__(self, vehicle: VehicleParams):
         g = vehicle.attitude
-        self._vehicle = vehicle
-        self._att_p = np.array(g.att_p)
-        self._rate_p = np.array(g.rate_p_1_s)
-        self._rate_i = np.array(g.rate_i_1_s2)
-        self._rate_d = np.array(g.rate_d)
-        self._rate_max = np.array(g.rate_max_rad_s)
+        self._att_p = tuple(g.att_p)
+        self._rate_p = tuple(g.rate_p_1_s)
+        self._rate_i = tuple(g.rate_i_1_s2)
+        self._rate_d = tuple(g.rate_d)
+        self._rate_max = tuple(g.rate_max_rad_s)
         self._i_limit = g.rate_i_limit_rad_s2
-        self._inertia = np.array(vehicle.inertia_kg_m2)
+        self._inertia = tuple(vehicle.inertia_kg_m2)
         alloc = vehicle.allocation_matrix()
-        self._torque_to_rotor = np.linalg.pinv(alloc[1:, :])  # (n, 3)
+        self._torque_to_rotor = [tuple(row) for row in np.linalg.pinv(alloc[1:, :])]  # n x 3
         self._idle = vehicle.idle_throttle
         self._n = vehicle.rotor_count
+        self._tmax = vehicle.rotor_max_thrust_n
+        self._k = vehicle.thrust_model_factor
         self.reset()
 
     def reset(self) -> None:
         """Clear the rate integrator and the derivative memory."""
-        self._integ = np.zeros(3)
-        self._prev_rate = None
+        self._integ = [0.0, 0.0, 0.0]
+        self._prev_rate: tuple | None = None
 
-    def rate_setpoint(self, q_wxyz: np.ndarray, cmd: AttitudeCommand) -> np.ndarray:
-        """(3,) body-rate setpoint from the attitude error (quaternion P law)."""
+    def rate_setpoint(self, q_wxyz, cmd: AttitudeCommand) -> tuple[float, float, float]:
+        """Body-rate setpoint (3 floats) from the attitude error (quaternion P law):
+        q_e = q^-1 (x) q_sp, omega_sp = 2 sign(q_e,w) K_p q_e,xyz, limited per axis."""
+        m = self._rate_max
         if cmd.q_wxyz is None:
-            return np.minimum(np.maximum(cmd.rates_frd_rad_s, -self._rate_max), self._rate_max)
-        q_err = quat_mul(quat_conj(q_wxyz), cmd.q_wxyz)
-        sign = 1.0 if q_err[0] >= 0.0 else -1.0
-        rate = 2.0 * sign * self._att_p * q_err[1:]
-        return np.minimum(np.maximum(rate, -self._rate_max), self._rate_max)
+            r = cmd.rates_frd_rad_s
+            return _clip(float(r[0]), m[0]), _clip(float(r[1]), m[1]), _clip(float(r[2]), m[2])
+        aw, ax, ay, az = q_wxyz
+        ax, ay, az = -ax, -ay, -az
+        bw, bx, by, bz = cmd.q_wxyz
+        ew = aw * bw - ax * bx - ay * by - az * bz
+        ex = aw * bx + ax * bw + ay * bz - az * by
+        ey = aw * by - ax * bz + ay * bw + az * bx
+        ez = aw * bz + ax * by - ay * bx + az * bw
+        s = 2.0 if ew >= 0.0 else -2.0
+        p = self._att_p
+        return _clip(s * p[0] * ex, m[0]), _clip(s * p[1] * ey, m[1]), _clip(s * p[2] * ez, m[2])
 
     def update(
-        self,
-        q_wxyz: np.ndarray,
-        omega_frd_rad_s: np.ndarray,
-        cmd: AttitudeCommand,
-        dt_s: float,
-        landed: bool,
-    ) -> np.ndarray:
+        self, q_wxyz, omega_frd_rad_s, cmd: AttitudeCommand, dt_s: float, landed: bool
+    ) -> list[float]:
         """One controller step.
 
         Parameters
         ----------
-        q_wxyz : (4,) current attitude. omega_frd_rad_s : (3,) current body rate.
-        cmd : the setpoint. dt_s : step. landed : integrators are frozen on the ground.
+        q_wxyz : 4 floats, current attitude. omega_frd_rad_s : 3 floats, current body rate.
+        cmd : the setpoint. dt_s : step. landed : no torque and frozen integrators on the ground.
 
         Returns
         -------
-        (n,) per-rotor throttle commands in [0, 1] (0 when motors are off).
+        list of n per-rotor throttle commands in [idle, 1] (all 0 when motors are off).
         """
+        n = self._n
         if cmd.motors_off:
             self.reset()
-            return np.zeros(self._n)
+            return [0.0] * n
         thrust = min(max(cmd.thrust_norm, self._idle), 1.0)
-        rate_sp = self.rate_setpoint(q_wxyz, cmd)
-        err = rate_sp - omega_frd_rad_s
-        if not landed:
-            lim = self._i_limit
-            self._integ = np.minimum(np.maximum(self._integ + err * dt_s, -lim), lim)
-        d_rate = (
-            np.zeros(3) if self._prev_rate is None else (omega_frd_rad_s - self._prev_rate) / dt_s
-        )
-        self._prev_rate = omega_frd_rad_s
-        alpha = self._rate_p * err + self._rate_i * self._integ - self._rate_d * d_rate
+        k = self._k
+        base_n = self._tmax * ((1.0 - k) * thrust + k * thrust * thrust)
         if landed:
-            alpha = alpha * 0.0  # no torque demand while sitting on the ground at idle
-        torque = self._inertia * alpha + cross3(omega_frd_rad_s, self._inertia * omega_frd_rad_s)
-        v = self._vehicle
-        base_n = v.thrust_n(thrust)
-        rotor_n = base_n + self._torque_to_rotor @ torque
-        throttle = v.throttle_for_thrust(rotor_n)
-        return np.minimum(np.maximum(throttle, self._idle), 1.0)
+            self.reset()
+            t0 = t1 = t2 = 0.0
+        else:
+            s0, s1, s2 = self.rate_setpoint(q_wxyz, cmd)
+            w0, w1, w2 = omega_frd_rad_s
+            prev = self._prev_rate or (w0, w1, w2)
+            self._prev_rate = (w0, w1, w2)
+            i0, i1, i2 = self._integ
+            lim = self._i_limit
+            e0, e1, e2 = s0 - w0, s1 - w1, s2 - w2
+            i0 = _clip(i0 + e0 * dt_s, lim)
+            i1 = _clip(i1 + e1 * dt_s, lim)
+            i2 = _clip(i2 + e2 * dt_s, lim)
+            self._integ = [i0, i1, i2]
+            kp, ki, kd = self._rate_p, self._rate_i, self._rate_d
+            a0 = kp[0] * e0 + ki[0] * i0 - kd[0] * (w0 - prev[0]) / dt_s
+            a1 = kp[1] * e1 + ki[1] * i1 - kd[1] * (w1 - prev[1]) / dt_s
+            a2 = kp[2] * e2 + ki[2] * i2 - kd[2] * (w2 - prev[2]) / dt_s
+            jx, jy, jz = self._inertia
+            # tau = J alpha + omega x (J omega)
+            t0 = jx * a0 + (w1 * jz * w2 - w2 * jy * w1)
+            t1 = jy * a1 + (w2 * jx * w0 - w0 * jz * w2)
+            t2 = jz * a2 + (w0 * jy * w1 - w1 * jx * w0)
+        out = []
+        tmax = self._tmax
+        idle = self._idle
+        k1 = 1.0 - k
+        k1sq, k4, k2 = k1 * k1, 4.0 * k, 2.0 * k
+        for a, b, c in self._torque_to_rotor:
+            t = (base_n + a * t0 + b * t1 + c * t2) / tmax
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            # inverse thrust curve (vehicle.throttle_for_thrust)
+            u = t if k < 1e-9 else (math.sqrt(k1sq + k4 * t) - k1) / k2
+            out.append(idle if u < idle else u)
+        return out

@@ -74,29 +74,25 @@ class Autopilot:
 
     # ----------------------------------------------------------------------- inputs
     def on_setpoint(self, t_s: float, type_mask: int, q_wxyz, rates, thrust: float) -> None:
-        """Record a SET_ATTITUDE_TARGET (type_mask honoured)."""
-        if t_s - self.setpoint.t_s > self.loss_timeout_s:
-            self.stream_start_s = t_s
+        """Record a SET_ATTITUDE_TARGET (type_mask honoured; non-finite fields ignored)."""
         sp = self.setpoint
         if not type_mask & ATTITUDE_IGNORE:
-            q = np.asarray(q_wxyz, float)
-            n = float(np.linalg.norm(q))
+            w, x, y, z = (float(v) for v in q_wxyz)
+            n = math.sqrt(w * w + x * x + y * y + z * z)
             if not math.isfinite(n) or n < 1e-6:
                 return
-            sp.q_wxyz = q / n
+            sp.q_wxyz = np.array([w / n, x / n, y / n, z / n])
         else:
             sp.q_wxyz = None
-        r = np.asarray(rates, float)
-        mask = np.array(
-            [
-                type_mask & IGNORE_ROLL_RATE,
-                type_mask & IGNORE_PITCH_RATE,
-                type_mask & IGNORE_YAW_RATE,
-            ]
-        )
-        sp.rates_frd_rad_s = np.where(mask != 0, 0.0, np.nan_to_num(r))
+        r = [0.0 if not math.isfinite(v) else float(v) for v in rates]
+        for i, bit in enumerate((IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE)):
+            if type_mask & bit:
+                r[i] = 0.0
+        sp.rates_frd_rad_s = np.array(r)
         if not type_mask & THROTTLE_IGNORE and math.isfinite(thrust):
             sp.thrust = min(max(float(thrust), 0.0), 1.0)
+        if t_s - sp.t_s > self.loss_timeout_s:
+            self.stream_start_s = t_s
         sp.t_s = t_s
 
     @property

@@ -80,14 +80,26 @@ class MavlinkEndpoint:
         return BUILDERS[msg_id](self.mav, self.world)
 
     def send_streams(self) -> None:
-        """Send every stream due at the world's current step (rates are whole-step divisors)."""
+        """Send every stream due at the world's current step (rates are whole-step divisors),
+        packed into ONE UDP datagram as PX4 does, with ODOMETRY (the step marker) last."""
         k = self.world.step_index
-        for msg_id, hz in self.rates_hz.items():
+        mav = self.mav
+        chunks = []
+        for msg_id in sorted(self.rates_hz, key=lambda m: (m == 331, m)):
+            hz = self.rates_hz[msg_id]
             if hz <= 0:
                 continue
             every = max(1, round(1.0 / (hz * self.world.dt_s)))
             if k % every == 0:
-                self._send(self._build(msg_id))
+                chunks.append(self._build(msg_id).pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+        if not chunks:
+            return
+        try:
+            self.conn.write(b"".join(chunks))
+            self.counters["tx"] += len(chunks)
+        except OSError:
+            self.counters["tx_error"] += 1
 
     def send_heartbeat(self) -> None:
         self._send(tm.heartbeat(self.mav, self.world))

@@ -40,15 +40,18 @@ class NavEstimator:
         self._kf = kf
         self._h_pos = np.hstack([i3, z3, z3])
         self._h_pos_vel = np.hstack([np.eye(6), np.zeros((6, 3))])
+        self._cov: np.ndarray | None = None
 
     def predict(self, accel_ned_m_s2: np.ndarray) -> None:
         """Propagate one period with the (3,) measured NED acceleration (gravity removed)."""
         self._kf.predict(u=accel_ned_m_s2)
+        self._cov = None
 
     def update(self, meas: Measurement) -> None:
         """Fuse a (3,) position or (6,) position+velocity measurement with its variance."""
         h = self._h_pos if meas.z.shape[0] == 3 else self._h_pos_vel
         self._kf.update(meas.z, R=np.diag(meas.var), H=h)
+        self._cov = None
 
     @property
     def pos_ned_m(self) -> np.ndarray:
@@ -67,6 +70,8 @@ class NavEstimator:
 
     @property
     def cov_pv(self) -> np.ndarray:
-        """(6, 6) covariance of [p, v] (symmetrized)."""
-        p = self._kf.P[:6, :6]
-        return 0.5 * (p + p.T)
+        """(6, 6) covariance of [p, v] (symmetrized; cached until the next predict/update)."""
+        if self._cov is None:
+            p = self._kf.P[:6, :6]
+            self._cov = 0.5 * (p + p.T)
+        return self._cov

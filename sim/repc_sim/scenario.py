@@ -128,7 +128,7 @@ class Autopilot(_Frozen):
 class Telemetry(_Frozen):
     odometry_rate_hz: float = Field(default=100.0, ge=0, le=100.0)
     odometry_cov_diagonal_only: bool = False
-    attitude_quaternion_rate_hz: float = Field(default=100.0, ge=0, le=100.0)
+    attitude_quaternion_rate_hz: float = Field(default=50.0, ge=0, le=100.0)
     local_position_ned_rate_hz: float = Field(default=50.0, ge=0, le=100.0)
     local_position_ned_cov_rate_hz: float = Field(default=10.0, ge=0, le=100.0)
     ekf_status_report_rate_hz: float = Field(default=5.0, ge=0, le=100.0)

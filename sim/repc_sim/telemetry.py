@@ -26,14 +26,21 @@ MAV_TYPE = {
 }
 
 
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
 def upper_triangle(m: np.ndarray, diagonal_only: bool) -> list[float]:
-    """Row-major upper triangle of a square (n, n) matrix as a list of n(n+1)/2 floats."""
+    """Row-major upper triangle of a square (n, n) matrix as a list of n(n+1)/2 floats
+    (off-diagonal entries NaN when ``diagonal_only``)."""
     n = m.shape[0]
-    out = []
-    for i in range(n):
-        for j in range(i, n):
-            out.append(float(m[i, j]) if (i == j or not diagonal_only) else math.nan)
-    return out
+    if n not in _TRIU:
+        rows, cols = np.triu_indices(n)
+        _TRIU[n] = (rows, cols, rows != cols)
+    rows, cols, off = _TRIU[n]
+    vals = m[rows, cols]
+    if diagonal_only:
+        vals = np.where(off, np.nan, vals)
+    return vals.tolist()
 
 
 def _cov6(block3: np.ndarray, tail_var: float) -> np.ndarray:

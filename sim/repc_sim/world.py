@@ -21,6 +21,7 @@ from repc_sim.sensors import Imu, Measurement, MocapSource, NoiseRegion, VisualO
 from repc_sim.wind import Fan, FanField, Turbulence, WindModel, fan_ring
 
 CONTROL_DT_S = 0.01
+_TRIU6 = np.triu_indices(6)
 SUBSTEPS = 5  # 500 Hz physics
 
 
@@ -129,10 +130,7 @@ class World:
         )
         self.wind_ned_m_s = self.wind.step(b.pos_ned_m, self.dt_s)
         v_start = b.vel_ned_m_s.copy()
-        h = self.dt_s / SUBSTEPS
-        for _ in range(SUBSTEPS):
-            throttle = self.att_ctl.update(b.q_wxyz, b.omega_frd_rad_s, self.command, h, b.landed)
-            b.substep(throttle, self.wind_ned_m_s, h)
+        b.advance(self.att_ctl, self.command, self.wind_ned_m_s, self.dt_s, SUBSTEPS)
         self.t_s = (self.step_index + 1) * self.dt_s
         self.step_index += 1
         self.accel_meas_ned_m_s2 = self.imu.measure(v_start, b.vel_ned_m_s, self.dt_s)
@@ -173,11 +171,11 @@ class World:
             "source_quality": self.last_meas.quality,
             "est_pos_ned_m": est.pos_ned_m.tolist(),
             "est_vel_ned_m_s": est.vel_ned_m_s.tolist(),
-            "est_cov_pv": cov.tolist(),
+            "est_cov_pv_triu": cov[_TRIU6].tolist(),
             "mode": ap.mode.name,
             "custom_mode": ap.mode.custom_mode,
-            "armed": ap.armed,
-            "landed": b.landed,
+            "armed": bool(ap.armed),
+            "landed": bool(b.landed),
             "setpoint": {
                 "q_wxyz": None if sp.q_wxyz is None else sp.q_wxyz.tolist(),
                 "thrust": sp.thrust,
