@@ -28,11 +28,13 @@ class CholeskyGram:
         self.reg = float(reg)
         self._r = np.asfortranarray(np.sqrt(self.reg) * np.eye(size))
         self._row = np.zeros((1, size), order="F")
+        self._block = min(_TPQRT_BLOCK, size)
 
     def add(self, phi: np.ndarray) -> np.ndarray | None:
         """``G += phi phi^T`` (phi (s,), finite); returns ``k = G_new^-1 phi`` (s,)."""
         self._row[0, :] = phi
-        r, _, _, info = lapack.dtpqrt(0, _TPQRT_BLOCK, self._r, self._row, overwrite_a=1, overwrite_b=1)
+        r, _, _, info = lapack.dtpqrt(0, self._block, self._r, self._row, overwrite_a=1,
+                                      overwrite_b=1)
         if info != 0:  # cannot happen for finite input; keep the contract anyway
             return None
         self._r = r

@@ -203,12 +203,10 @@ class LWPR:
         beta = v["sr"] * inv_ss  # (k, p, R)
         p_load = v["sz"] * inv_ss[..., None]  # (k, p, R, d)
         slope = np.zeros((*u.shape[:2], u.shape[3]))
-        rows = []
         for r in range(self.settings.n_projections):
             vr = uh[:, :, r, :].copy()
-            for q in range(r - 1, -1, -1):
-                vr -= (vr * p_load[:, :, q, :]).sum(-1)[..., None] * rows[q]
-            rows.append(vr)
+            for q in range(r - 1, -1, -1):  # apply (I - p_q uh_q^T) from the left, q = r-1..1
+                vr -= (vr * p_load[:, :, q, :]).sum(-1)[..., None] * uh[:, :, q, :]
             slope += beta[:, :, r, None] * vr
         # yhat(s) = beta0 + slope (s - x0) = offset + slope (s - c)
         offset = v["beta0"] + (slope * (centres - v["x0"])[:, None, :]).sum(-1)

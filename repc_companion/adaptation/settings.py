@@ -95,7 +95,8 @@ class LWPRSettings:
     Attributes
     ----------
     length_scales : tuple of float, length d (learner input dimension)
-        Receptive-field widths in the units of each input (for the quadrotor: m, m/s, m/s^2).
+        Receptive-field widths in the units of each input (quadrotor defaults: 0.4 m, 0.4 m/s,
+        1.5 m/s^2 for p_ned, v_ned, u).
         Every field uses the fixed distance metric ``D = diag(1 / length_scales**2)``
         (no distance-metric adaptation). ``inf`` ignores an input.
     w_gen : float
@@ -118,7 +119,7 @@ class LWPRSettings:
         extrapolating a slope fitted on a few nearby samples.
     """
 
-    length_scales: tuple[float, ...] = (2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
+    length_scales: tuple[float, ...] = (0.4, 0.4, 0.4, 0.4, 0.4, 0.4, 1.5, 1.5, 1.5)
     w_gen: float = 0.2
     forgetting: float = 0.999
     n_projections: int = 2
@@ -155,7 +156,8 @@ class ISSGPRSettings:
         Kernel length scales in input units: ``M = diag(1 / length_scales**2)``; frequencies
         are drawn from N(0, M). ``inf`` ignores an input.
     signal_std : float
-        Kernel amplitude sigma (output units): features are scaled by it.
+        Kernel amplitude sigma (output units: state units per control period, e.g. m/s per
+        step for a velocity residual): features are scaled by it.
     noise_std : float
         Observation noise sigma_n (output units); the ridge regularizer is ``sigma_n**2``.
     seed : int
@@ -169,9 +171,9 @@ class ISSGPRSettings:
     """
 
     n_frequencies: int = 200
-    length_scales: tuple[float, ...] = (2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
-    signal_std: float = 1.0
-    noise_std: float = 0.1
+    length_scales: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0)
+    signal_std: float = 0.05
+    noise_std: float = 0.02
     seed: int = 0
     gram_update: str = "cholesky"
 
