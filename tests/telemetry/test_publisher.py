@@ -129,6 +129,7 @@ def test_liveliness_token_seen_and_withdrawn():
                 assert pub.close(timeout_s=3.0)
                 # the token disappears with the publisher: a DELETE sample arrives
                 assert col.wait(lambda it: len(it) >= 2), "token not withdrawn on close"
+                assert "PUT" in col.kinds[0] and "DELETE" in col.kinds[1], col.kinds
             finally:
                 lsub.undeclare()
     finally:

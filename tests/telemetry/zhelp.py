@@ -31,11 +31,13 @@ class Collector:
 
     def __init__(self):
         self.items: list[tuple[str, bytes]] = []
+        self.kinds: list[str] = []
         self.cond = threading.Condition()
 
     def __call__(self, sample):
         with self.cond:
             self.items.append((str(sample.key_expr), sample.payload.to_bytes()))
+            self.kinds.append(str(sample.kind))
             self.cond.notify_all()
 
     def wait(self, pred, timeout_s=3.0) -> bool:
