@@ -18,7 +18,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
@@ -199,26 +199,34 @@ def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[d
     return out
 
 
-def _iter_file(path, topics):
+def _iter_file(path, topics, rename: Mapping[str, str]):
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(topics=topics,
                                                              log_time_order=True):
-            yield message.log_time, message.publish_time, schema, channel, message.data
+            topic = rename.get(channel.topic, channel.topic)
+            yield message.log_time, message.publish_time, schema, channel, topic, message.data
 
 
 def merge_logs(out_path, in_paths: Iterable, topics: Iterable[str] | None = None,
-               compression: str = "zstd") -> dict[str, int]:
+               compression: str = "zstd",
+               renames: Sequence[Mapping[str, str] | None] | None = None) -> dict[str, int]:
     """Merge MCAP files (e.g. the daemon's log and the plant's truth log) into ``out_path``.
 
-    Messages of all inputs are interleaved by log time; channels with the same topic and
-    encoding are joined. ``out_path`` must not be one of the inputs. Returns the message
-    count per topic.
+    Messages of all inputs are interleaved by log time; channels with the same (output)
+    topic, encoding and schema are joined. ``topics`` selects input topics (before
+    renaming). ``renames`` is one ``{input topic: output topic}`` mapping (or None) per input,
+    e.g. ``[None, {"repc/v1/events": "repc/v1/sim_events"}]`` to keep the plant's events
+    apart from the daemon's. ``out_path`` must not be one of the inputs. Returns the message
+    count per output topic.
     """
     in_paths = [os.fspath(p) for p in in_paths]
     out_path = os.fspath(out_path)
     if any(os.path.abspath(p) == os.path.abspath(out_path) for p in in_paths):
         raise ValueError("merge_logs: out_path must differ from the inputs")
+    renames = list(renames) if renames is not None else [None] * len(in_paths)
+    if len(renames) != len(in_paths):
+        raise ValueError("merge_logs: need one renames entry per input")
     sel = list(topics) if topics is not None else None
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE}[compression]
@@ -229,25 +237,24 @@ def merge_logs(out_path, in_paths: Iterable, topics: Iterable[str] | None = None
     with open(out_path, "wb") as fh:
         w = Writer(fh, compression=comp)
         w.start(profile="", library=LIBRARY)
-        streams = [_iter_file(p, sel) for p in in_paths]
-        for log_time, pub_time, schema, channel, data in heapq.merge(
+        streams = [_iter_file(p, sel, r or {}) for p, r in zip(in_paths, renames)]
+        for log_time, pub_time, schema, channel, topic, data in heapq.merge(
                 *streams, key=lambda r: r[0]):
-            skey = (schema.name, schema.encoding, schema.data) if schema is not None else None
             sid = 0
-            if skey is not None:
+            if schema is not None:
+                skey = (schema.name, schema.encoding, schema.data)
                 sid = schemas.get(skey) or w.register_schema(
                     name=schema.name, encoding=schema.encoding, data=schema.data)
                 schemas[skey] = sid
-            ckey = (channel.topic, channel.message_encoding, sid)
+            ckey = (topic, channel.message_encoding, sid)
             cid = channels.get(ckey)
             if cid is None:
-                cid = w.register_channel(topic=channel.topic,
-                                         message_encoding=channel.message_encoding,
+                cid = w.register_channel(topic=topic, message_encoding=channel.message_encoding,
                                          schema_id=sid, metadata=dict(channel.metadata))
                 channels[ckey] = cid
             w.add_message(cid, log_time=log_time, data=data, publish_time=pub_time,
                           sequence=seq[cid])
             seq[cid] += 1
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            counts[topic] = counts.get(topic, 0) + 1
         w.finish()
     return counts

@@ -100,3 +100,26 @@ def test_merged_order_is_by_log_time(tmp_path):
     with open(out, "rb") as f:
         times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
     assert times == sorted(times) and len(times) == 6
+
+
+def test_merge_renames_plant_events_apart(tmp_path):
+    ours, plant, out = tmp_path / "d.mcap", tmp_path / "p.mcap", tmp_path / "m.mcap"
+    with FlightLog(ours, VID) as log:
+        log.write("events", schema.event_message(0.5, kind="mode_change", message="offboard"))
+    with open(plant, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(name="repc_sim.event", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic=f"repc/{VID}/events", message_encoding="json",
+                                 schema_id=sid)
+        w.add_message(cid, log_time=int(0.2e9), publish_time=int(0.2e9),
+                      data=b'{"t_s": 0.2, "text": "armed"}')
+        w.finish()
+    counts = merge_logs(out, [ours, plant],
+                        renames=[None, {f"repc/{VID}/events": f"repc/{VID}/sim_events"}])
+    assert counts == {f"repc/{VID}/events": 1, f"repc/{VID}/sim_events": 1}
+    ch = read_channels(out)
+    assert ch[f"repc/{VID}/sim_events"] == [{"t_s": 0.2, "text": "armed"}]
+    assert ch[f"repc/{VID}/events"][0]["kind"] == "mode_change"
+    with pytest.raises(ValueError):
+        merge_logs(tmp_path / "x.mcap", [ours, plant], renames=[None])
