@@ -119,7 +119,7 @@ def ground_robot(laps: int = 1) -> Case:
 
     return Case("ground_robot", model, s, x0, duration * laps,
                 lambda t, N: path(t + DT_S * np.arange(1, N + 1)),
-                lambda t: 0, sigma, np.array([0, 0, 0, 0.02, 0.02]))
+                lambda t: 0, sigma, np.sqrt(np.diag(w)))
 
 
 CASES = {"quadrotor_linear": quadrotor_linear, "quadrotor_circle": quadrotor_circle,

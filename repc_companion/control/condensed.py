@@ -80,6 +80,8 @@ class CondensedProblem:
         self.W = self.Hinv @ self.Gamma.T          # (Nm, rows) = H^-1 Gamma^T
         self.Gram = self.Gamma @ self.W            # (rows, rows) = Gamma H^-1 Gamma^T
         self.Gram = 0.5 * (self.Gram + self.Gram.T)
+        # u_unc = -H^-1 h and Gamma u_unc from one product.
+        self.P_unc = np.vstack([-self.Hinv, -(self.Gamma @ self.Hinv)])
         # L^-1 Gamma^T (H = L L^T): its columns span the dual space; rank tests use it.
         self.LinvGT = scipy.linalg.solve_triangular(self.chol[0], self.Gamma.T, lower=True)
 

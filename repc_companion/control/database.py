@@ -139,10 +139,13 @@ class ExperienceDatabase:
     eps_primal, eps_dual : KKT tolerances
     dependence_tol : relative pivot below which active rows count as linearly dependent
     max_primal_checks : bound on primal tests per query (bounded query time)
+    repair_iterations : active-set steps tried from the last hit before declaring a miss
+        (0: the paper's plain database)
     """
 
     def __init__(self, capacity: int = 300, eps_primal: float = 1e-8, eps_dual: float = 1e-9,
-                 dependence_tol: float = 1e-9, max_primal_checks: int = 64):
+                 dependence_tol: float = 1e-9, max_primal_checks: int = 64,
+                 repair_iterations: int = 0):
         if capacity < 1:
             raise ValueError(f"database capacity must be >= 1, got {capacity!r}")
         if not (eps_primal >= 0 and eps_dual >= 0):
@@ -159,7 +162,8 @@ class ExperienceDatabase:
         self._prob: CondensedProblem | None = None
         self._gram_ext: np.ndarray | None = None
         self._r_ext: np.ndarray | None = None
-        self._cols: dict[int, np.ndarray] = {}  # entry -> G[:, a], per model version
+        self._fac: dict[int, tuple] = {}  # entry -> cached factors, per model version
+        self.repair_iterations = int(repair_iterations)
         self.last_hit: int = -1
         self.changes = 0  # bumps whenever entries are added/evicted (telemetry "db on change")
 
@@ -188,7 +192,7 @@ class ExperienceDatabase:
         g[rows, rows] = 1.0
         self._gram_ext = g
         self._r_ext = np.zeros(rows + 1)
-        self._cols.clear()
+        self._fac.clear()
         for b in self._buckets.values():
             b.repad(rows)
             b.dirty = True
@@ -197,7 +201,7 @@ class ExperienceDatabase:
         self._buckets[_bucket_size(len(entry.active))].remove(entry.id)
 
     def _block_inverse(self, active) -> np.ndarray | None:
-        if self._prob is None or not active:
+        if self._prob is None or len(active) == 0:
             return None
         idx = np.asarray(active, dtype=np.int64)
         block = self._prob.Gram[np.ix_(idx, idx)]
@@ -231,63 +235,96 @@ class ExperienceDatabase:
         b.dirty = False
 
     # ----------------------------------------------------------------- KKT tests
-    def _primal(self, r: np.ndarray, idx: np.ndarray, lam: np.ndarray, eid: int = -1) -> bool:
+    def _factor(self, eid: int):
+        """(idx, (G_aa)^-1, G[:, a], H^-1 Gamma_a^T) of an entry for the current model."""
+        f = self._fac.get(eid)
+        if f is None:
+            idx = np.asarray(self._entries[eid].active, dtype=np.int64)
+            prob = self._prob
+            minv = self._block_inverse(idx)
+            f = (idx, minv, np.ascontiguousarray(prob.Gram[:, idx]),
+                 np.ascontiguousarray(prob.W[:, idx]))
+            self._fac[eid] = f
+        return f
+
+    def _primal_ok(self, r, idx, cols, lam) -> bool:
         if idx.size:
-            cols = self._cols.get(eid) if eid >= 0 else None
-            if cols is None:
-                cols = np.ascontiguousarray(self._prob.Gram[:, idx])
-                if eid >= 0:
-                    self._cols[eid] = cols
             s = r - cols @ lam
             s[idx] = 0.0
-        else:
-            s = r
-        return bool(s.max(initial=-np.inf) <= self.eps_primal)
-
-    def _solution(self, u_unc, idx, lam):
-        if idx.size:
-            return u_unc - self._prob.W[:, idx] @ lam
-        return u_unc.copy()
+            return bool(s.max() <= self.eps_primal)
+        return bool(r.max(initial=-np.inf) <= self.eps_primal)
 
     def check_set(self, active, u_unc: np.ndarray, r: np.ndarray):
         """KKT test of an arbitrary active set. Returns (optimal, u or None, lam or None)."""
         idx = np.asarray(active, dtype=np.int64)
+        prob = self._prob
         if idx.size:
-            block = self._prob.Gram[np.ix_(idx, idx)]
+            block = prob.Gram[np.ix_(idx, idx)]
             try:
                 lam = np.linalg.solve(block, r[idx])
             except np.linalg.LinAlgError:
                 return False, None, None
-            if lam.min() < -self.eps_dual or not np.all(np.isfinite(lam)):
+            if not lam.min() >= -self.eps_dual:  # also rejects NaN
                 return False, None, None
-        else:
-            lam = np.zeros(0)
-        if not self._primal(r, idx, lam):
+            if not self._primal_ok(r, idx, prob.Gram[:, idx], lam):
+                return False, None, None
+            return True, u_unc - prob.W[:, idx] @ lam, lam
+        if not self._primal_ok(r, idx, None, idx):
             return False, None, None
-        return True, self._solution(u_unc, idx, lam), lam
+        return True, u_unc.copy(), np.zeros(0)
 
     def _check_entry(self, eid: int, u_unc, r):
-        e = self._entries[eid]
-        b = self._buckets[_bucket_size(len(e.active))]
-        if b.dirty:
-            self._rebuild(b)
-        pos = b.pos[eid]
-        k = int(b.lens[pos])
-        idx = b.idx[pos, :k]
-        lam = b.minv[pos, :k, :k] @ r[idx] if k else np.zeros(0)
-        if k and lam.min() < -self.eps_dual:
+        idx, minv, cols, wcols = self._factor(eid)
+        if idx.size:
+            lam = minv @ r[idx]
+            if not lam.min() >= -self.eps_dual:
+                return False, None, None
+            if not self._primal_ok(r, idx, cols, lam):
+                return False, None, None
+            return True, u_unc - wcols @ lam, lam
+        if not self._primal_ok(r, idx, cols, idx):
             return False, None, None
-        if not self._primal(r, idx, lam, eid):
-            return False, None, None
-        return True, self._solution(u_unc, idx, lam), lam
+        return True, u_unc.copy(), np.zeros(0)
+
+    def _repair(self, start, u_unc, r, iterations: int):
+        """A few primal-dual active-set steps from a known active set (beyond the paper: turns
+        a near miss into the exact optimum without a QP solve). Each step drops the most
+        negative multiplier or adds the most violated row. Returns (active, u, lam) or None."""
+        prob = self._prob
+        a = [int(i) for i in start]
+        for _ in range(iterations):
+            idx = np.asarray(a, dtype=np.int64)
+            if idx.size:
+                try:
+                    lam = np.linalg.solve(prob.Gram[np.ix_(idx, idx)], r[idx])
+                except np.linalg.LinAlgError:
+                    return None
+                j = int(np.argmin(lam))
+                if not lam[j] >= -self.eps_dual:
+                    if not np.isfinite(lam[j]):
+                        return None
+                    a.pop(j)
+                    continue
+                s = r - prob.Gram[:, idx] @ lam
+                s[idx] = -np.inf
+            else:
+                lam = np.zeros(0)
+                s = r
+            j = int(np.argmax(s))
+            if s[j] <= self.eps_primal:
+                u = u_unc - prob.W[:, idx] @ lam if idx.size else u_unc.copy()
+                return tuple(sorted(a)), u, lam
+            a.append(j)
+        return None
 
     # ----------------------------------------------------------------- query
     def query(self, h: np.ndarray, gamma: np.ndarray, now: float,
               try_shifted: bool = True) -> QueryResult:
         """Find an optimal stored controller for the QP (H, h, Gamma, gamma) (Alg. 1, 8-15)."""
         prob = self._prob
-        u_unc = -(prob.Hinv @ h)
-        r = prob.Gamma @ u_unc - gamma
+        z = prob.P_unc @ h                      # [u_unc; Gamma u_unc] in one product
+        u_unc = z[: prob.nu]
+        r = z[prob.nu:] - gamma
         checks = 0
         # 1. The last hit, then its time shift (the active set one step later).
         last = self._entries.get(self.last_hit)
@@ -351,12 +388,25 @@ class ExperienceDatabase:
             imp = np.array([self._entries[i].importance for i in cand_ids])
             order = np.lexsort((-imp, np.array(cand_unc)))[: self.max_primal_checks]
             for j, c in enumerate(order):
-                if self._primal(r, cand_idx[c], cand_lam[c], cand_ids[c]):
-                    e = self._entries[cand_ids[c]]
-                    u = self._solution(u_unc, cand_idx[c], cand_lam[c])
-                    return self._hit(e, u, cand_lam[c], now, checks + dual_checks, j + 1)
+                eid = cand_ids[c]
+                idx, _minv, cols, wcols = self._factor(eid)
+                if self._primal_ok(r, idx, cols, cand_lam[c]):
+                    u = u_unc - wcols @ cand_lam[c] if idx.size else u_unc.copy()
+                    return self._hit(self._entries[eid], u, cand_lam[c], now,
+                                     checks + dual_checks, j + 1)
+        # 3. Repair: a few active-set steps from the last hit's set (bounded).
+        if last is not None and self.repair_iterations > 0:
+            fixed = self._repair(last.active, u_unc, r, self.repair_iterations)
+            if fixed is not None:
+                new_id, _ = self.add(fixed[0], now)
+                if new_id >= 0:
+                    res = self._hit(self._entries[new_id], fixed[1], fixed[2], now,
+                                    checks + dual_checks, len(cand_ids))
+                    res.derived = True
+                    return res
+        if cand_ids:
             return QueryResult(False, dual_checks=checks + dual_checks,
-                               primal_checks=len(order))
+                               primal_checks=min(len(cand_ids), self.max_primal_checks))
         return QueryResult(False, dual_checks=checks + dual_checks)
 
     def _hit(self, e: Entry, u, lam, now, dual_checks, primal_checks) -> QueryResult:
@@ -411,7 +461,7 @@ class ExperienceDatabase:
     def remove(self, entry_id: int) -> None:
         e = self._entries.pop(entry_id)
         del self._by_set[e.active]
-        self._cols.pop(entry_id, None)
+        self._fac.pop(entry_id, None)
         self._bucket_remove(e)
         if self.last_hit == entry_id:
             self.last_hit = -1

@@ -107,7 +107,8 @@ class RobustEPC:
         self.disc = Discretizer(model, settings.dt_s)
         self.db = database or ExperienceDatabase(settings.capacity, settings.eps_primal,
                                                  settings.eps_dual,
-                                                 max_primal_checks=settings.max_primal_checks)
+                                                 max_primal_checks=settings.max_primal_checks,
+                                                 repair_iterations=settings.repair_iterations)
         self.level = (chi2_quantile(settings.alpha, model.n)
                       if settings.tightening == "box" else normal_quantile(settings.alpha))
         self._gx = settings.state_constraints.G

@@ -70,6 +70,7 @@ class EPCSettings:
     eps_primal: float = 1e-8
     eps_dual: float = 1e-9
     max_primal_checks: int = 64
+    repair_iterations: int = 4             # active-set steps from the last hit before a miss
     intermediate_horizon: int = 10
     slack_linear: float = 1e3
     slack_quadratic: float = 1e2
@@ -104,6 +105,8 @@ class EPCSettings:
             v = getattr(self, name)
             if v not in ("daqp", "osqp"):
                 bad(name, v, "must be daqp or osqp")
+        if not isinstance(self.repair_iterations, (int, np.integer)) or self.repair_iterations < 0:
+            bad("repair_iterations", self.repair_iterations, "must be an integer >= 0")
         if self.solve_delay_steps < 0:
             bad("solve_delay_steps", self.solve_delay_steps, "must be >= 0")
         for name in ("eps_primal", "eps_dual", "active_tol", "slack_linear", "slack_quadratic"):
