@@ -128,15 +128,17 @@ class BeliefPropagator:
 
     so Sigma_1..Sigma_N = X_k Y_k^-1 with [X_k; Y_k] = Pi_k [Sigma_0; I]. The products Pi_k are
     cached per measurement noise V; a cycle costs one batched product and one batched solve.
-    Falls back to the direct recursion when A_k is (nearly) singular or the result is not a
-    valid covariance.
+    Falls back to the direct recursion when A_k is (nearly) singular, when the products grow
+    beyond ``growth_max`` (precision: eps * max|Pi| relative), or the result is not a valid
+    covariance.
 
     Parameters
     ----------
     a : (n, n), b : (n, m), gains : (N, m, n), w : (n, n), c : (p, n)
     """
 
-    def __init__(self, a, b, gains, w, c, cond_max: float = 1e8):
+    def __init__(self, a, b, gains, w, c, cond_max: float = 1e8, growth_max: float = 1e5):
+        self.growth_max = growth_max
         self.a, self.b, self.gains, self.w, self.c = a, b, gains, w, c
         N, n = gains.shape[0], a.shape[0]
         self.N, self.n = N, n
@@ -162,21 +164,22 @@ class BeliefPropagator:
         acc = np.eye(2 * n)
         for k in range(N):
             acc = m[k] @ acc
-            scale = np.max(np.abs(acc))
             pi[k] = acc
-            if scale > 1e100:
-                return None
+        # X Y^-1 loses about log10(max|Pi|) digits: beyond growth_max the direct recursion is
+        # used instead (a strongly contracting closed loop makes A_k^-T, hence Pi, grow).
+        if not np.abs(pi).max() <= self.growth_max:
+            self.ok = False
+            return None
         return pi
 
     def propagate(self, sigma0, v):
         """Sigma_0..Sigma_N, shape (N + 1, n, n), for covariance ``sigma0`` and noise ``v``."""
-        if not self.ok:
-            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
-        key = v.tobytes()
-        if key != self._v_key:
-            self._pi = self._products(v)
-            self._v_key = key
-        if self._pi is None:
+        if self.ok:
+            key = v.tobytes()
+            if key != self._v_key:
+                self._pi = self._products(v)
+                self._v_key = key
+        if not self.ok or self._pi is None:
             return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
         n = self.n
         z0 = np.concatenate([sigma0, np.eye(n)], axis=0)      # (2n, n)

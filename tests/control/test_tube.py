@@ -295,7 +295,6 @@ def test_belief_propagator_fallback_nearly_singular_closed_loop(seed):
     assert _rel_err(got, propagate_belief(a, b, gains, s0, w, c, v)) <= 1e-10
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #1")
 @settings(max_examples=60, **HYP)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_belief_propagator_equals_recursion_random_systems(seed):
@@ -307,7 +306,6 @@ def test_belief_propagator_equals_recursion_random_systems(seed):
     assert err <= 1e-10, f"relative error {err:.3e}"
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #1")
 def test_belief_propagator_minimal_reproduction():
     """BUGS.md #1 minimal case: constant, dense, contracting A - BK (spectral radius 0.26,
     condition number 12, far below the 1e8 fallback threshold), W = 1e-3 I, Sigma_0 = I, no
