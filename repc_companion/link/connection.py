@@ -64,6 +64,8 @@ class LinkCounters:
     bad_signature: int = 0  # signing on, signature/timestamp wrong
     decode_errors: int = 0  # consumed type that could not be represented (e.g. frame)
     recv_errors: int = 0  # socket errors while reading
+    disconnects: int = 0  # TCP link lost (EOF/reset); reconnection runs off the loop
+    reconnects: int = 0  # TCP link re-established
     listener_errors: int = 0  # exceptions raised by subscribe() callbacks
     sent: int = 0
     send_errors: int = 0  # socket errors while writing (never raised)
@@ -101,6 +103,9 @@ class MavlinkConnection:
         Bound on the work one reader wake-up does before yielding to the loop.
     poll_interval_s : float
         Polling period for links without a selectable descriptor.
+    reconnect_interval_s : float
+        TCP only: period of reconnection attempts after the link was lost (each attempt
+        runs in a worker thread; the loop never waits for it).
     clock : callable
         Monotonic seconds (injectable for tests).
     """
@@ -118,6 +123,7 @@ class MavlinkConnection:
         baud: int = 921600,
         max_msgs_per_wakeup: int = 256,
         poll_interval_s: float = 0.002,
+        reconnect_interval_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
     ):
         self.url = url
@@ -133,6 +139,9 @@ class MavlinkConnection:
         self._baud = baud
         self._max_per_wakeup = max(1, int(max_msgs_per_wakeup))
         self._poll_interval_s = poll_interval_s
+        self._reconnect_interval_s = reconnect_interval_s
+        self._reconnecting = False
+        self.link_up = False
         self._clock = clock
         self._t0 = clock()
         self._file = None
@@ -156,9 +165,10 @@ class MavlinkConnection:
         self._file = await asyncio.to_thread(
             mavutil.mavlink_connection, self.url, baud=self._baud,
             source_system=self.source_system, source_component=self.source_component,
-            autoreconnect=True,
+            autoreconnect=False,  # pymavlink's reconnect sleeps in the caller: we do our own
         )
         f = self._file
+        self.link_up = True
         if isinstance(f, mavutil.mavudp) and not f.udp_server:
             host, port = f.destination_addr
             self._udp_dest = (socket.gethostbyname(host), int(port))
@@ -234,19 +244,76 @@ class MavlinkConnection:
 
     def _on_readable(self) -> None:
         f = self._file
+        got = 0
         for _ in range(self._max_per_wakeup):
             try:
                 msg = f.recv_msg()
             except Exception as e:  # socket trouble: count, never propagate into the loop
                 self.counters.recv_errors += 1
                 self.last_error = f"recv: {e!r}"
-                break
+                if isinstance(f, mavutil.mavtcp):
+                    self._tcp_down()
+                return
             if msg is None:
                 break
+            got += 1
             self._handle(msg, self._clock())
+        if got == 0 and isinstance(f, mavutil.mavtcp) and self._tcp_at_eof():
+            self._tcp_down()
+            return
         if self._reader_fd is not None and getattr(f, "fd", None) != self._reader_fd:
             self._unregister_reader()  # tcpin accepted / tcp reconnected: new descriptor
             self._register_reader()
+
+    def _tcp_at_eof(self) -> bool:
+        port = getattr(self._file, "port", None)
+        if port is None:
+            return True
+        try:
+            return port.recv(1, socket.MSG_PEEK) == b""
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError:
+            return True
+
+    def _tcp_down(self) -> None:
+        """The TCP peer went away: stop reading (an EOF socket is always readable) and
+        reconnect from a task whose connect attempts run in a worker thread."""
+        self._unregister_reader()
+        if self._reconnecting or self._closed:
+            return
+        self.link_up = False
+        self.counters.disconnects += 1
+        self._reconnecting = True
+        self._tasks.append(asyncio.ensure_future(self._tcp_reconnect_loop()))
+
+    def _tcp_connect_once(self) -> None:
+        f = self._file
+        with contextlib.suppress(Exception):
+            if f.port is not None:
+                f.port.close()
+        f.port = None
+        f.retries = 1  # one attempt, no sleep inside pymavlink
+        f.do_connect()
+        f.fd = f.port.fileno()
+
+    async def _tcp_reconnect_loop(self) -> None:
+        try:
+            while not self._closed:
+                await asyncio.sleep(self._reconnect_interval_s)
+                try:
+                    await asyncio.to_thread(self._tcp_connect_once)
+                except Exception as e:
+                    self.last_error = f"reconnect: {e!r}"
+                    continue
+                if self._closed:
+                    return
+                self.link_up = True
+                self.counters.reconnects += 1
+                self._register_reader()
+                return
+        finally:
+            self._reconnecting = False
 
     def _refuse_unsigned(self, mav, msg_id: int) -> bool:
         badsig = mav.signing.badsig_count
@@ -407,7 +474,7 @@ class MavlinkConnection:
 
     def send(self, msg) -> bool:
         """Pack (sequence, ids, signature) and write one message. Never raises."""
-        if self._file is None or self._closed:
+        if self._file is None or self._closed or not self.link_up:
             self.counters.send_no_peer += 1
             return False
         mav = self._file.mav

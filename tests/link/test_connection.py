@@ -286,3 +286,99 @@ def test_signing_key_file_formats(tmp_path):
     assert load_signing_key(tmp_path / "hex") == KEY
     with pytest.raises(ValueError, match="32 raw bytes or 64 hex"):
         load_signing_key(tmp_path / "bad")
+
+
+def test_tcp_link_loss_does_not_spin_or_block_and_reconnects():
+    import socket as _socket
+
+    srv = _socket.socket(_socket.AF_INET, _socket.SOCK_STREAM)
+    srv.setsockopt(_socket.SOL_SOCKET, _socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    srv.setblocking(False)
+    port = srv.getsockname()[1]
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                           1, 6 << 16, 4, 3)
+
+    async def accept():
+        loop = asyncio.get_running_loop()
+        client, _ = await loop.sock_accept(srv)
+        return client
+
+    async def main():
+        conn = MavlinkConnection(f"tcp:127.0.0.1:{port}", source_system=1, heartbeat_hz=0,
+                                 reconnect_interval_s=0.3)
+        clients = []
+        try:
+            accepting = asyncio.ensure_future(accept())
+            await conn.open()
+            c1 = await asyncio.wait_for(accepting, 2.0)
+            clients.append(c1)
+            c1.sendall(hb.pack(ap))
+            assert await conn.wait_autopilot(2.0) is not None
+            calls = 0
+            real = conn._on_readable
+
+            def counting():
+                nonlocal calls
+                calls += 1
+                real()
+
+            conn._on_readable = counting
+            conn._unregister_reader()
+            conn._register_reader()
+            accepting = asyncio.ensure_future(accept())
+            c1.close()  # the autopilot goes away: EOF
+            # the loop stays responsive while the link is down
+            for _ in range(20):
+                if conn.counters.disconnects:
+                    break
+                await asyncio.sleep(0.01)
+            assert conn.counters.disconnects == 1 and not conn.link_up
+            assert conn.send_attitude_target([1, 0, 0, 0], 0.5) is False  # link down: counted
+            t = time.monotonic()
+            await asyncio.sleep(0.1)
+            assert time.monotonic() - t < 0.3  # the loop is not blocked
+            assert calls < 20, calls  # and the EOF socket is not spinning the reader
+            c2 = await asyncio.wait_for(accepting, 3.0)
+            clients.append(c2)
+            for _ in range(100):
+                if conn.link_up:
+                    break
+                await asyncio.sleep(0.01)
+            assert conn.link_up and conn.counters.reconnects == 1
+            n0 = conn.latest(codec.Heartbeat).count
+            c2.sendall(hb.pack(ap))
+            for _ in range(100):
+                if conn.latest(codec.Heartbeat).count > n0:
+                    break
+                await asyncio.sleep(0.01)
+            assert conn.latest(codec.Heartbeat).count == n0 + 1
+        finally:
+            await conn.close()
+            for c in clients:
+                c.close()
+            srv.close()
+    run(main())
+
+
+def test_poll_fallback_without_selectable_descriptor():
+    class NoFd(MavlinkConnection):
+        def _register_reader(self):  # as for a link pymavlink gives no fd for
+            self._reader_fd = None
+
+    async def main():
+        conn = NoFd("udpin:127.0.0.1:0", source_system=1, poll_interval_s=0.002)
+        peer = None
+        try:
+            await conn.open()
+            peer = FakeAutopilot().start(conn.local_address)
+            assert await conn.wait_autopilot(2.0) is not None
+            peer.send(odometry(3))
+            assert await conn.next_message(codec.Odometry, 2.0) is not None
+        finally:
+            if peer is not None:
+                peer.close()
+            await conn.close()
+    run(main())
