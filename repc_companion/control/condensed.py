@@ -17,6 +17,15 @@ import numpy as np
 import scipy.linalg
 
 
+def _block_diag_repeat(block: np.ndarray, times: int) -> np.ndarray:
+    """blkdiag(block, ..., block) (``times`` copies) for a (p, q) block -> (times p, times q)."""
+    p, q = block.shape
+    out = np.zeros((times, p, times, q))
+    i = np.arange(times)
+    out[i, :, i, :] = block
+    return out.reshape(times * p, times * q)
+
+
 class CondensedProblem:
     """Model-dependent matrices of the condensed QP.
 
@@ -33,35 +42,37 @@ class CondensedProblem:
         N = horizon
         self.n, self.m, self.N = n, m, N
         self.rx, self.ru = gx.shape[0], gu.shape[0]
-        # Powers of A and the prediction matrices.
-        powers = [np.eye(n)]
-        for _ in range(N):
-            powers.append(a @ powers[-1])
-        bc = np.zeros((N * n, N * m))
+        # Powers of A and the prediction matrices, built blockwise without Python loops
+        # over blocks (this runs every cycle for a relinearized model).
+        powers = np.empty((N + 1, n, n))
+        powers[0] = np.eye(n)
         for k in range(N):
-            for j in range(k + 1):
-                bc[k * n : (k + 1) * n, j * m : (j + 1) * m] = powers[k - j] @ b
-        phi = np.zeros((N * n, n))
-        acc = np.zeros((n, n))
-        for k in range(N):
-            acc = acc + powers[k]
-            phi[k * n : (k + 1) * n] = acc
-        qbar = scipy.linalg.block_diag(*([q] * (N - 1) + [q_terminal]))
-        rbar = scipy.linalg.block_diag(*([r] * N))
+            powers[k + 1] = a @ powers[k]
+        akb = powers[:N] @ b                                        # (N, n, m): A^k B
+        kk, jj = np.tril_indices(N)
+        bc4 = np.zeros((N, n, N, m))
+        bc4[kk, :, jj, :] = akb[kk - jj]
+        bc = bc4.reshape(N * n, N * m)
+        phi3 = np.cumsum(powers[:N], axis=0)                        # (N, n, n)
+        phi = phi3.reshape(N * n, n)
+        qs = np.empty((N, n, n))
+        qs[:] = q
+        qs[-1] = q_terminal
+        rbar = _block_diag_repeat(r, N)
         self.Bc, self.Phi, self.Rbar = bc, phi, rbar
-        bq = bc.T @ qbar
+        # Bc^T Qbar without forming Qbar: block (j, k) = (A^{k-j} B)^T Q_k.
+        bq = np.einsum("knjm,kno->jmko", bc4, qs).reshape(N * m, N * n)
         self.H = bq @ bc + rbar
         self.H = 0.5 * (self.H + self.H.T)
-        gxbar = np.kron(np.eye(N), gx)
-        gubar = np.kron(np.eye(N), gu)
         # h = Fc c~ - Fr r - Rbar (1_N kron u_c) as one product with [c~; r; u_c].
-        ruc = rbar @ np.tile(np.eye(m), (N, 1))
+        ruc = np.tile(r, (N, 1))
         self.Fh = np.hstack([bq @ phi, -bq, -ruc])                  # (Nm, n + Nn + m)
         # gamma_x = g~x - (1_N kron Gx) x* - Gx Phi c~ as one product with [x*; c~].
-        self.Fgx = np.hstack([np.tile(gx, (N, 1)), gxbar @ phi])    # (N rx, 2n)
-        gus = np.tile(gu, (N, 1))
-        self.Fgu = gus                                              # (N ru, m)
-        self.Gamma = np.vstack([gxbar @ bc, gubar]) if (self.rx + self.ru) else np.zeros((0, N * m))
+        gx_phi = np.einsum("rn,knl->krl", gx, phi3).reshape(N * self.rx, n)
+        self.Fgx = np.hstack([np.tile(gx, (N, 1)), gx_phi])         # (N rx, 2n)
+        self.Fgu = np.tile(gu, (N, 1))                              # (N ru, m)
+        gx_bc = np.einsum("rn,knjm->krjm", gx, bc4).reshape(N * self.rx, N * m)
+        self.Gamma = np.vstack([gx_bc, _block_diag_repeat(gu, N)])
         self.gx, self.gu = gx, gu
         self.rows = self.Gamma.shape[0]
         self.row_stage = np.concatenate(
