@@ -37,8 +37,8 @@ class FanSpec(_Frozen):
     axis_ned: Vec3
     exit_speed_m_s: float = Field(default=6.0, ge=0)
     radius_m: float = Field(default=0.4, gt=0)
-    decay_length_m: float = Field(default=2.0, gt=0)
-    spread: float = Field(default=0.15, ge=0)
+    decay_length_m: float = Field(default=1.0, gt=0)
+    spread: float = Field(default=0.08, ge=0)
 
     @model_validator(mode="after")
     def _axis_nonzero(self):
@@ -51,11 +51,11 @@ class FanRing(_Frozen):
     count: int = Field(default=8, ge=1, le=64)
     radius_m: float = Field(default=3.0, gt=0)
     center_ned_m: Vec3 = [0.0, 0.0, -1.0]
-    aim_offset_deg: float = 25.0
+    aim_offset_deg: float = 10.0
     exit_speed_m_s: float = Field(default=6.0, ge=0)
     fan_radius_m: float = Field(default=0.4, gt=0)
-    decay_length_m: float = Field(default=2.0, gt=0)
-    spread: float = Field(default=0.15, ge=0)
+    decay_length_m: float = Field(default=1.0, gt=0)
+    spread: float = Field(default=0.08, ge=0)
 
 
 class Wind(_Frozen):

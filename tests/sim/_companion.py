@@ -10,10 +10,9 @@ import subprocess
 import time
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from repc_sim.frames import quat_from_euler  # noqa: E402
-from repc_sim.plant import plant_command  # noqa: E402
+from pymavlink import mavutil
+from repc_sim.frames import quat_from_euler
+from repc_sim.plant import plant_command
 
 mavlink = mavutil.mavlink
 PX4_OFFBOARD = 6
@@ -58,7 +57,9 @@ class Companion:
                 return msg
         return None
 
-    def command(self, cmd: int, *params: float, timeout_s: float = 2.0, send_setpoint=None) -> int | None:
+    def command(
+        self, cmd: int, *params: float, timeout_s: float = 2.0, send_setpoint=None
+    ) -> int | None:
         """COMMAND_LONG to the autopilot; returns the ACK result (None on timeout).
         ``send_setpoint`` is called while waiting (keeps a stream alive)."""
         p = [*params, *([0.0] * (7 - len(params)))]
@@ -109,5 +110,5 @@ def plant_process(*args: str):
 
 def tilt_deg(q_wxyz) -> float:
     """Tilt angle (deg) of a body->NED quaternion: angle between body z and NED z."""
-    w, x, y, z = q_wxyz
+    _, x, y, _ = q_wxyz
     return math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))))

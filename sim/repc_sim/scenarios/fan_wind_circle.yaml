@@ -11,13 +11,13 @@ environment:
     turbulence: {sigma_m_s: 0.4, length_scale_m: 3.0, reference_speed_m_s: 2.0}
     fan_ring:
       count: 8
-      radius_m: 3.2
-      center_ned_m: [0.0, 0.0, -1.2]
-      aim_offset_deg: 25.0
+      radius_m: 3.0
+      center_ned_m: [1.0, 0.0, -1.2]   # off the circle's centre: strong spatial variation
+      aim_offset_deg: 10.0
       exit_speed_m_s: 6.0
       fan_radius_m: 0.4
-      decay_length_m: 2.0
-      spread: 0.15
+      decay_length_m: 1.0
+      spread: 0.08
 sensors:
   source: mocap
 mission:
