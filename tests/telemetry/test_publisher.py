@@ -320,3 +320,41 @@ def test_congestion_control_is_drop_on_every_publisher():
             e.undeclare()
         session.close()
         pub.close(timeout_s=1.0)
+
+
+def test_client_mode_through_an_in_test_router():
+    from .zhelp import loopback_config
+
+    rport = free_port()
+    router = zenoh.open(loopback_config(listen=[f"tcp/127.0.0.1:{rport}"], mode="router"))
+    try:
+        ep = f"tcp/127.0.0.1:{rport}"
+        s = TelemetrySettings(vehicle_id=VID, mode="client", listen_endpoints=(),
+                              connect_endpoints=(ep,))
+        pub = TelemetryPublisher(s)
+        try:
+            assert pub.wait_ready(5.0) and pub.state == UP
+            client = zenoh.open(loopback_config(connect=[ep], mode="client"))
+            try:
+                col = Collector()
+                sub = client.declare_subscriber(f"repc/{VID}/events", col)
+                try:
+                    assert publish_until(pub.publish_event, event, col, lambda it: len(it) >= 1)
+                    assert schema.parse(col.items[0][1])["type"] == "event"
+                finally:
+                    sub.undeclare()
+            finally:
+                client.close()
+        finally:
+            assert pub.close(timeout_s=3.0)
+    finally:
+        router.close()
+
+
+def test_tls_fragment_is_passed_through_to_the_zenoh_config():
+    tls = ("transport/link/tls/root_ca_certificate", '"/etc/repc/ca.pem"')
+    conf = build_zenoh_config(TelemetrySettings(vehicle_id=VID, json5_overrides=(tls,)))
+    assert json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) == \
+        "/etc/repc/ca.pem"
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("mode")) == "peer"
