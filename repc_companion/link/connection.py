@@ -100,7 +100,8 @@ class MavlinkConnection:
     baud : int
         Serial links only.
     max_msgs_per_wakeup : int
-        Bound on the work one reader wake-up does before yielding to the loop.
+        Bound on the work one reader wake-up does before yielding to the loop (32 messages
+        are ~2 ms of parsing and decoding here).
     poll_interval_s : float
         Polling period for links without a selectable descriptor.
     reconnect_interval_s : float
@@ -121,7 +122,7 @@ class MavlinkConnection:
         target_component: int = codec.AUTOPILOT_COMPONENT_ID,
         heartbeat_hz: float = 1.0,
         baud: int = 921600,
-        max_msgs_per_wakeup: int = 256,
+        max_msgs_per_wakeup: int = 32,
         poll_interval_s: float = 0.002,
         reconnect_interval_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
@@ -245,6 +246,7 @@ class MavlinkConnection:
     def _on_readable(self) -> None:
         f = self._file
         got = 0
+        exhausted = True
         for _ in range(self._max_per_wakeup):
             try:
                 msg = f.recv_msg()
@@ -255,9 +257,15 @@ class MavlinkConnection:
                     self._tcp_down()
                 return
             if msg is None:
+                exhausted = False
                 break
             got += 1
             self._handle(msg, self._clock())
+        if exhausted and self._loop is not None and not self._closed:
+            # Budget used up: let the loop run its other callbacks (the control cycle), then
+            # continue; bytes already inside pymavlink's buffer would not wake the selector.
+            self._loop.call_soon(self._on_readable)
+            return
         if got == 0 and isinstance(f, mavutil.mavtcp) and self._tcp_at_eof():
             self._tcp_down()
             return

@@ -382,3 +382,34 @@ def test_poll_fallback_without_selectable_descriptor():
                 peer.close()
             await conn.close()
     run(main())
+
+
+def test_bounded_drain_gets_everything_incl_several_messages_per_datagram():
+    async def main():
+        async with linked(peer_kw=dict(heartbeat_hz=0), max_msgs_per_wakeup=1) as (conn, peer):
+            ticks = []
+            loop = asyncio.get_running_loop()
+
+            def tick():  # stands in for the control cycle: must keep running during a burst
+                ticks.append(time.monotonic())
+                if len(ticks) < 10_000:
+                    loop.call_soon(tick)
+
+            loop.call_soon(tick)
+            bufs = []
+            for i in range(30):
+                buf = odometry(i).pack(peer.mav)
+                peer.mav.seq = (peer.mav.seq + 1) % 256
+                bufs.append(buf)
+            for j in range(0, 30, 3):  # three MAVLink packets in each datagram
+                peer.send_raw(b"".join(bufs[j:j + 3]))
+            for _ in range(200):
+                s = conn.latest_from(codec.Odometry, 1, 1)
+                if s is not None and s.count == 30:
+                    break
+                await asyncio.sleep(0.01)
+            s = conn.latest_from(codec.Odometry, 1, 1)
+            assert s is not None and s.count == 30 and s.value.time_usec == 1029
+            assert conn.counters.dropped_malformed == 0
+            assert len(ticks) > 30
+    run(main())
