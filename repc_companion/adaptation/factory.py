@@ -32,7 +32,8 @@ def make_adaptation(settings: AdaptationSettings, model, dt_s: float, *,
     By default the nominal prediction x~ and the discrete input matrix B come from
     ``repc_companion.control.discretize`` (exact ZOH for linear models, RK4 otherwise; B at the
     model's nominal point about x = 0). ``predictor`` / ``b_d`` override them (tests, or a
-    controller that already owns a discretizer). Raises ValueError naming the bad field.
+    controller that already owns a discretizer); with both given, ``model`` may be None and
+    (n, m) is taken from ``b_d``. Raises ValueError naming the bad field.
     """
     if not isinstance(settings, AdaptationSettings):
         raise ValueError(f"settings must be an AdaptationSettings, got {settings!r}")
@@ -47,5 +48,8 @@ def make_adaptation(settings: AdaptationSettings, model, dt_s: float, *,
         if b_d is None:
             x_lin = np.zeros(model.n)
             b_d = disc.linearize(x_lin, np.asarray(model.nominal_input(x_lin), float)).B
-    learner = make_learner(settings, model.n + model.m, dt_s)
+    b_d = np.asarray(b_d, dtype=float)
+    if b_d.ndim != 2:
+        raise ValueError(f"b_d must be an (n, m) matrix, got shape {b_d.shape}")
+    learner = make_learner(settings, b_d.shape[0] + b_d.shape[1], dt_s)
     return Adaptation(settings, learner, predictor, b_d, dt_s)

@@ -162,12 +162,13 @@ class ISSGPRSettings:
         Observation noise sigma_n (output units); the ridge regularizer is ``sigma_n**2``.
     seed : int
         Seed of the frequency draw (the same seed gives the same features).
-    gram_update : {"cholesky", "inverse"}
+    gram_update : {"inverse", "cholesky"}
         ``cholesky``: rank-1 update of the Cholesky factor of the regularized Gram matrix
         (Gijsberts and Metta; LAPACK tpqrt). ``inverse``: Sherman-Morrison update of its
-        inverse (BLAS symv/syr). Both O(D^2) per sample with the same estimate in exact
-        arithmetic; the inverse form is several times cheaper here, the factor form is the
-        numerically robust one.
+        inverse (BLAS symv/syr). Both are O(D^2) per sample and equal batch ridge regression
+        to 1e-8 (tests). Default ``inverse``: at D = 200 it costs ~10 us tight here against
+        ~400 us for the factor update (LAPACK call overhead per column), the only way to stay
+        in the 150 us budget; ``cholesky`` is the numerically more robust form.
     """
 
     n_frequencies: int = 200
@@ -175,7 +176,7 @@ class ISSGPRSettings:
     signal_std: float = 0.05
     noise_std: float = 0.02
     seed: int = 0
-    gram_update: str = "cholesky"
+    gram_update: str = "inverse"
 
     def __post_init__(self) -> None:
         _count("issgpr.n_frequencies", self.n_frequencies)

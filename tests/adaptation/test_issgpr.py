@@ -78,12 +78,13 @@ def test_predictive_variance_matches_batch_formula(gram):
 def test_features_approximate_the_squared_exponential_kernel():
     d = 3
     ls = (0.7, 1.3, 2.0)
-    learner = ISSGPR(ISSGPRSettings(n_frequencies=4000, length_scales=ls, signal_std=1.0), d, 1)
+    learner = ISSGPR(ISSGPRSettings(n_frequencies=1000, length_scales=ls, signal_std=1.0), d, 1)
     rng = np.random.default_rng(5)
     for _ in range(20):
         a, b = rng.standard_normal(d), rng.standard_normal(d)
         k_true = np.exp(-0.5 * np.sum(((a - b) / np.array(ls)) ** 2))
-        assert learner.features(a) @ learner.features(b) == pytest.approx(k_true, abs=0.05)
+        # Monte-Carlo error of the estimate ~ 1 / sqrt(2 D) = 0.022: 0.1 is 4.5 sigma
+        assert learner.features(a) @ learner.features(b) == pytest.approx(k_true, abs=0.1)
 
 
 def test_infinite_length_scale_ignores_that_input():

@@ -1,0 +1,123 @@
+"""Closed loops: the quadrotor translational model under Robust EPC with a constant crosswind
+and a hover-throttle error (issue 3 acceptance, paper sect. 3.2.1 / Fig. 8)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from repc_companion.adaptation import (
+    AdaptationSettings,
+    ISSGPRSettings,
+    SampleStatus,
+    make_adaptation,
+)
+from repc_companion.control.constraints import Polytope
+from repc_companion.control.robust_epc import Estimate, RobustEPC
+from repc_companion.control.settings import EPCSettings
+from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
+
+DT_S = 0.01
+G_M_S2 = QUADROTOR_0_79KG.gravity_m_s2
+WIND_NED_M_S = np.array([0.0, 6.0, 0.0])  # 6 m/s crosswind (east), orthogonal to the path
+DRAG_PER_S = 0.25  # air-relative linear drag: 1.5 m/s^2 at rest in the 6 m/s wind
+THRUST_GAIN = 0.9  # the true thrust is 10 % below the modelled one (wrong hover throttle)
+DURATION_S = 24.0
+TAIL_S = 6.0  # the steady-state offset is the mean error over the last TAIL_S seconds
+OFFSET_FRACTION = 0.25  # adapted offset must be below this fraction of the unadapted one
+
+
+def plant_step(x: np.ndarray, u: np.ndarray, substeps: int = 10) -> np.ndarray:
+    """True dynamics: p_dot = v, v_dot = 0.9 u + g e_z + k (v_wind - v) (Euler substeps)."""
+    h = DT_S / substeps
+    x = x.copy()
+    for _ in range(substeps):
+        acc = THRUST_GAIN * u + DRAG_PER_S * (WIND_NED_M_S - x[3:6])
+        acc[2] += G_M_S2
+        x[0:3] += h * x[3:6] + 0.5 * h * h * acc
+        x[3:6] += h * acc
+    return x
+
+
+def reference(t0_s: float, horizon: int) -> np.ndarray:
+    """r_1..r_N: back and forth along north, +-1.8 m (the paper's 3.6 m laps), at 1.5 m up."""
+    t = t0_s + DT_S * np.arange(1, horizon + 1)
+    w = 0.5
+    ref = np.zeros((horizon, 6))
+    ref[:, 0] = 1.8 * np.sin(w * t)
+    ref[:, 2] = -1.5
+    ref[:, 3] = 1.8 * w * np.cos(w * t)
+    return ref
+
+
+def epc_settings() -> EPCSettings:
+    g_in, lim_in = QUADROTOR_0_79KG.input_constraint_rows()
+    vmax = 2.0
+    sc = Polytope.box(6, {3: (-vmax, vmax), 4: (-vmax, vmax), 5: (-vmax, vmax)})
+    return EPCSettings(6, 3, sc, Polytope(g_in, lim_in), q=[10.0, 10.0, 10.0, 1.0, 1.0, 1.0],
+                       r=0.1, horizon=25, dt_s=DT_S, process_noise=1e-6, alpha=0.05,
+                       meas_noise=1e-4)
+
+
+STRATEGIES = {
+    "observer": AdaptationSettings(kind="observer"),
+    "lwpr": AdaptationSettings(kind="lwpr"),
+    # D = 64 keeps this pure-Python loop quick (the D = 200 default is timed by the bench).
+    "issgpr": AdaptationSettings(kind="issgpr", issgpr=ISSGPRSettings(n_frequencies=64)),
+}
+
+
+def fly(adaptation: AdaptationSettings | None, seed: int = 0) -> dict:
+    """Fly DURATION_S; return the mean tail error (east, down) and adaptation statistics."""
+    model = QuadrotorTranslational(QUADROTOR_0_79KG)
+    settings = epc_settings()
+    ctrl = RobustEPC(model, settings)
+    adapt = make_adaptation(adaptation or AdaptationSettings(kind="none"), model, DT_S)
+    rng = np.random.default_rng(seed)
+    cov = np.diag([1e-4] * 3 + [4e-4] * 3)
+    x = np.array([0.0, 0.0, -1.5, 0.9, 0.0, 0.0])
+    u_prev = model.nominal_input(x)
+    x_prev = None
+    steps = int(DURATION_S / DT_S)
+    tail = int(TAIL_S / DT_S)
+    err = np.zeros((steps, 6))
+    statuses = []
+    for k in range(steps):
+        x_meas = x + rng.normal(0.0, [3e-3] * 3 + [5e-3] * 3)  # estimator noise
+        if x_prev is not None:
+            statuses.append(adapt.observe(x_meas, u_prev, x_prev))
+        corr = adapt.correction(x_meas, u_prev)
+        ref = reference(k * DT_S, settings.horizon)
+        res = ctrl.step(Estimate(x_meas, cov), ref, corr)
+        assert np.all(np.isfinite(res.u_applied))
+        err[k] = x - reference((k - 1) * DT_S, 1)[0]
+        x_prev, u_prev = x_meas, res.u_applied
+        x = plant_step(x, res.u_applied)
+        assert np.all(np.abs(x[0:3]) < 20.0), "diverged"
+    return {
+        "offset_east_m": float(np.mean(err[-tail:, 1])),
+        "offset_down_m": float(np.mean(err[-tail:, 2])),
+        "rms_east_m": float(np.sqrt(np.mean(err[-tail:, 1] ** 2))),
+        "statuses": statuses,
+        "adapt": adapt,
+    }
+
+
+@pytest.fixture(scope="module")
+def unadapted() -> dict:
+    return fly(None)
+
+
+def test_unadapted_controller_shows_the_offset(unadapted):
+    # the wind pushes east (+), the weak thrust lets it sink (+down): a clear steady offset
+    assert unadapted["offset_east_m"] > 0.05
+    assert unadapted["offset_down_m"] > 0.05
+
+
+@pytest.mark.parametrize("name", sorted(STRATEGIES))
+def test_each_strategy_removes_the_steady_state_offset(name, unadapted):
+    out = fly(STRATEGIES[name])
+    assert abs(out["offset_east_m"]) < OFFSET_FRACTION * unadapted["offset_east_m"], out
+    assert abs(out["offset_down_m"]) < OFFSET_FRACTION * unadapted["offset_down_m"], out
+    accepted = sum(s is SampleStatus.ACCEPTED for s in out["statuses"])
+    assert accepted > 0.99 * len(out["statuses"])

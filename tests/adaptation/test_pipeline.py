@@ -1,0 +1,150 @@
+"""The per-cycle pipeline: residuals against the nominal model, bad input, filter, mapping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from repc_companion.adaptation import (
+    AdaptationSettings,
+    ISSGPRSettings,
+    LowPassFilter,
+    SampleStatus,
+    make_adaptation,
+)
+from repc_companion.adaptation.lowpass import lowpass_coefficient
+from repc_companion.control.discretize import Discretizer
+from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
+
+DT_S = 0.01
+KINDS = ("observer", "lwpr", "issgpr")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return QuadrotorTranslational(QUADROTOR_0_79KG)
+
+
+def _adapt(model, kind, **kw):
+    if kind == "issgpr":  # small D: these tests are about the pipeline, not the learner
+        kw["issgpr"] = ISSGPRSettings(n_frequencies=40)
+    return make_adaptation(AdaptationSettings(kind=kind, **kw), model, DT_S)
+
+
+def test_residual_is_taken_against_the_nominal_prediction(model):
+    adapt = _adapt(model, "observer")
+    disc = Discretizer(model, DT_S)
+    x_prev = np.array([0.1, 0.2, -1.0, 0.3, -0.2, 0.1])
+    u_prev = np.array([0.5, -0.3, -9.5])
+    d = np.array([0.4, -1.2, 0.8])  # unmodelled acceleration
+    x_k = disc.predict(x_prev, u_prev + d)
+    assert adapt.observe(x_k, u_prev, x_prev) is SampleStatus.ACCEPTED
+    np.testing.assert_allclose(adapt.last_residual, DT_S * d, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_input_disturbance_is_learned_and_mapped_to_b_d_and_minus_d(model, kind):
+    adapt = _adapt(model, kind)
+    disc = Discretizer(model, DT_S)
+    b_d = disc.linearize(np.zeros(6), model.nominal_input(np.zeros(6))).B
+    rng = np.random.default_rng(21)
+    d = np.array([0.5, 1.5, 1.0])  # constant wind + weak thrust (m/s^2)
+    x = np.array([0.0, 0.0, -1.5, 0.0, 0.0, 0.0])
+    u = model.nominal_input(x)
+    for _ in range(600):  # hover jitter
+        u_k = u + 0.1 * rng.standard_normal(3)
+        x_next = disc.predict(x, u_k + d)
+        adapt.observe(x_next, u_k, x)
+        corr = adapt.correction(x_next, u_k)
+        x = x_next
+        x[3:6] *= 0.5  # keep it near hover
+    np.testing.assert_allclose(corr.u_comp, -d, atol=0.05)
+    np.testing.assert_allclose(corr.rho_hat, b_d @ -corr.u_comp, atol=1e-12)
+
+
+def test_residual_mapping_keeps_only_the_learned_rows(model):
+    adapt = _adapt(model, "observer", mapping="residual", learned_outputs=(3, 4, 5))
+    for _ in range(400):
+        adapt.learner.update(None, np.array([0.01, 0.0, -0.02]))
+        corr = adapt.correction(np.zeros(6), model.nominal_input(np.zeros(6)))
+    np.testing.assert_allclose(corr.rho_hat, [0, 0, 0, 0.01, 0.0, -0.02], atol=1e-9)
+    np.testing.assert_allclose(corr.u_comp, [-1.0, 0.0, 2.0], atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize(
+    "where, value",
+    [("x_k", np.nan), ("x_prev", np.inf), ("u_prev", -np.inf), ("x_k", 1e9), ("x_prev", 1e9)],
+)
+def test_bad_samples_are_rejected_without_touching_the_learner(model, kind, where, value):
+    adapt = _adapt(model, kind)
+    disc = Discretizer(model, DT_S)
+    rng = np.random.default_rng(22)
+    x = np.zeros(6)
+    for _ in range(30):
+        u = model.nominal_input(x) + 0.1 * rng.standard_normal(3)
+        x_next = disc.predict(x, u + 0.5)
+        adapt.observe(x_next, u, x)
+        adapt.correction(x_next, u)
+        x = x_next
+    zeta_q = np.concatenate([x, u])
+    before = adapt.learner.predict(zeta_q).copy()
+    filt = adapt.filter.y.copy()
+    args = {"x_k": disc.predict(x, u).copy(), "u_prev": u.copy(), "x_prev": x.copy()}
+    args[where][1 if where == "u_prev" else 4] = value
+    status = adapt.observe(args["x_k"], args["u_prev"], args["x_prev"])
+    expected = (SampleStatus.REJECTED_OUTLIER if np.isfinite(value)
+                else SampleStatus.REJECTED_NONFINITE)
+    assert status is expected
+    np.testing.assert_array_equal(adapt.learner.predict(zeta_q), before)
+    np.testing.assert_array_equal(adapt.filter.y, filt)
+    assert adapt.counts[expected] == 1
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_correction_is_always_finite_and_bounded(model, kind):
+    adapt = _adapt(model, kind, max_abs_residual=0.05)
+    for x in (np.full(6, np.nan), np.full(6, 1e300), np.zeros(6)):
+        corr = adapt.correction(x, np.array([0.0, 0.0, -9.8]))
+        assert corr.is_finite()
+        assert np.all(np.abs(corr.rho_hat[3:]) <= 0.05 + 1e-15)
+    assert adapt.observe(np.zeros(5), np.zeros(3), np.zeros(6)) is SampleStatus.REJECTED_SHAPE
+
+
+def test_kind_none_learns_nothing(model):
+    adapt = _adapt(model, "none")
+    assert not adapt.enabled
+    assert adapt.observe(np.zeros(6), np.zeros(3), np.zeros(6)) is SampleStatus.DISABLED
+    corr = adapt.correction(np.zeros(6), np.zeros(3))
+    np.testing.assert_array_equal(corr.rho_hat, np.zeros(6))
+    np.testing.assert_array_equal(corr.u_comp, np.zeros(3))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_reset_hook(model, kind):
+    adapt = _adapt(model, kind)
+    disc = Discretizer(model, DT_S)
+    x, u = np.zeros(6), model.nominal_input(np.zeros(6))
+    for _ in range(100):
+        x_next = disc.predict(x, u + 1.0)
+        adapt.observe(x_next, u, x)
+        corr = adapt.correction(x_next, u)
+        x = x_next
+    adapt.reset(clear=False)  # re-anchor: the learned correction survives
+    assert np.allclose(adapt.correction(x, u).u_comp, corr.u_comp, atol=0.05)
+    adapt.reset(clear=True)  # forget: restart from zero
+    np.testing.assert_array_equal(adapt.filter.y, 0.0)
+    np.testing.assert_array_equal(adapt.correction(x, u).u_comp, np.zeros(3))
+
+
+def test_lowpass_step_response_is_first_order():
+    f = LowPassFilter(2, cutoff_hz=3.0, dt_s=DT_S)
+    a = lowpass_coefficient(3.0, DT_S)
+    for k in range(1, 50):
+        y = f.step(np.array([1.0, -2.0]))
+        np.testing.assert_allclose(y, np.array([1.0, -2.0]) * (1.0 - (1.0 - a) ** k), atol=1e-14)
+    # the time constant is 1 / (2 pi f_c): 63 % after tau
+    g = LowPassFilter(1, cutoff_hz=1.0, dt_s=1e-4)
+    for _ in range(round(1.0 / (2 * np.pi) / 1e-4)):
+        out = g.step(np.array([1.0]))
+    assert out[0] == pytest.approx(1.0 - np.exp(-1.0), abs=1e-3)
