@@ -52,8 +52,10 @@ def default_rates_hz(world: World) -> dict[int, float]:
 class MavlinkEndpoint:
     """See module docstring. ``url`` is a pymavlink connection string (udpin:/udpout:)."""
 
-    def __init__(self, url: str, world: World):
+    def __init__(self, url: str, world: World, lockstep: bool = False):
         self.url = url
+        self.lockstep = lockstep
+        self.step_marker = 331 if world.flavour.name == "px4" else 32
         self.world = world
         self.conn = mavutil.mavlink_connection(
             url, source_system=1, source_component=1, dialect="all"
@@ -81,15 +83,21 @@ class MavlinkEndpoint:
 
     def send_streams(self) -> None:
         """Send every stream due at the world's current step (rates are whole-step divisors),
-        packed into ONE UDP datagram as PX4 does, with ODOMETRY (the step marker) last."""
+        packed into ONE UDP datagram as PX4 does, the step marker (ODOMETRY for PX4,
+        LOCAL_POSITION_NED for ArduPilot) last; in lockstep the marker goes out every step."""
         k = self.world.step_index
         mav = self.mav
         chunks = []
-        for msg_id in sorted(self.rates_hz, key=lambda m: (m == 331, m)):
+        marker = self.step_marker
+        for msg_id in sorted(self.rates_hz, key=lambda m: (m == marker, m)):
             hz = self.rates_hz[msg_id]
             if hz <= 0:
                 continue
-            every = max(1, round(1.0 / (hz * self.world.dt_s)))
+            every = (
+                1
+                if (self.lockstep and msg_id == marker)
+                else max(1, round(1.0 / (hz * self.world.dt_s)))
+            )
             if k % every == 0:
                 chunks.append(self._build(msg_id).pack(mav))
                 mav.seq = (mav.seq + 1) % 256

@@ -79,7 +79,7 @@ class SimPlant:
         self.lockstep_timeout_s = lockstep_timeout_s
         self.world = World(scenario, flavour, seed)
         try:
-            self.endpoint = MavlinkEndpoint(mavlink_url, self.world)
+            self.endpoint = MavlinkEndpoint(mavlink_url, self.world, lockstep)
         except OSError as err:
             raise bad_value(
                 "mavlink", mavlink_url, f"cannot open ({err.strerror or err})"
@@ -166,9 +166,7 @@ class SimPlant:
             if time.monotonic() >= next_beat:
                 next_beat += 1.0
                 ep.send_heartbeat()
-                for msg_id in (331, 32, 31):
-                    if ep.rates_hz.get(msg_id, 0) > 0:
-                        ep._send(ep._build(msg_id))
+                ep.send_streams()
         return time.monotonic()
 
     def _run_lockstep(self, n_steps: int) -> None:

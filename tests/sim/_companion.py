@@ -112,3 +112,92 @@ def tilt_deg(q_wxyz) -> float:
     """Tilt angle (deg) of a body->NED quaternion: angle between body z and NED z."""
     _, x, y, _ = q_wxyz
     return math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))))
+
+
+MARKER = {"px4": "ODOMETRY", "ardupilot": "LOCAL_POSITION_NED"}
+
+
+def _msg_time_s(msg) -> float:
+    if hasattr(msg, "time_usec"):
+        return msg.time_usec / 1e6
+    return msg.time_boot_ms / 1e3
+
+
+class LockstepSession:
+    """In-process lockstep plant (daemon thread) + a companion on a free loopback port.
+
+    ``step(n, ...)`` sends one setpoint per step and waits for the next step marker;
+    ``idle(n)`` waits for n markers without sending (lost setpoints, advanced on timeout).
+    Every received message is kept in ``seen[type]``.
+    """
+
+    def __init__(self, scenario, flavour="px4", seed=0, timeout_s=0.05, truth_log=None):
+        from repc_sim.plant import SimPlant, start_plant_thread
+
+        port = free_udp_port()
+        self.comp = Companion(port)
+        self.flavour = flavour
+        self.marker = MARKER[flavour]
+        self.plant = SimPlant(
+            scenario,
+            flavour=flavour,
+            seed=seed,
+            mavlink_url=f"udpout:127.0.0.1:{port}",
+            lockstep=True,
+            truth_log=truth_log,
+            lockstep_timeout_s=timeout_s,
+            log=lambda s: None,
+        )
+        self.world = self.plant.world
+        self.thread = start_plant_thread(self.plant, 3600.0)
+        self.seen: dict[str, list] = {}
+        self.t_s = -1.0
+        assert self._collect_until("HEARTBEAT", 5.0) is not None
+
+    def close(self) -> None:
+        self.plant.stop()
+        self.thread.join(10.0)
+        self.comp.close()
+        assert not self.thread.is_alive()
+
+    def _collect_until(self, mtype: str, timeout_s: float, pred=lambda m: True):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            msg = self.comp.recv(max(end - time.monotonic(), 0.01))
+            if msg is None:
+                continue
+            self.seen.setdefault(msg.get_type(), []).append(msg)
+            if msg.get_type() == mtype and pred(msg):
+                return msg
+        return None
+
+    def _next_marker(self):
+        msg = self._collect_until(self.marker, 5.0, lambda m: _msg_time_s(m) > self.t_s + 1e-9)
+        assert msg is not None, "plant stopped answering"
+        self.t_s = _msg_time_s(msg)
+        return msg
+
+    def step(self, n: int = 1, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, thrust=0.5, type_mask=7):
+        """n lockstep periods with the same setpoint; returns the last marker message."""
+        msg = None
+        for _ in range(n):
+            self.comp.setpoint(roll_rad, pitch_rad, yaw_rad, thrust, type_mask)
+            msg = self._next_marker()
+        return msg
+
+    def idle(self, n: int):
+        """Wait for n markers without sending setpoints."""
+        msg = None
+        for _ in range(n):
+            msg = self._next_marker()
+        return msg
+
+    def command(self, cmd: int, *params: float) -> int | None:
+        """COMMAND_LONG; returns the ACK result (the plant answers while it waits)."""
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.comp.mav.command_long_send(1, 1, cmd, 0, *p)
+        ack = self._collect_until("COMMAND_ACK", 3.0, lambda m: m.command == cmd)
+        return None if ack is None else ack.result
+
+    def count(self, mtype: str) -> int:
+        return len(self.seen.get(mtype, []))

@@ -1,0 +1,22 @@
+"""Fixtures of the plant tests."""
+
+import pytest
+from repc_sim.scenario import load_scenario
+
+from ._companion import LockstepSession
+
+
+@pytest.fixture
+def session_factory():
+    """Build LockstepSessions (scenario name or object); all are closed at teardown."""
+    made = []
+
+    def make(scenario="hover", **kwargs):
+        scn = load_scenario(scenario) if isinstance(scenario, str) else scenario
+        s = LockstepSession(scn, **kwargs)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
