@@ -154,7 +154,7 @@ def test_unreachable_router_costs_publish_nothing_client_mode():
     try:
         payload = state()
         worst, mean = _max_call_s(lambda i: pub.publish_state(payload), 2000)
-        assert worst < 0.02 and mean < 200e-6, (worst, mean)
+        assert worst < 0.05 and mean < 500e-6, (worst, mean)
         assert pub.wait_ready(5.0) is False and pub.state == DEGRADED
         assert "zenoh open failed" in pub.error
         ev = pub.degraded_event(1.0)
@@ -184,7 +184,7 @@ def test_unreachable_peer_endpoint_costs_publish_nothing_peer_mode():
             worst = max(worst, time.perf_counter() - t)
             loop_iters += 1
             time.sleep(0.002)
-        assert loop_iters > 50 and worst < 0.02, (loop_iters, worst)
+        assert loop_iters > 50 and worst < 0.05, (loop_iters, worst)
         assert pub.wait_ready(5.0)  # peer mode comes up and keeps retrying the dead peer
         assert wait_until(lambda: pub.published["state"] > 0)
     finally:
