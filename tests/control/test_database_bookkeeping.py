@@ -102,12 +102,10 @@ def test_dependent_active_sets_are_rejected():
     eid, why = db.add(dup, 0.0)
     assert eid == -1 and why == "linearly dependent active rows"
     assert not db.is_independent(dup)
-    sub = db.independent_subset(dup + (5 * prob.rx + 1,), lam=np.array([2.0, 1.0, 0.5]))
+    sub = db.independent_subset((*dup, 5 * prob.rx + 1), lam=np.array([2.0, 1.0, 0.5]))
     assert len(sub) == 2 and db.is_independent(sub)
     assert (5 * prob.rx + 1) in sub
     # More rows than decision variables are always dependent.
-    many = tuple(range(0, prob.N * prob.rx, prob.rx)) + (prob.N * prob.rx,)
-    assert len(many) > prob.nu - 1
     assert len(db.independent_subset(tuple(range(prob.rows)))) <= prob.nu
     assert db.add(tuple(range(prob.rows)), 0.0)[0] == -1
 
@@ -178,7 +176,7 @@ def _flown_controller(steps=80, **kw):
     x = np.zeros(6)
     for t in range(steps):
         target = [3.0, -2.0, 1.0] if t < steps // 2 else [0.0, 0.0, 0.0]
-        res = ctrl.step(Estimate(x, 1e-5 * np.eye(6)), np.tile(target + [0, 0, 0], (25, 1)))
+        res = ctrl.step(Estimate(x, 1e-5 * np.eye(6)), np.tile([*target, 0, 0, 0], (25, 1)))
         x = a @ x + b @ res.u_applied + e
     return s, ctrl, x
 
