@@ -80,7 +80,8 @@ def test_subscriber_receives_state_control_events():
             assert st["pos_ned_m"] == [1, 2, -3] and st["cov_diag"][3] is None
             assert got[f"repc/{VID}/control"]["controller_index"] == 3
             assert got[f"repc/{VID}/events"]["kind"] == "mode_change"
-            assert pub.published["events"] == 1 and pub.put_errors == 0
+            # the counter is bumped after put() returns, possibly after delivery
+            assert wait_until(lambda: pub.published["events"] == 1) and pub.put_errors == 0
         finally:
             sub.undeclare()
 
