@@ -235,6 +235,10 @@ class Autopilot:
             up = float(self.params.get("PILOT_SPEED_UP", self.cfg.pilot_speed_up_m_s))
             dn = float(self.params.get("PILOT_SPEED_DN", self.cfg.pilot_speed_dn_m_s))
             climb = (sp.thrust - 0.5) * 2.0 * (up if sp.thrust >= 0.5 else dn)
+            if self._landed and climb <= 0.0:
+                # ArduPilot stays landed (spooled down) until a positive climb rate is asked.
+                self._pos_ctl.reset()
+                return AttitudeCommand(sp.q_wxyz, sp.rates_frd_rad_s, 0.0)
             tilt_cos = float(quat_to_rot(q_wxyz)[2, 2])
             thr = self._pos_ctl.climb_rate_thrust(climb, est_vel, tilt_cos, dt_s)
             return AttitudeCommand(sp.q_wxyz, sp.rates_frd_rad_s, thr)

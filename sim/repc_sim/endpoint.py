@@ -127,6 +127,40 @@ class MavlinkEndpoint:
     def poll(self) -> int:
         """Handle every pending message; returns the number of setpoints among them."""
         before = self.setpoints
+        if isinstance(self.conn, mavutil.mavudp):
+            self._poll_datagrams()
+        else:
+            self._poll_stream()
+        return self.setpoints - before
+
+    def _poll_datagrams(self) -> None:
+        # One datagram = whole frames: parse it alone and drop any partial frame it ends with,
+        # so garbage can never swallow the next datagram's messages.
+        mav = self.mav
+        for _ in range(10000):
+            try:
+                data = self.conn.recv()
+            except OSError:
+                self.counters["rx_error"] += 1
+                break
+            if not data:
+                break
+            try:
+                msgs = mav.parse_buffer(data) or []
+            except Exception:  # malformed bytes must never stop the plant
+                self.counters["rx_error"] += 1
+                msgs = []
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            mav.have_prefix_error = False
+            for msg in msgs:
+                try:
+                    self._dispatch(msg)
+                except Exception:
+                    self.counters["rx_error"] += 1
+
+    def _poll_stream(self) -> None:
         for _ in range(10000):
             try:
                 msg = self.conn.recv_msg()
@@ -139,7 +173,6 @@ class MavlinkEndpoint:
                 self._dispatch(msg)
             except Exception:
                 self.counters["rx_error"] += 1
-        return self.setpoints - before
 
     def _dispatch(self, msg) -> None:
         mtype = msg.get_type()
