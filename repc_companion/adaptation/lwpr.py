@@ -22,6 +22,8 @@ Bounded cost: one batched activation over at most ``max_fields`` centres, then t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from repc_companion.adaptation.issgpr import inverse_length_scales
@@ -129,7 +131,7 @@ class LWPR:
     # -- learning ------------------------------------------------------------------------
     def update(self, zeta: np.ndarray, rho: np.ndarray) -> SampleStatus:
         """Learn one sample (zeta (d,), rho (p,)); creates a field if none is activated."""
-        if not (np.isfinite(zeta).all() and np.isfinite(rho).all()):
+        if not math.isfinite(zeta.sum() + rho.sum()):  # any NaN/Inf (or absurd overflow)
             return SampleStatus.REJECTED_NONFINITE
         s = zeta * self._inv_scale
         w = self._activations(s)
@@ -145,71 +147,68 @@ class LWPR:
         if idx.shape[0] == 0:
             return SampleStatus.ACCEPTED  # nothing close enough; the cap was hit
         rows = self._stats[idx]  # gathered copy (k, width)
-        v = self._layout.views(rows)
-        self._pls_update(rows, v, s, rho, w[idx])
-        offset, slope = self._local_models(v, self._c[idx])
-        if not (np.isfinite(offset).all() and np.isfinite(slope).all()):
+        offset, slope = self._pls_update(rows, s, rho, w[idx], self._c[idx])
+        if not math.isfinite(offset.sum() + slope.sum()):
             return SampleStatus.REJECTED_NUMERICS  # nothing was written back
         self._stats[idx] = rows
         self._offset[idx] = offset
         self._slope[idx] = slope
         return SampleStatus.ACCEPTED
 
-    def _pls_update(self, rows: np.ndarray, v: dict[str, np.ndarray], s: np.ndarray,
-                    y: np.ndarray, w: np.ndarray) -> None:
-        """Incremental PLS step of Vijayakumar et al. (2005, Table 3) on k fields, in place.
+    def _pls_update(self, rows: np.ndarray, s: np.ndarray, y: np.ndarray, w: np.ndarray,
+                    centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Incremental PLS step (Vijayakumar et al. 2005, Table 3) on k fields, in place.
 
-        ``rows`` (k, width) the gathered statistics, ``v`` its views of shapes w_sum (k,),
-        x0 (k, d), beta0 (k, p), u (k, p, R, d), ss/sr (k, p, R), sz (k, p, R, d);
-        ``s`` (d,), ``y`` (p,), ``w`` (k,).
+        ``rows`` (k, width) gathered statistics, ``s`` (d,) scaled input, ``y`` (p,),
+        ``w`` (k,) activations, ``centres`` (k, d). Per projection r (z_1 = s - x0,
+        res_0 = y - beta0)::
+
+            u_r += w z_r res_{r-1};  s_r = uh_r . z_r  (uh_r = u_r / |u_r|)
+            SS_r += w s_r^2;  SR_r += w s_r res_{r-1};  SZ_r += w s_r z_r   (after *= lam)
+            beta_r = SR_r / (SS_r + ridge);  p_r = SZ_r / (SS_r + ridge)
+            z_{r+1} = z_r - s_r p_r;  res_r = res_{r-1} - s_r beta_r
+
+        Returns the refreshed local linear models: the PLS chain is linear in the input,
+        ``yhat - beta0 = sum_r beta_r v_r . (s - x0)`` with
+        ``v_r = uh_r^T (I - p_{r-1} uh_{r-1}^T) ... (I - p_1 uh_1^T)``, so
+        offset (k, p) = yhat at the centre and slope (k, p, d) = sum_r beta_r v_r.
         """
+        v = self._layout.views(rows)
         lam = self.settings.forgetting
-        w_old = lam * v["w_sum"]
-        a_new = (w / (w_old + w))[:, None]
-        v["x0"] += a_new * (s - v["x0"])  # x0 <- (lam W x0 + w x) / (lam W + w)
-        v["beta0"] += a_new * (y - v["beta0"])
+        ridge = self.settings.pls_ridge
+        a_new = (w / (lam * v["w_sum"] + w))[:, None]
+        x0, b0 = v["x0"], v["beta0"]
+        x0 += a_new * (s - x0)  # x0 <- (lam W x0 + w s) / (lam W + w)
+        b0 += a_new * (y - b0)
         if lam != 1.0:
             rows[:, self._layout.forgotten] *= lam  # W, u, SS, SR, SZ <- lam * (...)
         v["w_sum"] += w
-        z = np.repeat((s - v["x0"])[:, None, :], self.n_outputs, axis=1)  # (k, p, d)
-        res = y - v["beta0"]  # (k, p)
+        z = (s - x0)[:, None, :]  # (k, 1, d): shared by the outputs until the first deflation
+        res = y - b0  # (k, p)
         w2 = w[:, None]
-        ridge = self.settings.pls_ridge
+        slope = np.zeros((*v["u"].shape[:2], s.shape[0]))
+        done: list[tuple[np.ndarray, np.ndarray]] = []  # (uh_q, p_q) of earlier projections
         for r in range(self.settings.n_projections):
             u_r, sz_r = v["u"][:, :, r, :], v["sz"][:, :, r, :]
-            u_r += (w2 * res)[:, :, None] * z  # u_r += w z res_{r-1}
-            norm2 = (u_r * u_r).sum(-1)
-            proj = (z * u_r).sum(-1) / np.sqrt(np.maximum(norm2, _TINY))  # s_r
+            ss_r, sr_r = v["ss"][:, :, r], v["sr"][:, :, r]
+            u_r += (w2 * res)[:, :, None] * z
+            uh = u_r / np.sqrt(np.maximum(np.einsum("kpd,kpd->kp", u_r, u_r), _TINY))[..., None]
+            proj = np.einsum("kpd,kpd->kp", np.broadcast_to(z, uh.shape), uh)  # s_r
             q = w2 * proj
-            v["ss"][:, :, r] += q * proj  # SS_r += w s_r^2
-            v["sr"][:, :, r] += q * res  # SR_r += w s_r res_{r-1}
-            sz_r += q[:, :, None] * z  # SZ_r += w s_r z
-            inv_ss = 1.0 / (v["ss"][:, :, r] + ridge)
-            z -= (proj * inv_ss)[:, :, None] * sz_r  # z <- z - s_r p_r, p_r = SZ_r / SS_r
-            res = res - proj * inv_ss * v["sr"][:, :, r]  # res_r = res_{r-1} - s_r beta_r
-
-    def _local_models(self, v: dict[str, np.ndarray], centres: np.ndarray):
-        """The PLS chain as one linear map per field and output: yhat = offset + slope (s - c).
-
-        With unit directions uh_r, ``s_r = uh_r . z_r`` and ``z_{r+1} = (I - p_r uh_r^T) z_r``,
-        so ``yhat - beta0 = sum_r beta_r v_r . (s - x0)`` with
-        ``v_r = uh_r^T (I - p_{r-1} uh_{r-1}^T) ... (I - p_1 uh_1^T)``.
-        Returns offset (k, p) and slope (k, p, d).
-        """
-        ridge = self.settings.pls_ridge
-        u = v["u"]
-        uh = u / np.sqrt(np.maximum((u * u).sum(-1), _TINY))[..., None]  # (k, p, R, d)
-        inv_ss = 1.0 / (v["ss"] + ridge)
-        beta = v["sr"] * inv_ss  # (k, p, R)
-        p_load = v["sz"] * inv_ss[..., None]  # (k, p, R, d)
-        slope = np.zeros((*u.shape[:2], u.shape[3]))
-        for r in range(self.settings.n_projections):
-            vr = uh[:, :, r, :].copy()
-            for q in range(r - 1, -1, -1):  # apply (I - p_q uh_q^T) from the left, q = r-1..1
-                vr -= (vr * p_load[:, :, q, :]).sum(-1)[..., None] * uh[:, :, q, :]
-            slope += beta[:, :, r, None] * vr
-        # yhat(s) = beta0 + slope (s - x0) = offset + slope (s - c)
-        offset = v["beta0"] + (slope * (centres - v["x0"])[:, None, :]).sum(-1)
+            ss_r += q * proj
+            sr_r += q * res
+            sz_r += q[:, :, None] * z
+            inv_ss = 1.0 / (ss_r + ridge)
+            beta = sr_r * inv_ss
+            p_r = sz_r * inv_ss[:, :, None]
+            v_r = uh
+            for uh_q, p_q in reversed(done):  # apply (I - p_q uh_q^T) from the left
+                v_r = v_r - np.einsum("kpd,kpd->kp", v_r, p_q)[..., None] * uh_q
+            slope += beta[:, :, None] * v_r
+            done.append((uh, p_r))
+            z = z - proj[:, :, None] * p_r
+            res = res - proj * beta
+        offset = b0 + np.einsum("kpd,kd->kp", slope, centres - x0)
         return offset, slope
 
     # -- prediction ----------------------------------------------------------------------

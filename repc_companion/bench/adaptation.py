@@ -1,0 +1,222 @@
+"""`repc-companion bench-adaptation`: per-step cost of the model learners (issue 3).
+
+For each learner on the 9-dimensional quadrotor input (x (6), u (3)) with 3 learned outputs it
+prints the cost of one control cycle's learner work, ``update(zeta_{k-1}, rho_k)`` followed by
+``predict(zeta_k)``, and of the whole adaptation cycle (``observe`` + ``correction``: nominal
+prediction, gate, learner, filter, mapping):
+
+* paced: sleep until the next period deadline (monotonic clock), then time one call, as in the
+  100 Hz loop (work right after a sleep runs several times slower than in a tight loop here);
+* tight: back to back;
+* growth: p50 of the tight cost per block of samples over ``--growth-samples`` updates, to show
+  that the cost does not grow with the number of samples seen (LWPR fills up to its field cap).
+
+OpenBLAS runs level-2 calls (the ISSGPR Gram update) on several threads; on a loaded 2-core
+machine that was measured 10x slower. ``--blas-threads 1`` (default) limits the loaded OpenBLAS
+libraries to one thread for the run; 0 leaves them as they are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import math
+import os
+import time
+
+import numpy as np
+
+from repc_companion.adaptation import (
+    AdaptationSettings,
+    ISSGPRSettings,
+    make_adaptation,
+    make_learner,
+)
+from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
+
+DT_S = 0.01
+LEARNERS = ("observer", "lwpr", "issgpr", "issgpr-cholesky")
+_BLAS_SETTERS = (
+    "scipy_openblas_set_num_threads",
+    "scipy_openblas_set_num_threads64_",
+    "openblas_set_num_threads",
+    "openblas_set_num_threads64_",
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--learners", default="observer,lwpr,issgpr",
+                        help=f"comma-separated subset of {','.join(LEARNERS)}")
+    parser.add_argument("--n-frequencies", type=int, default=200, help="ISSGPR D")
+    parser.add_argument("--paced-steps", type=int, default=600)
+    parser.add_argument("--tight-steps", type=int, default=3000)
+    parser.add_argument("--warmup-samples", type=int, default=20000,
+                        help="samples learned before the paced/tight timing")
+    parser.add_argument("--growth-samples", type=int, default=100_000,
+                        help="total updates of the growth measurement (0 skips it)")
+    parser.add_argument("--growth-blocks", type=int, default=10)
+    parser.add_argument("--period-ms", type=float, default=10.0)
+    parser.add_argument("--blas-threads", type=int, default=1,
+                        help="limit OpenBLAS to this many threads (0: leave as is)")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _limit_blas_threads(n: int) -> list[str]:
+    """Best effort: call openblas_set_num_threads(n) in every loaded OpenBLAS library."""
+    done = []
+    try:
+        with open("/proc/self/maps") as fh:
+            libs = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()})
+    except OSError:
+        return done
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(ctypes.c_int(n))
+                done.append(f"{path.rsplit('/', 1)[-1]}:{name}({n})")
+                break
+    return done
+
+
+def _settings(name: str, n_frequencies: int) -> AdaptationSettings:
+    if name.startswith("issgpr"):
+        gram = "cholesky" if name == "issgpr-cholesky" else "inverse"
+        return AdaptationSettings(kind="issgpr", issgpr=ISSGPRSettings(
+            n_frequencies=n_frequencies, gram_update=gram))
+    return AdaptationSettings(kind=name)
+
+
+def _stream(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """zeta (n, 9) along a slowly wandering 3-D figure with a drag-like residual (n, 3).
+
+    Wide enough (+-3 m, +-2 m/s) that LWPR keeps creating fields until its cap.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT_S
+    freq = np.array([0.21, 0.17, 0.13])
+    phase = rng.uniform(0, 2 * np.pi, 3)
+    pos = 3.0 * np.sin(freq * t[:, None] + phase)
+    vel = 3.0 * freq * np.cos(freq * t[:, None] + phase) * (1 + 0.5 * np.sin(0.011 * t))[:, None]
+    u = np.array([0.0, 0.0, -QUADROTOR_0_79KG.gravity_m_s2]) + rng.normal(0, 0.8, (n, 3))
+    zeta = np.hstack([pos, vel, u])
+    rho = DT_S * (0.25 * (np.array([0.0, 6.0, 0.0]) - vel) + 0.1 * np.sin(pos))
+    return zeta, rho + rng.normal(0, 2e-4, rho.shape)
+
+
+def _pace(deadline: float, period_s: float) -> float:
+    """Sleep until the next deadline (absolute, monotonic); returns the following one."""
+    now = time.perf_counter()
+    if deadline <= now:  # overran: restart the grid
+        deadline = now + period_s
+    time.sleep(max(0.0, deadline - time.perf_counter()))
+    return deadline + period_s
+
+
+def _time_calls(fn, steps: int, start: int, paced: bool, period_s: float) -> np.ndarray:
+    """Run fn(i) for i = start..start+steps-1; per-call seconds (steps,)."""
+    out = np.empty(steps)
+    deadline = time.perf_counter() + period_s
+    for j in range(steps):
+        if paced:
+            deadline = _pace(deadline, period_s)
+        t0 = time.perf_counter()
+        fn(start + j)
+        out[j] = time.perf_counter() - t0
+    return out
+
+
+def _fmt(samples_s: np.ndarray) -> str:
+    p50, p99 = np.percentile(samples_s, [50, 99]) * 1e6
+    return f"p50 {p50:8.1f} us  p99 {p99:8.1f} us"
+
+
+def _bench_one(name: str, args, zeta: np.ndarray, rho: np.ndarray, model) -> None:
+    settings = _settings(name, args.n_frequencies)
+    learner = make_learner(settings, 9, DT_S)
+    period_s = args.period_ms / 1e3
+    n_total = zeta.shape[0]
+
+    def learner_step(i: int) -> None:
+        k = i % (n_total - 1)
+        learner.update(zeta[k], rho[k])
+        learner.predict(zeta[k + 1])
+
+    warm = min(args.warmup_samples, n_total - 1)
+    for i in range(warm):
+        learner.update(zeta[i], rho[i])
+    pos = warm
+    tight = _time_calls(learner_step, args.tight_steps, pos, False, period_s)
+    pos += args.tight_steps
+    paced = _time_calls(learner_step, args.paced_steps, pos, True, period_s)
+    pos += args.paced_steps
+    extra = ""
+    if hasattr(learner, "n_fields"):
+        extra = f"  (fields {learner.n_fields}/{learner.settings.max_fields})"
+    print(f"{name:16s} learner update+predict  tight {_fmt(tight)} | paced {_fmt(paced)}{extra}")
+
+    adapt = make_adaptation(settings, model, DT_S)
+    adapt.learner = learner  # the warmed-up learner
+
+    def cycle(i: int) -> None:
+        k = i % (n_total - 1)
+        x_prev, u_prev, x_k = zeta[k, :6], zeta[k, 6:], zeta[k + 1, :6]
+        adapt.observe(x_k, u_prev, x_prev)
+        adapt.correction(x_k, u_prev)
+
+    tight_c = _time_calls(cycle, args.tight_steps, pos, False, period_s)
+    pos += args.tight_steps
+    paced_c = _time_calls(cycle, args.paced_steps, pos, True, period_s)
+    print(f"{'':16s} full cycle (observe+corr.) tight {_fmt(tight_c)} | paced {_fmt(paced_c)}")
+
+    if args.growth_samples > 0:
+        fresh = make_learner(settings, 9, DT_S)
+        block = max(1, args.growth_samples // args.growth_blocks)
+        cells = []
+        for b in range(args.growth_blocks):
+
+            def step(i: int, lr=fresh) -> None:
+                k = i % (n_total - 1)
+                lr.update(zeta[k], rho[k])
+                lr.predict(zeta[k + 1])
+
+            t = _time_calls(step, block, b * block, False, period_s)
+            cells.append(f"{np.percentile(t, 50) * 1e6:.0f}")
+        seen = args.growth_blocks * block
+        print(f"{'':16s} growth: tight p50 (us) per block of {block} samples up to {seen}: "
+              + " ".join(cells))
+
+
+def run(args) -> int:
+    names = [s.strip() for s in args.learners.split(",") if s.strip()]
+    bad = [n for n in names if n not in LEARNERS]
+    if bad:
+        from repc_companion.cli import UserError
+
+        raise UserError(f"unknown learner(s) {', '.join(bad)}; choose from {', '.join(LEARNERS)}")
+    if not (math.isfinite(args.period_ms) and args.period_ms > 0):
+        from repc_companion.cli import UserError
+
+        raise UserError(f"--period-ms must be > 0, got {args.period_ms!r}")
+    if args.blas_threads > 0:
+        limited = _limit_blas_threads(args.blas_threads)
+        print("BLAS threads limited: " + (", ".join(limited) if limited else "none found"))
+    else:
+        print("BLAS threads: left as configured by the environment")
+    n_samples = max(args.warmup_samples + 2 * (args.tight_steps + args.paced_steps),
+                    args.growth_samples) + 2
+    zeta, rho = _stream(n_samples, args.seed)
+    model = QuadrotorTranslational(QUADROTOR_0_79KG)
+    print(f"learner input d = 9 (x, u), outputs p = 3 (velocity residual), period "
+          f"{args.period_ms:g} ms, warm-up {args.warmup_samples} samples, ISSGPR D = "
+          f"{args.n_frequencies}")
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} "
+          f"{load[2]:.2f} (other work inflates every figure, paced ones most)")
+    for name in names:
+        _bench_one(name, args, zeta, rho, model)
+    return 0
