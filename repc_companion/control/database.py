@@ -166,6 +166,7 @@ class ExperienceDatabase:
         self.repair_iterations = int(repair_iterations)
         self.last_hit: int = -1
         self.changes = 0  # bumps whenever entries are added/evicted (telemetry "db on change")
+        self.clock = 0.0  # importance time: see tick()
 
     # ----------------------------------------------------------------- bookkeeping
     def __len__(self) -> int:
@@ -254,10 +255,11 @@ class ExperienceDatabase:
             return bool(s.max() <= self.eps_primal)
         return bool(r.max(initial=-np.inf) <= self.eps_primal)
 
-    def check_set(self, active, u_unc: np.ndarray, r: np.ndarray):
-        """KKT test of an arbitrary active set. Returns (optimal, u or None, lam or None)."""
+    def check_set(self, active, u_unc: np.ndarray, r: np.ndarray, prob=None):
+        """KKT test of an arbitrary active set against the current problem (or ``prob``, e.g.
+        the problem a delayed solve was made for). Returns (optimal, u or None, lam or None)."""
         idx = np.asarray(active, dtype=np.int64)
-        prob = self._prob
+        prob = self._prob if prob is None else prob
         if idx.size:
             block = prob.Gram[np.ix_(idx, idx)]
             try:
@@ -476,13 +478,36 @@ class ExperienceDatabase:
         return {"next_id": self._next_id, "entries": [e.to_dict() for e in self.entries()]}
 
     def load_dict(self, data: dict) -> None:
-        self.clear()
-        for d in sorted(data.get("entries", []), key=lambda d: d["importance"]):
+        """Replace the table by ``data`` (from ``to_dict``). The table is validated first:
+        on ``ValueError`` (duplicate ids or active sets, non-finite importance) it is left
+        as it was. Importances stay comparable across restarts: the clock continues after
+        the largest loaded importance."""
+        entries = []
+        ids, sets = set(), set()
+        for d in data.get("entries", []):
             key = tuple(sorted(int(i) for i in d["active"]))
             e = Entry(int(d["id"]), key, float(d["importance"]), float(d["created"]),
                       int(d.get("hits", 0)))
+            if not (np.isfinite(e.importance) and np.isfinite(e.created)):
+                raise ValueError(f"entry {e.id}: importance/created must be finite")
+            if e.id in ids:
+                raise ValueError(f"duplicate entry id {e.id}")
+            if key in sets:
+                raise ValueError(f"duplicate active set in entry {e.id}")
+            ids.add(e.id)
+            sets.add(key)
+            entries.append(e)
+        self.clear()
+        for e in sorted(entries, key=lambda e: e.importance):
             self._entries[e.id] = e
-            self._by_set[key] = e.id
+            self._by_set[e.active] = e.id
             self._bucket_add(e)
         self._next_id = max([int(data.get("next_id", 0))] + [e + 1 for e in self._entries])
+        self.clock = max([self.clock] + [e.importance for e in entries])
         self.changes += 1
+
+    def tick(self) -> float:
+        """The importance clock (Alg. 1 line 11): one step per control cycle, continuing
+        across restarts of a loaded table."""
+        self.clock += 1.0
+        return self.clock

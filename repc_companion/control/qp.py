@@ -80,7 +80,7 @@ class DaqpBackend:
 class OsqpBackend:
     name = "osqp"
 
-    def __init__(self, eps: float = 1e-5, polish: bool = True, max_iter: int = 4000):
+    def __init__(self, eps: float = 1e-5, polish: bool = False, max_iter: int = 4000):
         import osqp
         import scipy.sparse as sp
 
@@ -111,7 +111,7 @@ class OsqpBackend:
             self._solver = s
         else:
             self._solver.update(q=h, u=gamma)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         ok = status in ("solved", "solved inaccurate") and np.all(np.isfinite(res.x))
         lam = np.maximum(np.asarray(res.y, dtype=float), 0.0) if ok else np.zeros(self._rows)

@@ -194,9 +194,13 @@ class RobustEPC:
     def _initial_mean(self, x0, g0_tight):
         """mu_0 by eq. 19. Returns (mu0, where) with where in inside|projected|outside|empty."""
         G = self._gx
-        if G.shape[0] == 0 or np.all(G @ x0 <= g0_tight):
+        if G.shape[0] == 0:
             return x0, "inside"
-        if not np.all(G @ x0 <= self._gx_lim):
+        gx0 = G @ x0
+        tol = self.s.eps_primal * (1.0 + np.abs(self._gx_lim))   # rounding is not a violation
+        if (gx0 <= g0_tight + tol).all():
+            return x0, "inside"
+        if not (gx0 <= self._gx_lim + tol).all():
             return x0, "outside"
         if self._box_x is not None:
             lo, hi = self.s.state_constraints._box_from(g0_tight)
@@ -224,7 +228,7 @@ class RobustEPC:
         s = self.s
         n, m, N = self.model.n, self.model.m, s.horizon
         self.step_count += 1
-        now = float(self.step_count)
+        now = self.db.tick()
         self._merge_ready()
         status, reason = None, ""
         x0 = np.asarray(estimate.x, dtype=float).reshape(-1)
@@ -285,6 +289,11 @@ class RobustEPC:
             st = Status.REACTIVE
         else:
             prob = self._prob
+            u_empty = self._width_u is not None and (gu_t @ self._width_u).min() < 0
+            if u_empty:
+                # Input uncertainty leaves no admissible input: plan within the nominal input
+                # box (the applied command is saturated to it anyway) and report it.
+                gu_t = np.tile(self._gu_lim, (N, 1))
             h, gamma = prob.vectors(c_tilde, ref - mu0, corr.u_comp, gx_t, gu_t, mu0, u_star)
             self.last_qp = (h, gamma)
             t3 = time.perf_counter_ns()
@@ -292,7 +301,7 @@ class RobustEPC:
             hit = derived = False
             idx = -1
             u_seq = None
-            empty = where == "empty" or self._limits_empty(gx_t, gu_t)
+            empty = where == "empty" or u_empty or self._limits_empty(gx_t, gu_t)
             if s.controller == "experience" and where != "outside" and not empty:
                 q = self.db.query(h, gamma, now)
                 timings["query_us"] = (time.perf_counter_ns() - t3) / 1e3
@@ -406,7 +415,7 @@ class RobustEPC:
             self._pending.popleft()
             self.stats["dropped_requests"] += 1
         self._pending.append(SolveRequest(self.step_count, self._ver, prob.H, prob.Gamma,
-                                          h.copy(), gamma.copy()))
+                                          h.copy(), gamma.copy(), prob))
 
     def take_requests(self) -> list[SolveRequest]:
         """Hand the pending solves to a worker (solve_mode='worker')."""
@@ -442,19 +451,20 @@ class RobustEPC:
             self.stats["solve_failed"] += 1
             return -1
         req = result.request
-        if req.version != self._ver:
-            self.stats["rejected"] += 1
-            return -1
+        # Active sets are row indices: their meaning does not depend on the model version, so
+        # a result solved for an older linearization is verified against its own problem and
+        # stored; queries re-verify every entry against the current problem anyway.
+        prob = req.problem if req.problem is not None else self._prob
         active = result.active
-        u_unc = -(self._prob.Hinv @ req.h)
-        r = self._prob.Gamma @ u_unc - req.gamma
+        z = prob.P_unc @ req.h
+        u_unc, r = z[: prob.nu], z[prob.nu:] - req.gamma
         if not self.db.is_independent(active):
             active = self.db.independent_subset(active, result.lam[list(active)])
-        ok, _u, _lam = self.db.check_set(active, u_unc, r)
+        ok, _u, _lam = self.db.check_set(active, u_unc, r, prob)
         if not ok:
             self.stats["rejected"] += 1
             return -1
-        eid, why = self.db.add(active, float(self.step_count))
+        eid, why = self.db.add(active, self.db.clock)
         if eid >= 0 and why == "added":
             self.stats["added"] += 1
         return eid

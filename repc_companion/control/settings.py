@@ -34,9 +34,16 @@ def _as_matrix(name: str, value, dim: int) -> np.ndarray:
         raise ValueError(f"{name}: expected shape ({dim}, {dim}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: values must be finite, got {value!r}")
-    if np.max(np.abs(a - a.T)) > 1e-12 * max(1.0, np.max(np.abs(a))):
+    if a.size and np.max(np.abs(a - a.T)) > 1e-12 * max(1.0, np.max(np.abs(a))):
         raise ValueError(f"{name}: matrix must be symmetric")
     return a
+
+
+def _broadcast(name: str, value, dim: int) -> np.ndarray:
+    try:
+        return np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy()
+    except (ValueError, TypeError):
+        raise ValueError(f"{name}: must be a scalar or {dim} values, got {value!r}") from None
 
 
 @dataclass(frozen=True)
@@ -150,12 +157,12 @@ class EPCSettings:
         if self.uncertainty == "fixed":
             if self.fixed_delta_x is None:
                 bad("fixed_delta_x", None, "is required when uncertainty is 'fixed'")
-            dx = np.broadcast_to(np.asarray(self.fixed_delta_x, dtype=float), (n,)).copy()
+            dx = _broadcast("fixed_delta_x", self.fixed_delta_x, n)
             if not np.all(np.isfinite(dx)) or np.any(dx < 0):
                 bad("fixed_delta_x", self.fixed_delta_x, "must be finite and >= 0")
             set_(self, "fixed_delta_x", dx)
             if self.fixed_delta_u is not None:
-                du = np.broadcast_to(np.asarray(self.fixed_delta_u, dtype=float), (m,)).copy()
+                du = _broadcast("fixed_delta_u", self.fixed_delta_u, m)
                 if not np.all(np.isfinite(du)) or np.any(du < 0):
                     bad("fixed_delta_u", self.fixed_delta_u, "must be finite and >= 0")
                 set_(self, "fixed_delta_u", du)

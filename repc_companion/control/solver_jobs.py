@@ -24,6 +24,7 @@ class SolveRequest:
     Gamma: np.ndarray
     h: np.ndarray
     gamma: np.ndarray
+    problem: object = None  # the CondensedProblem it was made for (read-only), for merging
 
 
 @dataclass(frozen=True)

@@ -156,7 +156,6 @@ def test_worker_mode_never_solves_on_the_control_path():
     assert ctrl.step(Estimate(np.zeros(6), COV), ref).hit
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #7")
 def test_delayed_solves_are_usable_for_a_relinearized_model():
     """Skid-steer (relinearized every cycle, so the model version changes every cycle) with
     the solve one cycle off the control path: the database must still learn."""
@@ -172,7 +171,6 @@ def test_delayed_solves_are_usable_for_a_relinearized_model():
     assert len(ctrl.db) >= 1 and ctrl.stats["hits"] >= 1, ctrl.stats
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #8")
 def test_epc_noise_free_flight_has_no_spurious_recovery():
     """Noise-free EPC flight along the velocity limit: the plan keeps v exactly at vmax, so
     the state is on the bound up to rounding; one ulp beyond it must not count as 'outside

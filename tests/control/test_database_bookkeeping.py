@@ -276,7 +276,6 @@ def test_corrupt_files_are_refused(tmp_path, content):
     assert path.read_bytes() == before
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #3")
 @pytest.mark.parametrize("dup", ["active", "id"])
 def test_file_with_duplicate_entries_is_refused(tmp_path, dup):
     """Two entries with the same active set (or the same id) are a corrupt file: accepting it
@@ -342,7 +341,6 @@ def test_save_is_atomic_when_the_write_fails(tmp_path, flown, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["experience.json"]
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #4")
 def test_reloaded_database_keeps_lru_semantics_after_restart(tmp_path):
     """M_prior: a controller restarted with a saved database. An entry that hits after the
     restart is the most recently used one and must not be the next eviction victim."""

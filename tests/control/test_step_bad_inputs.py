@@ -127,7 +127,6 @@ def test_tightened_state_set_empty():
     assert res.u_sequence is not None
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #5")
 @pytest.mark.parametrize("scale", [1e2, 1e6])
 def test_tightened_set_empty_with_huge_covariance(scale):
     """A huge covariance empties the tightened state *and input* sets: the status must say so
@@ -217,7 +216,6 @@ def test_for_mode_rejects_unknown_mode():
         _base().for_mode("mpc")
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #6")
 def test_fixed_delta_wrong_length_names_the_setting():
     with pytest.raises(ValueError, match="fixed_delta_x"):
         _base(uncertainty="fixed", fixed_delta_x=[0.1] * 7)
@@ -230,7 +228,6 @@ def test_model_settings_dimension_mismatch():
         RobustEPC(quad_model(), s)
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #2")
 def test_settings_without_measurement_rows():
     """p = 0 measurement rows (no measurement update in the tube) is supported by the tube
     code (``propagate_belief``: ``c.shape[0] > 0``) and by ``__post_init__``'s own
