@@ -180,3 +180,17 @@ def _is_active(s, G, lim, cov, g_mean):
     else:
         tight = lim - norm.ppf(1 - s.alpha) * np.sqrt(np.einsum("ji,il,jl->j", G, cov, G))
     return g_mean >= tight - 1e-6
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha,tightening", [(0.02, "marginal"), (0.02, "box"),
+                                              (0.1, "marginal")])
+def test_closed_loop_violation_frequency_long(alpha, tightening):
+    """The long version: 20000 closed-loop steps per case."""
+    steps = 20000
+    viol, active, viol_active, _ = _closed_loop(_settings(alpha, tightening), steps, 11)
+    freq_active = viol_active / np.maximum(active, 1)
+    msg = f"{tightening} alpha {alpha}: overall {viol / steps}, active {freq_active} ({active})"
+    print(msg)
+    assert np.all(viol / steps <= _binomial_bound(alpha, steps)), msg
+    assert np.all(freq_active <= [_binomial_bound(alpha, a) for a in active]), msg

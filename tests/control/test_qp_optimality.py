@@ -5,6 +5,8 @@ Tolerance: |u_hit - u_quadprog|_inf <= 1e-7 * max(1, |u_quadprog|_inf) (``_ctl.U
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -112,9 +114,9 @@ def _kinds(prob, active):
     return out
 
 
-def _exercise_family(fam: Family, n_train: int, n_other: int, stats: dict):
+def _exercise_family(fam: Family, n_train: int, n_other: int, stats: dict, repair: int = 0):
     prob = fam.prob
-    db = ExperienceDatabase(capacity=64)
+    db = ExperienceDatabase(capacity=64, repair_iterations=repair)
     db.set_problem(prob)
     trained = []
     for _ in range(n_train):
@@ -154,11 +156,13 @@ def _exercise_family(fam: Family, n_train: int, n_other: int, stats: dict):
 
 @settings(max_examples=170, **HYP)
 @given(seed=st.integers(0, 2**32 - 1), horizon=st.sampled_from([5, 6, 8, 10]),
-       pos_bound=st.booleans(), dup=st.booleans())
-def test_hits_equal_quadprog_small_horizon(seed, horizon, pos_bound, dup):
+       pos_bound=st.booleans(), dup=st.booleans(), repair=st.sampled_from([0, 4, 12]))
+def test_hits_equal_quadprog_small_horizon(seed, horizon, pos_bound, dup, repair):
+    """Database hits (plain scan, time shift and, with ``repair`` > 0, the active-set repair
+    from the last hit) equal quadprog on stored, perturbed and other QPs of the family."""
     stats = {"hits": 0, "misses": 0, "other_hits": 0, "kinds": set()}
     fam = Family(np.random.default_rng(seed), horizon, pos_bound, dup)
-    trained = _exercise_family(fam, n_train=4, n_other=6, stats=stats)
+    trained = _exercise_family(fam, n_train=4, n_other=6, stats=stats, repair=repair)
     assume(trained)
     _POWER["hits"] += stats["hits"]
     _POWER["other_hits"] += stats["other_hits"]
@@ -171,7 +175,7 @@ def test_hits_equal_quadprog_small_horizon(seed, horizon, pos_bound, dup):
 def test_hits_equal_quadprog_horizon_25(seed, pos_bound):
     stats = {"hits": 0, "misses": 0, "other_hits": 0, "kinds": set()}
     fam = Family(np.random.default_rng(seed), 25, pos_bound, False)
-    trained = _exercise_family(fam, n_train=3, n_other=4, stats=stats)
+    trained = _exercise_family(fam, n_train=3, n_other=4, stats=stats, repair=4)
     assume(trained)
     _POWER["hits"] += stats["hits"]
     _POWER["kinds"] |= stats["kinds"]
@@ -408,3 +412,52 @@ def test_skid_steer_closed_loop_hits_equal_quadprog():
     assert hits >= 100, (hits, ctrl.stats)
     assert active_seen, "no constraint was ever active: the test has no power"
     assert np.linalg.norm(x[:2] - [2.0, 1.0]) < 1.5, x
+
+
+@pytest.mark.slow
+@settings(max_examples=1500, **HYP)
+@given(seed=st.integers(0, 2**32 - 1), horizon=st.sampled_from([5, 10, 15, 25]),
+       pos_bound=st.booleans(), dup=st.booleans(), repair=st.sampled_from([0, 4, 12]))
+def test_hits_equal_quadprog_many(seed, horizon, pos_bound, dup, repair):
+    """The slow, large version of the family test (1500 families)."""
+    stats = {"hits": 0, "misses": 0, "other_hits": 0, "kinds": set()}
+    fam = Family(np.random.default_rng(seed), horizon, pos_bound, dup)
+    _exercise_family(fam, n_train=5, n_other=10, stats=stats, repair=repair)
+
+
+def _soft_reference(H, h, Gam, gam, n_state_rows, rho_l, rho_q):
+    """quadprog on the slack QP over [u; s]: min 1/2 u'Hu + h'u + rho_l 1's + rho_q/2 s's,
+    Gamma_x u - s <= gamma_x, Gamma_u u <= gamma_u, s >= 0 (independent of soft_qp)."""
+    nu, ns = H.shape[0], n_state_rows
+    Hs = np.block([[H, np.zeros((nu, ns))], [np.zeros((ns, nu)), rho_q * np.eye(ns)]])
+    hs = np.concatenate([h, np.full(ns, rho_l)])
+    Gs = np.block([[Gam[:ns], -np.eye(ns)], [Gam[ns:], np.zeros((Gam.shape[0] - ns, ns))],
+                   [np.zeros((ns, nu)), -np.eye(ns)]])
+    gs = np.concatenate([gam, np.zeros(ns)])
+    return qp_reference(Hs, hs, Gs, gs)[:nu]
+
+
+def test_intermediate_and_recovery_equal_the_soft_qp():
+    """Misses and RECOVERY apply the intermediate controller: the slack-softened QP at the
+    intermediate horizon (10) over the first 10 stages of the tube; its u equals quadprog on
+    an independently built soft QP (tolerance 1e-6: daqp on a QP with 1e3 slack weights)."""
+    s = quad_settings()
+    checked = {"intermediate": 0, "recovery": 0}
+    for v0 in (0.0, 0.5, 1.3, -1.2):
+        ctrl = RobustEPC(quad_model(), s)
+        x = np.array([0.0, 0.0, 0.0, v0, 0.3 * v0, 0.0])
+        ref = np.tile([3.0, -1.0, 0.5, 0.0, 0.0, 0.0], (s.horizon, 1))
+        res = ctrl.step(Estimate(x, 1e-5 * np.eye(6)), ref)
+        assert res.status in (Status.INTERMEDIATE, Status.RECOVERY), res.status
+        (H, h, Gam, gam), _ = _quad_expected(
+            dataclasses.replace(s, horizon=10), _truncate(res, 10), x, ref[:10])
+        u_ref = _soft_reference(H, h, Gam, gam, 10 * s.state_constraints.rows,
+                                s.slack_linear, s.slack_quadratic)
+        assert res.u_sequence.shape == (30,)
+        np.testing.assert_allclose(res.u_sequence, u_ref, atol=1e-6)
+        checked[res.status.value] += 1
+    assert checked["intermediate"] >= 1 and checked["recovery"] >= 1, checked
+
+
+def _truncate(res, ni):
+    return dataclasses.replace(res, delta_x=res.delta_x[: ni + 1], delta_u=res.delta_u[:ni])
