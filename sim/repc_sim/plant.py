@@ -118,8 +118,9 @@ class SimPlant:
 
     def _advance(self) -> None:
         self.world.step()
-        self._record()
+        # State out first: in lockstep the companion computes its answer while we log.
         self.endpoint.send_streams()
+        self._record()
 
     # ------------------------------------------------------------------ loops
     def run(self, duration_s: float | None = None) -> RunStats:

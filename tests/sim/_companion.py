@@ -201,3 +201,47 @@ class LockstepSession:
 
     def count(self, mtype: str) -> int:
         return len(self.seen.get(mtype, []))
+
+
+def fly_lockstep(comp: Companion, duration_s: float, hover_throttle: float) -> int:
+    """A deterministic lockstep companion: answers every ODOMETRY with one setpoint.
+
+    Arms at 0.2 s, enters OFFBOARD at 1.2 s, climbs, then holds 2 m altitude with a PD law on
+    the received estimate while rolling/pitching sinusoidally. Returns the number of steps.
+    """
+    import select
+
+    sock = comp.conn.port
+    mav = comp.mav
+    armed = offboard = False
+    steps = 0
+    comp.setpoint(thrust=0.0)
+    while True:
+        ready, _, _ = select.select([sock], [], [], 2.0)
+        if not ready:
+            return steps
+        data, _ = sock.recvfrom(65535)
+        for msg in mav.parse_buffer(data) or []:
+            if msg.get_type() != "ODOMETRY":
+                continue
+            t = msg.time_usec / 1e6
+            if t >= duration_s - 1e-9:
+                return steps
+            if t >= 0.2 and not armed:
+                mav.command_long_send(
+                    1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                )
+                armed = True
+            if t >= 1.2 and not offboard:
+                mav.command_long_send(
+                    1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, PX4_OFFBOARD, 0, 0, 0, 0, 0
+                )
+                offboard = True
+            if t < 1.3:
+                comp.setpoint(thrust=0.0)
+            else:
+                thrust = hover_throttle + 0.12 * (msg.z + 2.0) + 0.15 * msg.vz
+                roll = 0.15 * math.sin(0.5 * t) - 0.05 * msg.vy
+                pitch = 0.10 * math.cos(0.3 * t) + 0.05 * msg.vx
+                comp.setpoint(roll, pitch, 0.0, min(max(thrust, 0.0), 1.0))
+            steps += 1
