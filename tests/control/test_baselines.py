@@ -94,6 +94,23 @@ def test_rmpc_solves_online_every_cycle_at_horizon_10():
     assert len(ctrl.db) == 0 and ctrl.stats["hits"] == 0
 
 
+def test_rmpc_solution_is_the_soft_robust_qp():
+    """R-MPC's OSQP answer equals quadprog on the independently built slack QP of the robust
+    problem (N = 10) to OSQP accuracy (eps 1e-5 -> stated tolerance 1e-3 * max(1, |u|))."""
+    from .test_qp_optimality import _quad_expected, _soft_reference
+
+    s, _ctrl, out, _ = _fly("rmpc", steps=40)
+    worst = 0.0
+    for x0, _c, ref, res in out:
+        (H, h, Gam, gam), _ = _quad_expected(s, res, x0, ref)
+        u_ref = _soft_reference(H, h, Gam, gam, s.horizon * s.state_constraints.rows,
+                                s.slack_linear, s.slack_quadratic)
+        err = np.abs(res.u_sequence - u_ref).max() / max(1.0, np.abs(u_ref).max())
+        worst = max(worst, err)
+    print(f"R-MPC vs quadprog soft QP: worst scaled error {worst:.2e}")
+    assert worst <= 1e-3, worst
+
+
 def test_fixed_bound_uses_the_fixed_delta():
     s, _ctrl, out, _ = _fly("fixed-bound")
     assert s.uncertainty == "fixed"
