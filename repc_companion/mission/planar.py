@@ -57,7 +57,7 @@ class PlanarCurve(Mission):
         )
         total_m = self.laps * self.lap_length_m
         ramps_m = self.speed_m_s * self.ramp_s
-        if ramps_m > total_m:
+        if ramps_m > total_m * (1.0 + 1e-12):  # tolerate rounding of ramp_s = arc / speed
             raise c.fail(
                 "ramp_s",
                 f"the two ramps (speed_m_s * ramp_s = {ramps_m:.6g} m) exceed the mission's "
