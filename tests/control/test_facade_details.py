@@ -1,0 +1,196 @@
+"""Facade details behind the acceptance points: the model correction (rho^, u_c), reference
+padding, non-box input rows, and what ``delta_x`` / ``delta_u`` report in each tightening."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.stats import chi2, norm
+
+from repc_companion.control.constraints import Polytope
+from repc_companion.control.correction import ModelCorrection
+from repc_companion.control.robust_epc import Estimate, RobustEPC
+from repc_companion.vehicle import QUADROTOR_0_79KG
+
+from ._ctl import (
+    G_M_S2,
+    assert_u_close,
+    belief_recursion,
+    double_integrator_ab,
+    independent_condensed,
+    qp_reference,
+    quad_model,
+    quad_settings,
+    riccati_gains,
+)
+
+COV = np.diag([1e-4] * 3 + [4e-4] * 3)
+
+
+def _plant(s):
+    a, b = double_integrator_ab(s.dt_s, 3)
+    e = np.array([0, 0, 0.5 * G_M_S2 * s.dt_s**2, 0, 0, G_M_S2 * s.dt_s])
+    return a, b, e
+
+
+def test_correction_enters_c_tilde_and_the_cost():
+    """A learned input disturbance d: c~ = c0 + B d and u_c = -d (eq. 11). Hits equal quadprog
+    on the independently built QP with both terms, and the loop rejects the disturbance."""
+    s = quad_settings()
+    ctrl = RobustEPC(quad_model(), s)
+    a, b, e = _plant(s)
+    d = np.array([0.8, -0.5, 0.6])                     # true (and learned) disturbance
+    corr = ModelCorrection.from_input_disturbance(b, d)
+    u_star = np.array([0, 0, -G_M_S2])
+    x = np.zeros(6)
+    target = np.array([1.0, 0.5, -0.5, 0, 0, 0])
+    ref = np.tile(target, (s.horizon, 1))
+    hits = 0
+    for step in range(500):
+        res = ctrl.step(Estimate(x, COV), ref, corr)
+        if res.hit and step % 5 == 0:
+            hits += 1
+            mu0 = res.mu0
+            c_tilde = a @ mu0 + b @ u_star + e - mu0 + b @ d
+            gx_t = s.state_constraints.g[None] - res.delta_x[1:] @ np.abs(
+                s.state_constraints.G).T
+            gu_t = s.input_constraints.g[None] - res.delta_u @ np.abs(s.input_constraints.G).T
+            H, h, G, g = independent_condensed(a, b, c_tilde, s.q, s.r, s.q, s.horizon,
+                                               s.state_constraints.G, gx_t,
+                                               s.input_constraints.G, gu_t, mu0, u_star, ref,
+                                               -d)
+            assert_u_close(res.u_sequence, qp_reference(H, h, G, g), f"step {step}")
+        x = a @ x + b @ (res.u_applied + d) + e
+    assert hits >= 60
+    np.testing.assert_allclose(x, target, atol=2e-2)    # no steady-state error
+
+
+def test_u_c_is_not_penalized():
+    """With the disturbance compensated by u_c, hovering at the target costs nothing: the
+    plan is exactly u = -d at every stage (without u_c the R weight would bias it)."""
+    s = quad_settings()
+    _a, b, _e = _plant(s)
+    d = np.array([0.4, -0.3, 0.2])
+    target = np.zeros(6)
+    ref = np.tile(target, (s.horizon, 1))
+    ctrl = RobustEPC(quad_model(), s)
+    corr = ModelCorrection.from_input_disturbance(b, d)
+    ctrl.step(Estimate(target, COV), ref, corr)              # miss: stored inline
+    res = ctrl.step(Estimate(target, COV), ref, corr)
+    assert res.hit
+    np.testing.assert_allclose(res.u_sequence.reshape(-1, 3), np.tile(-d, (s.horizon, 1)),
+                               atol=1e-9)
+    # Control: the same disturbance without u_c (rho^ only) gives a biased plan.
+    ctrl2 = RobustEPC(quad_model(), s)
+    for _ in range(2):
+        res2 = ctrl2.step(Estimate(target, COV), ref, ModelCorrection(b @ d, np.zeros(3)))
+    assert res2.hit
+    assert np.abs(res2.u_sequence.reshape(-1, 3)[0] + d).max() > 1e-3
+
+
+def test_short_and_one_dimensional_references_are_padded():
+    s = quad_settings()
+    x = np.array([0, 0, 0, 0.2, 0, 0.0])
+    full = np.tile([1.0, 0, 0, 0, 0, 0], (s.horizon, 1))
+    r_full = RobustEPC(quad_model(), s).step(Estimate(x, COV), full)
+    r_1d = RobustEPC(quad_model(), s).step(Estimate(x, COV), full[0])
+    short = full[:3].copy()
+    r_short = RobustEPC(quad_model(), s).step(Estimate(x, COV), short)
+    long_ = np.vstack([full, np.tile([9.0, 0, 0, 0, 0, 0], (10, 1))])
+    r_long = RobustEPC(quad_model(), s).step(Estimate(x, COV), long_)
+    for r in (r_1d, r_short, r_long):
+        assert r.status == r_full.status
+        np.testing.assert_allclose(r.u_sequence, r_full.u_sequence, atol=1e-12)
+
+
+def test_non_box_input_rows_hits_equal_quadprog():
+    """Input set = the box plus the inscribed tilt cone (general rows): hits equal quadprog."""
+    box_g, box_l = QUADROTOR_0_79KG.input_constraint_rows()
+    cone_g, cone_l = QUADROTOR_0_79KG.tilt_cone_rows(8)
+    s = dataclasses.replace(quad_settings(), input_constraints=Polytope(
+        np.vstack([box_g, cone_g]), np.concatenate([box_l, cone_l])))
+    ctrl = RobustEPC(quad_model(), s)
+    a, b, e = _plant(s)
+    u_star = np.array([0, 0, -G_M_S2])
+    x = np.zeros(6)
+    hits = 0
+    cone_active = False
+    for step in range(120):
+        ref = np.tile([4.0, 3.0, 0, 0, 0, 0], (s.horizon, 1))
+        res = ctrl.step(Estimate(x, COV), ref)
+        assert np.all(np.isfinite(res.u_applied))
+        if res.hit:
+            hits += 1
+            gx_t = s.state_constraints.g[None] - res.delta_x[1:] @ np.abs(
+                s.state_constraints.G).T
+            gu_t = s.input_constraints.g[None] - res.delta_u @ np.abs(s.input_constraints.G).T
+            H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0,
+                                               s.q, s.r, s.q, s.horizon,
+                                               s.state_constraints.G, gx_t,
+                                               s.input_constraints.G, gu_t, res.mu0, u_star,
+                                               ref, np.zeros(3))
+            u_ref = qp_reference(H, h, G, g)
+            assert_u_close(res.u_sequence, u_ref, f"step {step}")
+            u0 = u_ref[:3] + u_star
+            cone_active |= bool(np.any(cone_g @ u0 >= gu_t[0, 6:] - 1e-9))
+        x = a @ x + b @ res.u_applied + e
+    assert hits >= 60 and cone_active, (hits, cone_active)
+
+
+def _tube(s, cov):
+    a, b, _ = _plant(s)
+    gains = riccati_gains(a, b, s.q, s.r, s.horizon)
+    sig = belief_recursion([a - b @ k for k in gains], cov, s.process_noise, s.meas_matrix,
+                           s.meas_noise)
+    var_u = np.array([np.diag(gains[k] @ sig[k] @ gains[k].T) for k in range(s.horizon)])
+    return np.diagonal(sig, axis1=1, axis2=2), var_u
+
+
+def test_box_mode_reports_the_applied_bounds():
+    """tightening='box': delta_x = sqrt(chi2_n diag Sigma_k) (eq. 7), delta_u by eq. 8."""
+    s = quad_settings()
+    res = RobustEPC(quad_model(), s).step(Estimate(np.zeros(6), COV),
+                                          np.tile([1.0, 0, 0, 0, 0, 0], (25, 1)))
+    var_x, var_u = _tube(s, COV)
+    lvl = chi2.ppf(1 - s.alpha, 6)
+    np.testing.assert_allclose(res.delta_x, np.sqrt(lvl * var_x), rtol=1e-8)
+    np.testing.assert_allclose(res.delta_u, np.sqrt(lvl * var_u), rtol=1e-8)
+
+
+@pytest.mark.xfail(strict=True, reason="BUGS.md #9")
+def test_marginal_mode_reports_the_applied_bounds():
+    """tightening='marginal' on box rows tightens each row by z sqrt(Sigma_ii) (z =
+    Phi^-1(1 - alpha)); the reported delta_x/delta_u (telemetry 'tube') must be that bound,
+    not sqrt(z Sigma_ii)."""
+    s = quad_settings(tightening="marginal")
+    res = RobustEPC(quad_model(), s).step(Estimate(np.zeros(6), COV),
+                                          np.tile([1.0, 0, 0, 0, 0, 0], (25, 1)))
+    var_x, var_u = _tube(s, COV)
+    z = norm.ppf(1 - s.alpha)
+    np.testing.assert_allclose(res.delta_x, z * np.sqrt(var_x), rtol=1e-8)
+    np.testing.assert_allclose(res.delta_u, z * np.sqrt(var_u), rtol=1e-8)
+
+
+def test_marginal_mode_tightens_by_the_normal_quantile():
+    """Whatever is reported, the QP of marginal mode uses z sqrt(g' Sigma_k g): a plan pushed
+    against the velocity bound stays below vmax - z sqrt(Sigma_k,vv) at every stage and touches
+    it (with the box's chi2 level the gap would be 3.5 / 1.6 times larger)."""
+    s = quad_settings(tightening="marginal")
+    ctrl = RobustEPC(quad_model(), s)
+    a, b, e = _plant(s)
+    cov = np.diag([1e-6] * 3 + [1e-6] * 3)
+    x = np.array([0, 0, 0, 0.9, 0, 0.0])
+    ref = np.tile([0.0, 0, 0, 3.0, 0, 0], (25, 1))
+    ctrl.step(Estimate(x, cov), ref)
+    res = ctrl.step(Estimate(x, cov), ref)
+    assert res.hit
+    var_x, _ = _tube(s, cov)
+    z = norm.ppf(1 - s.alpha)
+    u_star = np.array([0, 0, -G_M_S2])
+    mu, slack = res.mu0.copy(), []
+    for k in range(s.horizon):
+        mu = a @ mu + b @ (res.u_sequence[3 * k:3 * k + 3] + u_star) + e
+        slack.append(1.0 - z * np.sqrt(var_x[k + 1, 3]) - mu[3])
+    assert min(slack) >= -1e-7 and min(slack) <= 1e-7, slack
