@@ -19,6 +19,7 @@ libraries to one thread for the run; 0 leaves them as they are.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import math
 import os
@@ -36,12 +37,8 @@ from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
 
 DT_S = 0.01
 LEARNERS = ("observer", "lwpr", "issgpr", "issgpr-cholesky")
-_BLAS_SETTERS = (
-    "scipy_openblas_set_num_threads",
-    "scipy_openblas_set_num_threads64_",
-    "openblas_set_num_threads",
-    "openblas_set_num_threads64_",
-)
+_BLAS_PREFIXES = ("scipy_openblas", "openblas")
+_BLAS_SUFFIXES = ("", "64_")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,26 +58,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
 
 
-def _limit_blas_threads(n: int) -> list[str]:
-    """Best effort: call openblas_set_num_threads(n) in every loaded OpenBLAS library."""
-    done = []
+def _openblas_thread_controls() -> list[tuple[str, object, object]]:
+    """(library name, set_num_threads, get_num_threads) of every loaded OpenBLAS (ctypes)."""
     try:
         with open("/proc/self/maps") as fh:
             libs = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()})
     except OSError:
-        return done
+        return []
+    out = []
     for path in libs:
         try:
             lib = ctypes.CDLL(path)
         except OSError:
             continue
-        for name in _BLAS_SETTERS:
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                done.append(f"{path.rsplit('/', 1)[-1]}:{name}({n})")
-                break
-    return done
+        for prefix in _BLAS_PREFIXES:
+            for suffix in _BLAS_SUFFIXES:
+                setter = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
+                getter = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
+                if setter is not None and getter is not None:
+                    out.append((path.rsplit("/", 1)[-1], setter, getter))
+                    break
+            else:
+                continue
+            break
+    return out
+
+
+@contextlib.contextmanager
+def blas_threads(n: int):
+    """Limit every loaded OpenBLAS to ``n`` threads inside the block, then restore.
+
+    Yields the list of library names affected. Best effort (no OpenBLAS: nothing happens).
+    """
+    controls = _openblas_thread_controls()
+    previous = [int(get()) for _, _, get in controls]
+    for _, set_, _ in controls:
+        set_(ctypes.c_int(n))
+    try:
+        yield [name for name, _, _ in controls]
+    finally:
+        for (_, set_, _), old in zip(controls, previous):
+            set_(ctypes.c_int(old))
 
 
 def _settings(name: str, n_frequencies: int) -> AdaptationSettings:
@@ -203,10 +221,15 @@ def run(args) -> int:
 
         raise UserError(f"--period-ms must be > 0, got {args.period_ms!r}")
     if args.blas_threads > 0:
-        limited = _limit_blas_threads(args.blas_threads)
-        print("BLAS threads limited: " + (", ".join(limited) if limited else "none found"))
-    else:
-        print("BLAS threads: left as configured by the environment")
+        with blas_threads(args.blas_threads) as libs:
+            print(f"OpenBLAS limited to {args.blas_threads} thread(s): "
+                  + (", ".join(libs) if libs else "none found"))
+            return _run(args, names)
+    print("OpenBLAS threads: left as configured by the environment")
+    return _run(args, names)
+
+
+def _run(args, names: list[str]) -> int:
     n_samples = max(args.warmup_samples + 2 * (args.tight_steps + args.paced_steps),
                     args.growth_samples) + 2
     zeta, rho = _stream(n_samples, args.seed)

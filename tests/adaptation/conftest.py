@@ -5,6 +5,20 @@ from __future__ import annotations
 import pytest
 from _adapt_streams import Stream, make_stream
 
+from repc_companion.bench.adaptation import blas_threads
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _single_threaded_blas():
+    """One OpenBLAS thread while these modules run, restored afterwards.
+
+    On the shared 2-core machine a threaded BLAS-2 call (the ISSGPR Gram update) waits for a
+    descheduled helper thread: measured 8-10 ms instead of 4-12 us per call. Correctness does
+    not depend on it; the run time of these tests does.
+    """
+    with blas_threads(1):
+        yield
+
 
 @pytest.fixture(scope="session")
 def train_stream() -> Stream:
