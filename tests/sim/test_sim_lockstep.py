@@ -12,7 +12,7 @@ from ._companion import Companion, fly_lockstep, free_udp_port, start_plant, sto
 FLIGHT_S = 60.0
 
 
-def _lockstep_flight(tmp_path, tag: str, seed: int):
+def _lockstep_flight(tmp_path, tag: str, seed: int, flight_s: float = FLIGHT_S):
     port = free_udp_port()
     comp = Companion(port)
     log = tmp_path / f"truth_{tag}.mcap"
@@ -27,12 +27,12 @@ def _lockstep_flight(tmp_path, tag: str, seed: int):
         "--truth-log",
         str(log),
         "--duration",
-        str(FLIGHT_S),
+        str(flight_s),
     )
     try:
         assert comp.wait_for("HEARTBEAT", 20.0) is not None
         hover = load_scenario("linear_noise").vehicle.hover_throttle()
-        steps = fly_lockstep(comp, FLIGHT_S, hover)
+        steps = fly_lockstep(comp, flight_s, hover)
         proc.wait(timeout=30)
     finally:
         out, err = stop_plant(proc)
@@ -95,8 +95,12 @@ def test_lockstep_speedup_is_reported(two_runs):
 
 def test_different_seed_differs(tmp_path, two_runs):
     (log_a, _, _, _), _ = two_runs
-    log_c, _, _, _ = _lockstep_flight(tmp_path, "c", 8)
-    assert read_truth(log_c) != read_truth(log_a)
+    log_c, _, _, _ = _lockstep_flight(tmp_path, "c", 8, flight_s=10.0)
+    truth_a = read_truth(log_a)[: round(10.0 / 0.01) + 1]
+    truth_c = read_truth(log_c)
+    assert len(truth_c) == len(truth_a)
+    assert [r["pos_noise_sigma_m"] for r in truth_c] == [r["pos_noise_sigma_m"] for r in truth_a]
+    assert truth_c != truth_a  # other noise draws, same region schedule
 
 
 @pytest.mark.slow
