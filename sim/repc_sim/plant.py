@@ -80,11 +80,16 @@ class SimPlant:
         self.world = World(scenario, flavour, seed)
         try:
             self.endpoint = MavlinkEndpoint(mavlink_url, self.world, lockstep)
+        except (OSError, ValueError, IndexError) as err:
+            why = getattr(err, "strerror", None) or str(err) or type(err).__name__
+            raise bad_value("mavlink", mavlink_url, f"cannot open ({why})") from None
+        try:
+            self.truth = (
+                TruthLogWriter(truth_log, self.world.vehicle.vehicle_id) if truth_log else None
+            )
         except OSError as err:
-            raise bad_value(
-                "mavlink", mavlink_url, f"cannot open ({err.strerror or err})"
-            ) from None
-        self.truth = TruthLogWriter(truth_log, self.world.vehicle.vehicle_id) if truth_log else None
+            self.endpoint.close()
+            raise bad_value("truth_log", truth_log, f"cannot write ({err.strerror})") from None
         self._log = log
         self._stop = threading.Event()
         self._events_done = 0

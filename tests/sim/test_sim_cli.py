@@ -23,6 +23,8 @@ from ._companion import free_udp_port, mavutil, plant_command, start_plant, stop
         (["--scenario", "hover", "--flavour", "inav"], "--flavour = 'inav'"),
         (["--scenario", "hover", "--mavlink", "serial0"], "mavlink = 'serial0'"),
         (["--scenario", "hover", "--lockstep-timeout", "0"], "--lockstep-timeout = '0'"),
+        (["--scenario", "hover", "--mavlink", "udpout:127.0.0.1:abc"], "mavlink = 'udpout:127"),
+        (["--scenario", "hover", "--truth-log", "/nonexistent/d/t.mcap"], "truth_log = '/nonex"),
     ],
 )
 def test_bad_cli_values_one_line_exit_2(capsys, argv, needle):
