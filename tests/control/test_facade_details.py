@@ -194,3 +194,61 @@ def test_marginal_mode_tightens_by_the_normal_quantile():
         mu = a @ mu + b @ (res.u_sequence[3 * k:3 * k + 3] + u_star) + e
         slack.append(1.0 - z * np.sqrt(var_x[k + 1, 3]) - mu[3])
     assert min(slack) >= -1e-7 and min(slack) <= 1e-7, slack
+
+
+def test_measurement_noise_of_the_estimate_drives_the_tube():
+    """The VO measurement covariance of each cycle (Estimate.meas_cov) is the V of eq. 3:
+    alternating V1, V2, V1 (cache invalidation of the fast propagator) always gives the
+    independent recursion's bounds, and a worse sensor gives a wider tube."""
+    c = np.hstack([np.eye(3), np.zeros((3, 3))])
+    s = quad_settings(meas_matrix=c, meas_noise=1e-4)
+    ctrl = RobustEPC(quad_model(), s)
+    a, b, _ = _plant(s)
+    gains = riccati_gains(a, b, s.q, s.r, s.horizon)
+    lvl = chi2.ppf(1 - s.alpha, 6)
+    widths = []
+    for v in (1e-4, 1e-2, 1e-4, 3e-3):
+        V = v * np.eye(3)
+        res = ctrl.step(Estimate(np.zeros(6), COV, meas_cov=V),
+                        np.tile([1.0, 0, 0, 0, 0, 0], (25, 1)))
+        sig = belief_recursion([a - b @ k for k in gains], COV, s.process_noise, c, V)
+        np.testing.assert_allclose(res.delta_x, np.sqrt(lvl * np.diagonal(sig, axis1=1,
+                                                                           axis2=2)), rtol=1e-8)
+        widths.append(res.delta_x[-1, 0])
+    assert widths[1] > widths[3] > widths[0] == pytest.approx(widths[2], rel=1e-12)
+
+
+def test_dare_terminal_weight():
+    """terminal='dare': the ancillary gains are all the DARE gain and the QP's terminal weight
+    is the DARE P (hits equal quadprog with Q_N = P)."""
+    import scipy.linalg
+
+    # Position-only measurement: avoids the RECOVERY ratchet of BUGS.md #10 in this loop.
+    s = quad_settings(terminal="dare", meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    ctrl = RobustEPC(quad_model(), s)
+    a, b, e = _plant(s)
+    p = scipy.linalg.solve_discrete_are(a, b, s.q, s.r)
+    k_dare = np.linalg.solve(s.r + b.T @ p @ b, b.T @ p @ a)
+    u_star = np.array([0, 0, -G_M_S2])
+    x = np.array([0, 0, 0, 0.5, 0, 0.0])
+    ref = np.tile([2.0, 1.0, 0, 0, 0, 0], (25, 1))
+    hits = 0
+    for _ in range(60):
+        res = ctrl.step(Estimate(x, COV), ref)
+        if res.hit:
+            hits += 1
+            gx_t = s.state_constraints.g[None] - res.delta_x[1:] @ np.abs(
+                s.state_constraints.G).T
+            gu_t = s.input_constraints.g[None] - res.delta_u @ np.abs(s.input_constraints.G).T
+            H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0,
+                                               s.q, s.r, p, s.horizon, s.state_constraints.G,
+                                               gx_t, s.input_constraints.G, gu_t, res.mu0,
+                                               u_star, ref, np.zeros(3))
+            assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "dare terminal")
+            gains_tube = np.broadcast_to(k_dare, (25, 3, 6))
+            sig = belief_recursion([a - b @ k for k in gains_tube], COV, s.process_noise,
+                                   s.meas_matrix, s.meas_noise)
+            np.testing.assert_allclose(res.delta_u, np.sqrt(chi2.ppf(1 - s.alpha, 6) * np.array(
+                [np.diag(k_dare @ sig[k] @ k_dare.T) for k in range(25)])), rtol=1e-7)
+        x = a @ x + b @ res.u_applied + e
+    assert hits >= 30

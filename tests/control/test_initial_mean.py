@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
@@ -155,3 +156,36 @@ def test_recovery_returns_into_the_set():
     assert statuses[-1] == Status.OK and abs(x[3]) <= VMAX
     lo, hi = QUADROTOR_0_79KG.input_bounds_ned_m_s2()
     assert np.all(res.u_applied >= lo - 1e-12) and np.all(res.u_applied <= hi + 1e-12)
+
+
+_RATCHET = [
+    pytest.param(4e-4, "full", marks=pytest.mark.xfail(strict=True, reason="BUGS.md #10"),
+                 id="full-state-meas-cov-above-V"),
+    pytest.param(4e-4, "position", id="position-meas"),
+    pytest.param(1e-5, "full", id="full-state-small-cov"),
+]
+
+
+@pytest.mark.parametrize("cov_v,meas", _RATCHET)
+def test_noise_free_loop_stays_in_the_nominal_set(cov_v, meas):
+    """Product settings, a 20 m waypoint behind the 1 m/s velocity limit, no noise at all,
+    the estimator reporting a constant covariance: the vehicle must never leave the nominal
+    set (no RECOVERY) - constraint satisfaction may not depend on luck when nothing is random."""
+    from ._ctl import G_M_S2, double_integrator_ab
+
+    kw = {} if meas == "full" else dict(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    s = quad_settings(**kw)
+    ctrl = RobustEPC(quad_model(), s)
+    a, b = double_integrator_ab(s.dt_s, 3)
+    e = np.array([0, 0, 0.5 * G_M_S2 * s.dt_s**2, 0, 0, G_M_S2 * s.dt_s])
+    cov = np.diag([1e-4] * 3 + [cov_v] * 3)
+    x = np.array([0, 0, 0, 0.5, 0, 0.0])
+    v_max_seen, recoveries = 0.0, 0
+    for _ in range(300):
+        res = ctrl.step(Estimate(x, cov), np.tile([20.0, 0, 0, 0, 0, 0], (25, 1)))
+        recoveries += res.status == Status.RECOVERY
+        x = a @ x + b @ res.u_applied + e
+        v_max_seen = max(v_max_seen, abs(x[3]))
+    assert v_max_seen <= VMAX + 1e-9 and recoveries == 0, (
+        f"max |v| {v_max_seen:.4f} > {VMAX}, {recoveries} RECOVERY cycles of 300; "
+        f"delta_x[0] {res.delta_x[0, 3]:.4f} vs delta_x[1] {res.delta_x[1, 3]:.4f}")
