@@ -17,9 +17,11 @@ Conventions shared by every mission (DESIGN.md section 3: n = 6, NED, metres, se
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
+from repc_companion.mission._numeric import clip
 from repc_companion.mission._validate import Checker
 
 STATE_DIM = 6
@@ -76,17 +78,19 @@ class Mission:
         -------
         ndarray (n, 6)
         """
-        if not (dt_s > 0.0 and np.isfinite(dt_s)):
+        if not math.isfinite(t0_s):
+            raise ValueError(f"horizon.t0_s: must be finite, got {t0_s!r}")
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"horizon.dt_s: must be a finite number > 0, got {dt_s!r}")
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"horizon.n: must be an integer >= 1, got {n!r}")
-        return self._states(t0_s + dt_s * np.arange(1, n + 1, dtype=float))
+        return self._clamped_states(t0_s + dt_s * np.arange(1, n + 1, dtype=float))
 
     def lap_index(self, t_s: float | np.ndarray) -> int | np.ndarray:
         """Index of the lap being flown at ``t_s`` (-1 before the first lap); int or (K,)."""
         t = np.asarray(t_s, dtype=float)
         self._require_finite(t)
-        tc = np.clip(t, 0.0, self.duration_s)
+        tc = clip(t, 0.0, self.duration_s)
         idx = np.searchsorted(self._lap_starts_s, tc, side="right") - 1
         return int(idx) if t.ndim == 0 else idx.astype(int)
 
@@ -134,8 +138,12 @@ class Mission:
 
     def _states(self, t: np.ndarray) -> np.ndarray:
         self._require_finite(t)
+        return self._clamped_states(t)
+
+    def _clamped_states(self, t: np.ndarray) -> np.ndarray:
+        """States at finite times ``t`` (K,), rest outside [0, duration_s]: (K, 6)."""
         dur = self.duration_s
-        states = self._sample(np.clip(t, 0.0, dur))
+        states = self._sample(clip(t, 0.0, dur))
         states[(t < 0.0) | (t > dur), 3:] = 0.0
         return states
 

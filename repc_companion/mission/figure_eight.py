@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from repc_companion.mission._numeric import clip
 from repc_companion.mission._validate import Checker
 from repc_companion.mission.planar import PlanarCurve
 
@@ -70,8 +71,8 @@ class FigureEight(PlanarCurve):
         lap_len = arc[-1]
         s_unit = s_m / scale
         lap = np.floor(s_unit / lap_len)
-        s_in = np.clip(s_unit - lap * lap_len, 0.0, lap_len)
-        i = np.clip(np.searchsorted(arc, s_in, side="right") - 1, 0, _NODES - 1)
+        s_in = clip(s_unit - lap * lap_len, 0.0, lap_len)
+        i = clip(np.searchsorted(arc, s_in, side="right") - 1, 0, _NODES - 1)
         h = arc[i + 1] - arc[i]
         u = (s_in - arc[i]) / h
         u2, u3 = u * u, u * u * u

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from repc_companion.mission._numeric import clip
+
 
 @dataclass(frozen=True)
 class TrapezoidProfile:
@@ -43,19 +45,19 @@ class TrapezoidProfile:
         return 2.0 * self.accel_time_s + self.cruise_time_s
 
     def evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Arc length (m) and speed (m/s) at times ``t_s``, each with the shape of ``t_s``."""
+        """Arc length (m) and speed (m/s) at times ``t_s``, each with the shape of ``t_s``.
+
+        With t1 = min(t, ta), t2 = clip(t - ta, 0, tc), t3 = clip(t - ta - tc, 0, ta):
+        s = a t1^2 / 2 + vp t2 + vp t3 - a t3^2 / 2 and ds/dt = a (t1 - t3).
+        """
         a, vp = self.accel_m_s2, self.actual_peak_speed_m_s
-        ta, tc, dur = self.accel_time_s, self.cruise_time_s, self.duration_s
-        t = np.clip(np.asarray(t_s, dtype=float), 0.0, dur)
-        rem = dur - t
-        accel, decel = t < ta, t > ta + tc
-        s = np.where(
-            accel,
-            0.5 * a * t * t,
-            np.where(decel, self.distance_m - 0.5 * a * rem * rem, 0.5 * vp * ta + vp * (t - ta)),
-        )
-        sdot = np.where(accel, a * t, np.where(decel, a * rem, vp))
-        return s, np.minimum(sdot, vp)
+        ta, tc = self.accel_time_s, self.cruise_time_s
+        t = np.asarray(t_s, dtype=float)
+        t1 = clip(t, 0.0, ta)
+        t2 = clip(t - ta, 0.0, tc)
+        t3 = clip(t - (ta + tc), 0.0, ta)
+        s = (0.5 * a) * (t1 * t1 - t3 * t3) + vp * (t2 + t3)
+        return s, np.minimum(a * (t1 - t3), vp)
 
 
 def _smoothstep(tau: np.ndarray) -> np.ndarray:
@@ -89,23 +91,20 @@ class RampProfile:
         return 2.0 * self.ramp_s + max(0.0, cruise_m) / self.speed_m_s
 
     def evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Arc length (m) and speed (m/s) at times ``t_s``, each with the shape of ``t_s``."""
+        """Arc length (m) and speed (m/s) at times ``t_s``, each with the shape of ``t_s``.
+
+        With up = clip(t / tr, 0, 1) and down = clip((T - t) / tr, 0, 1) (the ramps do not
+        overlap): s = v tr (I(up) + 1/2 - I(down)) + v clip(t - tr, 0, T - 2 tr) and
+        ds/dt = v (h(up) + h(down) - 1), I the integral of the smoothstep h.
+        """
         v, tr, dur = self.speed_m_s, self.ramp_s, self.duration_s
-        t = np.clip(np.asarray(t_s, dtype=float), 0.0, dur)
-        up = np.clip(t / tr, 0.0, 1.0)
-        down = np.clip((dur - t) / tr, 0.0, 1.0)
-        ramp_up, ramp_down = t < tr, t > dur - tr
-        s = np.where(
-            ramp_up,
-            v * tr * _smoothstep_integral(up),
-            np.where(
-                ramp_down,
-                self.distance_m - v * tr * _smoothstep_integral(down),
-                self.ramp_distance_m + v * (t - tr),
-            ),
-        )
-        sdot = np.where(ramp_up, v * _smoothstep(up), np.where(ramp_down, v * _smoothstep(down), v))
-        return s, sdot
+        t = np.asarray(t_s, dtype=float)
+        up = clip(t * (1.0 / tr), 0.0, 1.0)
+        down = clip((dur - t) * (1.0 / tr), 0.0, 1.0)
+        cruise = clip(t - tr, 0.0, max(0.0, dur - 2.0 * tr))
+        s = (v * tr) * (_smoothstep_integral(up) - _smoothstep_integral(down) + 0.5) + v * cruise
+        sdot = v * (_smoothstep(up) + _smoothstep(down) - 1.0)
+        return s, clip(sdot, 0.0, v)
 
 
 def time_at_distance(profile: TrapezoidProfile | RampProfile, s_m: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from repc_companion.mission._numeric import clip
 from repc_companion.mission._validate import Checker, normalize
 from repc_companion.mission.base import STATE_DIM, Mission
 from repc_companion.mission.hover import Hover
@@ -60,7 +61,7 @@ class Sequence(Mission):
 
     def _active(self, t_s: np.ndarray) -> np.ndarray:
         idx = np.searchsorted(self._offsets_s, t_s, side="right") - 1
-        return np.clip(idx, 0, len(self.segments) - 1)
+        return clip(idx, 0, len(self.segments) - 1)
 
     def _sample(self, t_s: np.ndarray) -> np.ndarray:
         out = np.empty((t_s.shape[0], STATE_DIM))
@@ -68,14 +69,14 @@ class Sequence(Mission):
         for i in np.unique(active):
             mask = active == i
             out[mask] = self.segments[i]._sample(
-                np.clip(t_s[mask] - self._offsets_s[i], 0.0, self.segments[i].duration_s)
+                clip(t_s[mask] - self._offsets_s[i], 0.0, self.segments[i].duration_s)
             )
         return out
 
     def yaw_rad(self, t_s: float | np.ndarray) -> float | np.ndarray:
         t = np.asarray(t_s, dtype=float)
         self._require_finite(t)
-        tt = np.atleast_1d(np.clip(t, 0.0, self.duration_s)).ravel()
+        tt = np.atleast_1d(clip(t, 0.0, self.duration_s)).ravel()
         active = self._active(tt)
         yaw = np.array([self.segments[i].heading_rad for i in range(len(self.segments))])[active]
         return float(yaw[0]) if t.ndim == 0 else yaw.reshape(t.shape)

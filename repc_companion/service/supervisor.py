@@ -7,9 +7,10 @@ whether to re-anchor the reference and reset the learners).
 
 Nominal flight::
 
-    IDLE --heartbeat + fresh state--> PREFLIGHT --streamed > prestream_s, mode request,
-    autopilot in offboard--> ARMING --armed--> TAKEOFF --takeoff_complete--> MISSION
-    --mission_finished--> LANDING (LAND requested) --landed + disarmed--> STOPPED --> DONE
+    IDLE --heartbeat, fresh state, start_requested--> PREFLIGHT
+    --streamed > prestream_s, mode request, autopilot in offboard--> ARMING --armed--> TAKEOFF
+    --takeoff_complete--> MISSION --mission_finished--> LANDING (LAND requested)
+    --landed + disarmed--> STOPPED --> DONE
 
 Failsafes (every transition publishes exactly one :class:`Event` with ``to_state`` set):
 
@@ -183,11 +184,19 @@ class SupervisorInputs:
     """One cycle's view of the world. Ages in s; ``None`` = never received.
 
     Non-finite ages count as stale/lost (this never raises on bad numbers).
-    ``acked``/``rejected``: commands the autopilot acknowledged (accepted) or rejected since the
-    previous cycle. ``takeoff_complete``/``mission_finished``: from the mission clock
-    (``Decision.mission_t_s``) and the mission.
+
+    * ``start_requested``: the operator's go; leaving IDLE needs it (default True: start as
+      soon as the autopilot and the state are there).
+    * ``in_offboard_mode``: the autopilot reports our offboard mode (PX4 OFFBOARD / ArduPilot
+      GUIDED_NOGPS) in its heartbeat.
+    * ``state_finite`` / ``covariance_valid``: validity of the latest state sample.
+    * ``reset_counter``: the estimator's reset counter (ODOMETRY ``reset_counter``).
+    * ``acked`` / ``rejected``: commands the autopilot accepted / rejected since the previous
+      cycle.
+    * ``takeoff_complete`` / ``mission_finished``: from the mission at ``Decision.mission_t_s``.
     """
 
+    start_requested: bool = True
     heartbeat_age_s: float | None = None
     in_offboard_mode: bool = False
     armed: bool = False
@@ -207,9 +216,12 @@ class SupervisorInputs:
 class Decision:
     """What to do this cycle.
 
-    ``mission_t_s`` is the mission clock (s since TAKEOFF was entered; None before). The
-    reference is ``mission.horizon(mission_t_s, dt, N)``; ``reanchor_reference`` asks to shift it
-    by the estimator's position jump and ``reset_learners`` to reset the model learners.
+    ``mission_t_s`` is the mission clock: s since TAKEOFF was entered, not counting time spent
+    in HOLD (the clock pauses there so that a resumed mission continues where it was
+    interrupted instead of jumping ahead); None before TAKEOFF and in DONE. The reference is
+    ``mission.horizon(mission_t_s, dt, N)``. ``reanchor_reference`` asks to shift it by the
+    estimator's position jump (``mission.shifted``) and ``reset_learners`` to reset the model
+    learners; both are True for exactly the one cycle in which the reset was seen.
     """
 
     state: State
@@ -259,6 +271,7 @@ class _Memory:
     hold_deadline_s: float = math.inf
     resume_to: State = State.MISSION
     mission_start_s: float | None = None
+    paused_at_s: float | None = None
     bad_cycles: int = 0
     degraded: bool = False
     reset_counter: int | None = None
@@ -303,7 +316,8 @@ class Supervisor:
 
         setpoint = self._setpoint(inputs)
         command = self._command(now_s, inputs)
-        mission_t = None if m.mission_start_s is None else now_s - m.mission_start_s
+        clock_s = now_s if m.paused_at_s is None else m.paused_at_s
+        mission_t = None if m.mission_start_s is None else clock_s - m.mission_start_s
         return Decision(
             state=self._state,
             setpoint=setpoint,
@@ -438,7 +452,7 @@ class Supervisor:
 
     def _from_idle(self, now_s, inp, hb_ok, state_ok, elapsed) -> _Transition | None:
         s = self.settings
-        if hb_ok and state_ok:
+        if hb_ok and state_ok and inp.start_requested:
             return _Transition(
                 State.PREFLIGHT,
                 "preflight",
@@ -590,6 +604,12 @@ class Supervisor:
         if step.to is State.TAKEOFF and previous is State.ARMING:
             m.mission_start_s = now_s
             m.bad_cycles, m.degraded = 0, False
+        if step.to is State.HOLD:
+            m.paused_at_s = now_s
+        elif previous is State.HOLD and step.to in _TRACKING:
+            if m.mission_start_s is not None and m.paused_at_s is not None:
+                m.mission_start_s += now_s - m.paused_at_s
+            m.paused_at_s = None
         if step.to is State.DONE:
             m.mission_start_s = None
 

@@ -102,7 +102,7 @@ def test_scalar_and_array_shapes():
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        ((float("nan"), 0.01, 25), "t_s: must be finite"),
+        ((float("nan"), 0.01, 25), "horizon.t0_s: must be finite, got nan"),
         ((0.0, 0.0, 25), "horizon.dt_s: must be a finite number > 0, got 0.0"),
         ((0.0, 0.01, 0), "horizon.n: must be an integer >= 1, got 0"),
     ],
@@ -245,3 +245,34 @@ def test_missions_are_frozen_and_comparable():
         PAPER_LAPS.laps = 3  # type: ignore[misc]
     assert WaypointLaps([0, 0, -1.5], np.array([3.6, 0, -1.5]), 5, 2.7, 3.0) == PAPER_LAPS
     assert hash(PAPER_LAPS) == hash(WaypointLaps((0, 0, -1.5), (3.6, 0, -1.5), 5, 2.7, 3.0))
+
+
+def test_sequence_accepts_a_list_and_ramp_may_fill_the_whole_circle():
+    full = Circle((0, 0, -2), 1.0, 2.0, 1, ramp_s=2 * math.pi * 1.0 / 2.0)  # no cruise at all
+    assert full.duration_s == pytest.approx(2 * full.ramp_s)
+    seq = Sequence([Hover(full.start_ned_m, 1.0), full])
+    assert isinstance(seq.segments, tuple) and seq.duration_s == pytest.approx(1 + full.duration_s)
+    speed = np.linalg.norm(seq.reference(np.linspace(0, seq.duration_s, 2001))[:, 3:], axis=1)
+    assert speed.max() == pytest.approx(2.0, rel=1e-4) and speed.max() <= 2.0 + 1e-9
+
+
+def test_mission_package_is_pure():
+    import ast
+    import pathlib
+
+    import repc_companion.mission as pkg
+
+    allowed = {"__future__", "dataclasses", "functools", "math", "collections", "typing", "numpy"}
+    for path in pathlib.Path(pkg.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert name.split(".")[0] in allowed or name.startswith("repc_companion.mission"), (
+                    path.name,
+                    name,
+                )

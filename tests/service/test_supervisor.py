@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import itertools
 import pathlib
@@ -233,6 +234,13 @@ def test_idle_waits_for_heartbeat_and_state():
     assert f.step().state is State.PREFLIGHT
 
 
+def test_idle_waits_for_start_request():
+    f = flight()
+    f.run(1.0, start_requested=False)
+    assert set(f.states()) == {State.IDLE}
+    assert f.step().state is State.PREFLIGHT
+
+
 def test_never_seen_heartbeat_counts_as_lost():
     f = flight()
     f.run(0.1, heartbeat_age_s=None)
@@ -380,10 +388,14 @@ def test_stale_state_recovers_within_hold():
     f.ap.state_stream = False
     f.until(State.HOLD)
     f.run(0.3)
+    paused = f.last.mission_t_s
+    assert {d.mission_t_s for d in f.run(0.2)} == {paused}  # the mission clock pauses in HOLD
     f.ap.state_stream = True
     d = f.step()
     assert d.state is State.MISSION and d.events[-1].kind == "state_recovered"
     assert d.setpoint is Setpoint.CONTROLLER
+    assert d.mission_t_s == pytest.approx(paused)
+    assert f.step().mission_t_s == pytest.approx(paused + DT)
 
 
 def test_stale_during_takeoff_resumes_takeoff():
@@ -640,6 +652,11 @@ def test_deterministic_replay():
 
 
 def test_supervisor_is_pure():
-    source = pathlib.Path(sv.__file__).read_text()
-    imported = set(re.findall(r"^\s*(?:import|from)\s+(\w+)", source, re.MULTILINE))
+    tree = ast.parse(pathlib.Path(sv.__file__).read_text())
+    imported = {
+        alias.name
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Import)
+        for alias in node.names
+    } | {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
     assert imported <= {"__future__", "dataclasses", "enum", "math"}
