@@ -12,6 +12,15 @@ from filterpy.kalman import KalmanFilter
 from repc_sim.sensors import Measurement
 
 
+def _inv_spd(s: np.ndarray) -> np.ndarray:
+    """Inverse of the (k, k) innovation covariance; 1/diag when it is diagonal (the axes are
+    decoupled here), else a general inverse. Installed as filterpy's ``KalmanFilter.inv``."""
+    d = np.diagonal(s)
+    if np.count_nonzero(s) == d.size:
+        return np.diag(1.0 / d)
+    return np.linalg.inv(s)
+
+
 class NavEstimator:
     """Linear KF; see module docstring. dt_s is the prediction period."""
 
@@ -28,6 +37,7 @@ class NavEstimator:
         i3 = np.eye(3)
         z3 = np.zeros((3, 3))
         kf = KalmanFilter(dim_x=9, dim_z=3, dim_u=3)
+        kf.inv = _inv_spd
         kf.F = np.block([[i3, dt_s * i3, -0.5 * dt_s**2 * i3], [z3, i3, -dt_s * i3], [z3, z3, i3]])
         kf.B = np.vstack([0.5 * dt_s**2 * i3, dt_s * i3, z3])
         g = np.vstack([0.5 * dt_s**2 * i3, dt_s * i3, z3])
