@@ -183,7 +183,8 @@ class SupervisorSettings:
 class SupervisorInputs:
     """One cycle's view of the world. Ages in s; ``None`` = never received.
 
-    Non-finite ages count as stale/lost (this never raises on bad numbers).
+    Non-finite ages, and ages beyond the timeout in magnitude (also negative: clock garbage),
+    count as stale/lost (this never raises on bad numbers).
 
     * ``start_requested``: the operator's go; leaving IDLE needs it (default True: start as
       soon as the autopilot and the state are there).
@@ -250,7 +251,9 @@ _TRACKING = frozenset({State.TAKEOFF, State.MISSION})
 
 
 def _fresh(age_s: float | None, timeout_s: float) -> bool:
-    return age_s is not None and math.isfinite(age_s) and 0.0 <= age_s <= timeout_s
+    """Age known, finite and within the timeout. A small negative age (sample stamped slightly
+    ahead of the local clock) counts as fresh; beyond -timeout it is garbage (stale)."""
+    return age_s is not None and math.isfinite(age_s) and abs(age_s) <= timeout_s
 
 
 @dataclass

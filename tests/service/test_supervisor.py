@@ -419,11 +419,18 @@ def test_no_resume_when_disabled():
     assert d.command is Command.HOLD
 
 
-@pytest.mark.parametrize("bad", [{"state_finite": False}, {"state_age_s": float("nan")}])
+@pytest.mark.parametrize(
+    "bad", [{"state_finite": False}, {"state_age_s": float("nan")}, {"state_age_s": -5.0}]
+)
 def test_non_finite_state_counts_as_stale(bad):
     f = in_mission()
     d = f.step(**bad)
     assert d.state is State.HOLD
+
+
+def test_slightly_negative_age_is_fresh():
+    f = in_mission(state_timeout_s=0.2)
+    assert {d.state for d in f.run(0.5, state_age_s=-0.01)} == {State.MISSION}
 
 
 def test_stale_before_takeoff():
