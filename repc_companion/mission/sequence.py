@@ -59,6 +59,14 @@ class Sequence(Mission):
     def duration_s(self) -> float:
         return float(self._offsets_s[-1])
 
+    @property
+    def segment_starts_s(self) -> np.ndarray:
+        """Mission time at which each segment starts, s: ndarray (len(segments),) (a copy).
+
+        E.g. the end of a takeoff + hover prefix is ``segment_starts_s[-1]``.
+        """
+        return self._offsets_s[:-1].copy()
+
     def _active(self, t_s: np.ndarray) -> np.ndarray:
         idx = np.searchsorted(self._offsets_s, t_s, side="right") - 1
         return clip(idx, 0, len(self.segments) - 1)

@@ -225,6 +225,7 @@ def test_sequence_joins_are_continuous():
     assert [type(s) for s in seq.segments] == [Leg, Hover, Circle]
     np.testing.assert_allclose(seq.start_ned_m, [0.0, 1.0, 0.0])
     joins = np.cumsum([s.duration_s for s in seq.segments])[:-1]
+    np.testing.assert_allclose(seq.segment_starts_s, [0.0, *joins])
     for t_j in joins:
         left, right = seq.reference(t_j - 1e-9), seq.reference(t_j + 1e-9)
         np.testing.assert_allclose(left, right, atol=1e-7)

@@ -9,6 +9,7 @@ import pathlib
 import re
 from dataclasses import dataclass, field
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -667,3 +668,35 @@ def test_supervisor_is_pure():
         for alias in node.names
     } | {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
     assert imported <= {"__future__", "dataclasses", "enum", "math"}
+
+
+def test_wiring_with_a_real_mission():
+    """The intended wiring: flags from the mission at Decision.mission_t_s; re-anchor on reset."""
+    from repc_companion.mission import WaypointLaps, with_takeoff
+
+    laps = WaypointLaps((0.0, 0.0, -1.5), (3.6, 0.0, -1.5), 2, 2.7, 3.0)
+    mission = with_takeoff(laps, 0.8, hover_s=1.0)
+    takeoff_end_s = mission.segment_starts_s[-1]
+    f = flight()
+    d, counter, lap_seen = f.last, 0, set()
+    while d is None or d.state is not State.STOPPED:
+        t_m = None if d is None else d.mission_t_s
+        if f.t > 4.0 and counter == 0:
+            counter = 1  # one estimator reset mid-flight
+        d = f.step(
+            takeoff_complete=t_m is not None and t_m >= takeoff_end_s,
+            mission_finished=t_m is not None and t_m >= mission.duration_s,
+            reset_counter=counter,
+        )
+        if d.reanchor_reference:
+            before = mission.reference(d.mission_t_s)
+            mission = mission.shifted((0.1, -0.2, 0.0))
+            assert mission.reference(d.mission_t_s)[:3] == pytest.approx(
+                before[:3] + np.array([0.1, -0.2, 0.0])
+            )
+        if d.state is State.MISSION:
+            lap_seen.add(mission.lap_index(d.mission_t_s))
+        assert f.t < 60.0
+    assert lap_seen == {0, 1}
+    assert [e.kind for e in f.events()].count("estimator_reset") == 1
+    assert f.log[-1][1].events[-1].kind == "mission_complete"
