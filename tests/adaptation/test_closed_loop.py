@@ -24,7 +24,7 @@ DRAG_PER_S = 0.25  # air-relative linear drag: 1.5 m/s^2 at rest in the 6 m/s wi
 THRUST_GAIN = 0.9  # the true thrust is 10 % below the modelled one (wrong hover throttle)
 DURATION_S = 24.0
 TAIL_S = 6.0  # the steady-state offset is the mean error over the last TAIL_S seconds
-OFFSET_FRACTION = 0.25  # adapted offset must be below this fraction of the unadapted one
+OFFSET_FRACTION = 0.1  # adapted offset must be below this fraction of the unadapted one
 
 
 def plant_step(x: np.ndarray, u: np.ndarray, substeps: int = 10) -> np.ndarray:
