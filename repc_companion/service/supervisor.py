@@ -19,8 +19,9 @@ Failsafes (every transition publishes exactly one :class:`Event` with ``to_state
 * the autopilot leaves the offboard mode while we fly it (ARMING, TAKEOFF, MISSION, HOLD)
   -> STOPPED in the same cycle ("pilot took over").
 * state sample older than ``state_timeout_s``, absent or non-finite in TAKEOFF/MISSION -> HOLD
-  (level hover setpoint); fresh again within ``stale_hold_s`` -> back (if
-  ``resume_after_stale``), else HANDBACK once ``stale_hold_s`` has passed since the state went
+  (level hover setpoint); fresh again for ``recover_s`` (hysteresis against a flapping
+  state) before ``stale_hold_s`` has passed -> back (if ``resume_after_stale``; the mission
+  clock paused meanwhile), else HANDBACK once ``stale_hold_s`` has passed since the state went
   stale. The hand-back request is therefore sent at most
   ``state_timeout_s + stale_hold_s + one cycle`` after the last fresh sample.
 * HANDBACK requests HOLD (loiter) or LAND (``handback_mode``), retried every
@@ -126,6 +127,7 @@ class SupervisorSettings:
     state_timeout_s: float = 0.2
     stale_hold_s: float = 1.0
     resume_after_stale: bool = True
+    recover_s: float = 0.2
     heartbeat_timeout_s: float = 3.0
     bad_status_cycles: int = 10
     command_retry_s: float = 0.5
@@ -271,6 +273,7 @@ class _Memory:
     entered_s: float = 0.0
     last_now_s: float = -math.inf
     stale_since_s: float | None = None
+    fresh_since_s: float | None = None
     hold_deadline_s: float = math.inf
     resume_to: State = State.MISSION
     mission_start_s: float | None = None
@@ -391,7 +394,11 @@ class Supervisor:
         s, m = self.settings, self._m
         if _fresh(inp.state_age_s, s.state_timeout_s) and inp.state_finite:
             m.stale_since_s = None
-        elif m.stale_since_s is None:
+            if m.fresh_since_s is None:
+                m.fresh_since_s = now_s
+            return
+        m.fresh_since_s = None
+        if m.stale_since_s is None:
             age = inp.state_age_s
             known = age is not None and math.isfinite(age) and inp.state_finite
             m.stale_since_s = now_s - age + s.state_timeout_s if known else now_s
@@ -512,12 +519,14 @@ class Supervisor:
 
     def _from_hold(self, now_s, inp, hb_ok, state_ok, elapsed) -> _Transition | None:
         s, m = self.settings, self._m
-        if state_ok and s.resume_after_stale:
+        recovered = m.fresh_since_s is not None and now_s - m.fresh_since_s >= s.recover_s
+        if state_ok and recovered and s.resume_after_stale:
             return _Transition(
                 m.resume_to,
                 "state_recovered",
                 Severity.INFO,
-                f"state fresh again after {elapsed:.3f} s of hold: resuming {m.resume_to.name}",
+                f"state fresh again for {s.recover_s} s after {elapsed:.3f} s of hold: "
+                f"resuming {m.resume_to.name}",
             )
         if now_s >= m.hold_deadline_s:
             return self._to_handback(

@@ -385,15 +385,17 @@ def test_handback_mode_land_sends_land():
 
 
 def test_stale_state_recovers_within_hold():
-    f = in_mission(state_timeout_s=0.1, stale_hold_s=1.0)
+    f = in_mission(state_timeout_s=0.1, stale_hold_s=1.0, recover_s=0.2)
     f.ap.state_stream = False
     f.until(State.HOLD)
     f.run(0.3)
     paused = f.last.mission_t_s
     assert {d.mission_t_s for d in f.run(0.2)} == {paused}  # the mission clock pauses in HOLD
     f.ap.state_stream = True
-    d = f.step()
-    assert d.state is State.MISSION and d.events[-1].kind == "state_recovered"
+    t_back = f.t + DT
+    d = f.until(State.MISSION)
+    assert f.t - t_back == pytest.approx(0.2, abs=1.5 * DT)  # fresh for recover_s first
+    assert d.events[-1].kind == "state_recovered"
     assert d.setpoint is Setpoint.CONTROLLER
     assert d.mission_t_s == pytest.approx(paused)
     assert f.step().mission_t_s == pytest.approx(paused + DT)
@@ -405,7 +407,22 @@ def test_stale_during_takeoff_resumes_takeoff():
     f.ap.state_stream = False
     f.until(State.HOLD)
     f.ap.state_stream = True
-    assert f.step().state is State.TAKEOFF
+    d = f.until(State.TAKEOFF, limit_s=0.5)
+    assert d.events[-1].from_state is State.HOLD
+
+
+def test_flapping_state_does_not_resume_and_hands_back_in_time():
+    f = in_mission(state_timeout_s=0.05, stale_hold_s=1.0, recover_s=0.2)
+    f.ap.ignore.add(Command.HOLD)
+    f.ap.state_stream = False
+    t_last = f.ap.t_state
+    while f.sup.state is not State.HANDBACK:
+        # 0.1 s fresh, 0.1 s stale, ...: never fresh for recover_s
+        f.ap.state_stream = round((f.t - t_last) / 0.1) % 2 == 1
+        f.step()
+        assert f.t < t_last + 2.0
+    assert f.t <= t_last + 0.05 + 1.0 + DT + 1e-9
+    assert [e.kind for e in f.events() if e.to_state][-2:] == ["state_stale", "hold_timeout"]
 
 
 def test_no_resume_when_disabled():
