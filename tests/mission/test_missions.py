@@ -37,7 +37,7 @@ def test_velocity_is_derivative_of_position(mission):
     h = 1e-6
     fd = (mission.reference(t + h)[:, :3] - mission.reference(t - h)[:, :3]) / (2 * h)
     # Central differences are exact to O(h * jump in acceleration) at trapezoid corners.
-    np.testing.assert_allclose(fd, mission.reference(t)[:, 3:], atol=2e-4)
+    np.testing.assert_allclose(fd, mission.reference(t)[:, 3:], atol=2e-5)
 
 
 @settings(max_examples=80, deadline=None)
