@@ -64,17 +64,28 @@ class AttitudeController:
         """Clear the rate integrator and the derivative memory."""
         self._integ = [0.0, 0.0, 0.0]
         self._prev_rate: tuple | None = None
+        self._cmd: AttitudeCommand | None = None
+
+    def _setpoint_floats(self, cmd: AttitudeCommand) -> None:
+        # Plain-float copies of the setpoint, once per command object: arithmetic on numpy
+        # scalars is several times slower than on floats in this 500 Hz loop.
+        if cmd is not self._cmd:
+            self._cmd = cmd
+            self._q_sp = None if cmd.q_wxyz is None else tuple(float(v) for v in cmd.q_wxyz)
+            self._rates_sp = tuple(float(v) for v in cmd.rates_frd_rad_s)
+            self._thrust = float(cmd.thrust_norm)
 
     def rate_setpoint(self, q_wxyz, cmd: AttitudeCommand) -> tuple[float, float, float]:
         """Body-rate setpoint (3 floats) from the attitude error (quaternion P law):
         q_e = q^-1 (x) q_sp, omega_sp = 2 sign(q_e,w) K_p q_e,xyz, limited per axis."""
+        self._setpoint_floats(cmd)
         m = self._rate_max
-        if cmd.q_wxyz is None:
-            r = cmd.rates_frd_rad_s
-            return _clip(float(r[0]), m[0]), _clip(float(r[1]), m[1]), _clip(float(r[2]), m[2])
+        if self._q_sp is None:
+            r = self._rates_sp
+            return _clip(r[0], m[0]), _clip(r[1], m[1]), _clip(r[2], m[2])
         aw, ax, ay, az = q_wxyz
         ax, ay, az = -ax, -ay, -az
-        bw, bx, by, bz = cmd.q_wxyz
+        bw, bx, by, bz = self._q_sp
         ew = aw * bw - ax * bx - ay * by - az * bz
         ex = aw * bx + ax * bw + ay * bz - az * by
         ey = aw * by - ax * bz + ay * bw + az * bx
@@ -101,7 +112,8 @@ class AttitudeController:
         if cmd.motors_off:
             self.reset()
             return [0.0] * n
-        thrust = min(max(cmd.thrust_norm, self._idle), 1.0)
+        self._setpoint_floats(cmd)
+        thrust = min(max(self._thrust, self._idle), 1.0)
         k = self._k
         base_n = self._tmax * ((1.0 - k) * thrust + k * thrust * thrust)
         if landed:

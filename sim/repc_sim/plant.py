@@ -36,6 +36,7 @@ class RunStats:
     lost_setpoints: int
     overruns: int
     counters: dict = field(default_factory=dict)
+    cpu_s: float = 0.0
 
     @property
     def speedup(self) -> float:
@@ -134,16 +135,19 @@ class SimPlant:
         self._log(self.describe())
         n_steps = round(duration / self.world.dt_s)
         wall0 = time.monotonic()
+        cpu0 = time.process_time()
         try:
             self._record()
             self.endpoint.send_streams()
             if self.lockstep:
                 wall0 = self._wait_first_setpoint()
+                cpu0 = time.process_time()
                 self._run_lockstep(n_steps)
             else:
                 self._run_realtime(n_steps)
         finally:
             wall = time.monotonic() - wall0
+            cpu = time.process_time() - cpu0
             self.close()
         stats = RunStats(
             self.world.t_s,
@@ -152,10 +156,12 @@ class SimPlant:
             self.lost_setpoints,
             self.overruns,
             dict(self.endpoint.counters),
+            cpu,
         )
         self._log(
             f"repc-sim: done, {stats.sim_s:.2f} s simulated in {stats.wall_s:.2f} s wall "
-            f"(speed-up {stats.speedup:.1f}x), {stats.lost_setpoints} lost setpoints, "
+            f"(speed-up {stats.speedup:.1f}x, plant cpu {stats.cpu_s:.2f} s), "
+            f"{stats.lost_setpoints} lost setpoints, "
             f"rx {stats.counters.get('rx', 0)} bad {stats.counters.get('rx_bad', 0)} "
             f"errors {stats.counters.get('rx_error', 0)}"
         )
