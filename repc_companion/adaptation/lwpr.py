@@ -106,6 +106,8 @@ class LWPR:
         self._layout = _Layout(n_inputs, n_outputs, settings.n_projections)
         cap = settings.max_fields
         self._c = np.zeros((cap, n_inputs))  # centres, scaled units
+        self._c_sq = np.zeros(cap)  # |c_j|^2, for the batched distance
+        self._lam, self._ridge = settings.forgetting, settings.pls_ridge
         self._stats = np.zeros((cap, self._layout.width))
         # Cached local linear models yhat = offset + slope (s - c) (the paper's alpha_j,
         # beta_j), refreshed whenever a field is updated: (cap, p) and (cap, p, d).
@@ -116,9 +118,13 @@ class LWPR:
 
     # -- activations ---------------------------------------------------------------------
     def _activations(self, s: np.ndarray) -> np.ndarray:
-        """w_j(s) for all fields (n_fields,)."""
-        diff = self._c[: self.n_fields] - s
-        return np.exp(-0.5 * np.einsum("ij,ij->i", diff, diff))
+        """w_j(s) = exp(-|s - c_j|^2 / 2) for all fields (n_fields,), one matrix-vector product.
+
+        ``|s - c|^2 = |c|^2 - 2 c.s + |s|^2``, clipped at 0 against rounding.
+        """
+        n = self.n_fields
+        dist2 = self._c_sq[:n] - 2.0 * (self._c[:n] @ s) + s @ s
+        return np.exp(-0.5 * np.maximum(dist2, 0.0))
 
     def _select(self, w: np.ndarray, k_max: int) -> np.ndarray:
         """Indices of the at most ``k_max`` most activated fields above ``w_prune_min``."""
@@ -138,6 +144,7 @@ class LWPR:
         if w.shape[0] == 0 or w.max() < self.settings.w_gen:
             if self.n_fields < self.settings.max_fields:
                 self._c[self.n_fields] = s
+                self._c_sq[self.n_fields] = s @ s
                 self._stats[self.n_fields] = 0.0
                 self.n_fields += 1
                 w = np.append(w, 1.0)
@@ -174,8 +181,7 @@ class LWPR:
         offset (k, p) = yhat at the centre and slope (k, p, d) = sum_r beta_r v_r.
         """
         v = self._layout.views(rows)
-        lam = self.settings.forgetting
-        ridge = self.settings.pls_ridge
+        lam, ridge = self._lam, self._ridge
         a_new = (w / (lam * v["w_sum"] + w))[:, None]
         x0, b0 = v["x0"], v["beta0"]
         x0 += a_new * (s - x0)  # x0 <- (lam W x0 + w s) / (lam W + w)
@@ -188,33 +194,35 @@ class LWPR:
         w2 = w[:, None]
         slope = np.zeros((*v["u"].shape[:2], s.shape[0]))
         done: list[tuple[np.ndarray, np.ndarray]] = []  # (uh_q, p_q) of earlier projections
-        for r in range(self.settings.n_projections):
+        n_proj = self.settings.n_projections
+        for r in range(n_proj):
             u_r, sz_r = v["u"][:, :, r, :], v["sz"][:, :, r, :]
             ss_r, sr_r = v["ss"][:, :, r], v["sr"][:, :, r]
             u_r += (w2 * res)[:, :, None] * z
             uh = u_r / np.sqrt(np.maximum(np.einsum("kpd,kpd->kp", u_r, u_r), _TINY))[..., None]
-            proj = np.einsum("kpd,kpd->kp", np.broadcast_to(z, uh.shape), uh)  # s_r
+            proj = (z * uh).sum(-1)  # s_r (z broadcasts over the outputs at r = 0)
             q = w2 * proj
             ss_r += q * proj
             sr_r += q * res
             sz_r += q[:, :, None] * z
             inv_ss = 1.0 / (ss_r + ridge)
             beta = sr_r * inv_ss
-            p_r = sz_r * inv_ss[:, :, None]
             v_r = uh
             for uh_q, p_q in reversed(done):  # apply (I - p_q uh_q^T) from the left
                 v_r = v_r - np.einsum("kpd,kpd->kp", v_r, p_q)[..., None] * uh_q
             slope += beta[:, :, None] * v_r
-            done.append((uh, p_r))
-            z = z - proj[:, :, None] * p_r
-            res = res - proj * beta
+            if r + 1 < n_proj:  # deflate for the next projection
+                p_r = sz_r * inv_ss[:, :, None]
+                done.append((uh, p_r))
+                z = z - proj[:, :, None] * p_r
+                res = res - proj * beta
         offset = b0 + np.einsum("kpd,kd->kp", slope, centres - x0)
         return offset, slope
 
     # -- prediction ----------------------------------------------------------------------
     def predict(self, zeta: np.ndarray) -> np.ndarray:
         """Weighted local predictions (p,); zeros where no field is activated."""
-        if self.n_fields == 0 or not np.isfinite(zeta).all():
+        if self.n_fields == 0 or not math.isfinite(zeta.sum()):
             return np.zeros(self.n_outputs)
         s = zeta * self._inv_scale
         w = self._activations(s)
