@@ -57,9 +57,7 @@ class MavlinkEndpoint:
         self.lockstep = lockstep
         self.step_marker = 331 if world.flavour.name == "px4" else 32
         self.world = world
-        self.conn = mavutil.mavlink_connection(
-            url, source_system=1, source_component=1, dialect="all"
-        )
+        self.conn = mavutil.mavlink_connection(url, source_system=1, source_component=1)
         self.mav = self.conn.mav
         self.mav.robust_parsing = True
         self.counters: Counter[str] = Counter()
