@@ -9,7 +9,9 @@ prediction, gate, learner, filter, mapping):
   100 Hz loop (work right after a sleep runs several times slower than in a tight loop here);
 * tight: back to back;
 * growth: p50 of the tight cost per block of samples over ``--growth-samples`` updates, to show
-  that the cost does not grow with the number of samples seen (LWPR fills up to its field cap).
+  that the cost does not grow with the number of samples seen (LWPR fills up to its field cap);
+* predict only: the part that must precede the controller when the update is deferred until
+  after the command is sent (the update does not need to be on the control path).
 
 OpenBLAS runs level-2 calls (the ISSGPR Gram update) on several threads; on a loaded 2-core
 machine that was measured 10x slower. ``--blas-threads 1`` (default) limits the loaded OpenBLAS
@@ -172,10 +174,16 @@ def _bench_one(name: str, args, zeta: np.ndarray, rho: np.ndarray, model) -> Non
     pos += args.tight_steps
     paced = _time_calls(learner_step, args.paced_steps, pos, True, period_s)
     pos += args.paced_steps
+    predict_tight = _time_calls(lambda i: learner.predict(zeta[i % n_total]), args.tight_steps,
+                                pos, False, period_s)
+    predict_paced = _time_calls(lambda i: learner.predict(zeta[i % n_total]), args.paced_steps,
+                                pos, True, period_s)
     extra = ""
     if hasattr(learner, "n_fields"):
         extra = f"  (fields {learner.n_fields}/{learner.settings.max_fields})"
     print(f"{name:16s} learner update+predict  tight {_fmt(tight)} | paced {_fmt(paced)}{extra}")
+    print(f"{'':16s} learner predict only     tight {_fmt(predict_tight)} | paced "
+          f"{_fmt(predict_paced)}")
 
     adapt = make_adaptation(settings, model, DT_S)
     adapt.learner = learner  # the warmed-up learner
