@@ -159,12 +159,16 @@ def test_garbage_never_raises_nor_returns_nan(x, cov, ref, corr, meas):
     ctrl = _ctrl()
     res = ctrl.step(Estimate(x, cov, meas), ref, corr)
     _assert_sane(res)
+    _check_garbage_result(ctrl, res, x)
+
+
+def _check_garbage_result(ctrl, res, x):
     if not np.all(np.isfinite(x)):
         assert res.status == Status.BAD_ESTIMATE
     # The controller is still usable afterwards.
     res2 = ctrl.step(Estimate(X0, COV), REF)
     assert res2.status in GOOD
-    _assert_sane(res2)
+    _assert_sane(res2, N=ctrl.s.horizon)
 
 
 # ---------------------------------------------------------------- settings validation
@@ -237,3 +241,56 @@ def test_settings_without_measurement_rows():
     ctrl = RobustEPC(quad_model(), dataclasses.replace(s, process_noise=1e-6))
     res = ctrl.step(Estimate(X0, COV), REF)
     assert res.status in GOOD
+
+
+_MODES = {}
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+@pytest.mark.parametrize("mode", ["epc", pytest.param("rmpc", marks=pytest.mark.xfail(
+    strict=True, reason="BUGS.md #12")), "fixed-bound", "reactive"])
+@settings(max_examples=40, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                 HealthCheck.function_scoped_fixture])
+@given(x=st.one_of(_arr((6,)), st.just(X0)), cov=st.one_of(_arr((6, 6)), st.just(COV)),
+       ref=st.one_of(_arr((25, 6)), _arr((6,)), st.just(REF)),
+       corr=st.one_of(st.none(), st.tuples(_arr((6,)), _arr((3,))).map(
+           lambda t: ModelCorrection(*t))))
+def test_garbage_every_mode(mode, x, cov, ref, corr):
+    if mode not in _MODES:
+        kw = dict(fixed_delta_x=0.05) if mode == "fixed-bound" else {}   # BUGS.md #11
+        s = quad_settings(**kw).for_mode(mode)
+        _MODES[mode] = RobustEPC(quad_model(), s)
+    ctrl = _MODES[mode]
+    res = ctrl.step(Estimate(x, cov), ref, corr)
+    _assert_sane(res, N=ctrl.s.horizon)
+    _check_garbage_result(ctrl, res, x)
+
+
+@pytest.mark.xfail(strict=True, reason="BUGS.md #11")
+@pytest.mark.parametrize("mode", ["robust-epc", "epc", "rmpc"])
+@pytest.mark.parametrize("fixed", [0.05, [0.05] * 6])
+def test_bad_covariance_with_fixed_delta_configured_for_another_mode(mode, fixed):
+    """One settings object for all baselines (for_mode) carries fixed_delta_x for the
+    fixed-bound comparison; in the other modes a bad covariance must still give
+    BAD_COVARIANCE, not an exception."""
+    ctrl = RobustEPC(quad_model(), quad_settings(fixed_delta_x=fixed).for_mode(mode))
+    res = ctrl.step(Estimate(X0, np.full((6, 6), np.nan)), REF)
+    assert res.status == Status.BAD_COVARIANCE
+    _assert_sane(res, N=ctrl.s.horizon)
+
+
+@pytest.mark.xfail(strict=True, reason="BUGS.md #12")
+@pytest.mark.parametrize("garbage", ["reference", "state"])
+def test_rmpc_recovers_after_one_garbage_cycle(garbage):
+    """R-MPC (OSQP, warm-started): one cycle with a 1e20 reference or state must not break
+    the following well-posed cycles."""
+    ctrl = RobustEPC(quad_model(), quad_settings().for_mode("rmpc"))
+    assert ctrl.step(Estimate(X0, COV), REF).status == Status.ONLINE_QP
+    if garbage == "reference":
+        ctrl.step(Estimate(X0, COV), np.full((25, 6), 1e20))
+    else:
+        ctrl.step(Estimate(np.full(6, 1e20), COV), REF)
+    after = [ctrl.step(Estimate(X0, COV), REF).status for _ in range(5)]
+    assert after[-1] == Status.ONLINE_QP, after
