@@ -191,6 +191,12 @@ class MavlinkEndpoint:
     def _on_heartbeat(self, msg) -> None:
         self.counters["rx_heartbeat"] += 1
 
+    def _on_timesync(self, msg) -> None:
+        """Answer a TIMESYNC request (tc1 == 0) with our simulated time in ns."""
+        if msg.tc1 == 0:
+            now_ns = round(self.world.t_s * 1e9)
+            self._send(self.mav.timesync_encode(now_ns, msg.ts1))
+
     def _on_set_attitude_target(self, msg) -> None:
         if not self._for_us(msg):
             return

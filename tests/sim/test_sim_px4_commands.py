@@ -134,6 +134,9 @@ def test_message_interval_and_request_message(session_factory):
     )
     assert ver is not None and ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert s.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 9999) == UNSUPPORTED
+    s.comp.mav.timesync_send(0, 123456789)
+    ts = s._collect_until("TIMESYNC", 3.0)
+    assert ts is not None and ts.ts1 == 123456789 and ts.tc1 == round(s.t_s * 1e9)
     assert s.command(31000) == UNSUPPORTED
 
 
