@@ -382,10 +382,12 @@ def _skid_settings(**kw):
     return model, EPCSettings(5, 2, sc, ic, **base)
 
 
-def test_skid_steer_closed_loop_hits_equal_quadprog():
+@pytest.mark.parametrize("solve_mode,delay", [("inline", 0), ("delayed", 2)])
+def test_skid_steer_closed_loop_hits_equal_quadprog(solve_mode, delay):
     """The nonlinear skid-steer, relinearized by RK4 every cycle, N = 10: it drives to a goal
-    under velocity/yaw-rate limits and every hit equals quadprog on the rebuilt QP."""
-    model, s = _skid_settings()
+    under velocity/yaw-rate limits and every hit equals quadprog on the rebuilt QP (also when
+    the entries were solved off the path for an older linearization)."""
+    model, s = _skid_settings(solve_mode=solve_mode, solve_delay_steps=delay)
     ctrl = RobustEPC(model, s)
     x = np.zeros(5)
     cov = 1e-6 * np.eye(5)
