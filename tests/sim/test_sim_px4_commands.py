@@ -189,3 +189,22 @@ def test_odometry_diagonal_only_option(session_factory):
     diag = {0, 6, 11, 15, 18, 20}
     assert all(math.isnan(v) for i, v in enumerate(pose) if i not in diag)
     assert all(math.isfinite(pose[i]) and pose[i] > 0 for i in diag)
+
+
+def test_set_mode_message_command_int_and_capabilities(session_factory):
+    s = session_factory()
+    s.comp.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LAND)  # legacy SET_MODE
+    s.step(5, thrust=0.0)
+    assert s.world.autopilot.mode.name == "AUTO.LAND"
+    # COMMAND_INT carries the same commands (x/y are int32 there)
+    s.comp.mav.command_int_send(1, 1, 0, SET_MODE, 0, 0, 1, 4, 3, 0, 0, 0, 0)
+    ack = s._collect_until("COMMAND_ACK", 3.0, lambda m: m.command == SET_MODE)
+    assert ack is not None and ack.result == ACCEPTED
+    assert ack.target_system == 42 and ack.target_component == 191
+    assert s.world.autopilot.mode.name == "AUTO.LOITER"
+    assert s.command(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == ACCEPTED
+    assert "AUTOPILOT_VERSION" in s.seen
+    # a command for another system is not ours: no ACK, no effect
+    s.comp.mav.command_long_send(7, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert s._collect_until("COMMAND_ACK", 0.3) is None
+    assert not s.world.autopilot.armed
