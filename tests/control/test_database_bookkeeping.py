@@ -253,6 +253,8 @@ def _payload(sig, entries, **top):
     "DUPROW",
     "NOTLIST",
     "NOIMPORTANCE",
+    "NANIMPORTANCE",
+    "NOID",
 ])
 def test_corrupt_files_are_refused(tmp_path, content):
     s = quad_settings()
@@ -267,13 +269,20 @@ def test_corrupt_files_are_refused(tmp_path, content):
         "DUPROW": _payload(sig, [dict(good, active=[3, 3])]),
         "NOTLIST": _payload(sig, [dict(good, active=5)]),
         "NOIMPORTANCE": _payload(sig, [{"id": 0, "active": [1], "created": 0.0}]),
+        "NANIMPORTANCE": _payload(sig, [good, dict(good, id=1, active=[5],
+                                                   importance=float("nan"))]),
+        "NOID": _payload(sig, [good, {"active": [5], "importance": 1.0, "created": 1.0}]),
     }.get(content) if isinstance(content, str) else None
     path = tmp_path / "experience.json"
     path.write_bytes(text.encode() if text is not None else content)
     before = path.read_bytes()
+    db = ExperienceDatabase()
+    db.add((4, 7), 3.0)                                  # what was there before the load
+    kept = db.to_dict()
     with pytest.raises(DatabaseFileError):
-        load_database(path, ExperienceDatabase(), sig)
+        load_database(path, db, sig)
     assert path.read_bytes() == before
+    assert db.to_dict() == kept and len(db) == 1, "a refused file changed the table"
 
 
 @pytest.mark.parametrize("dup", ["active", "id"])
