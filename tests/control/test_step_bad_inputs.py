@@ -294,3 +294,18 @@ def test_rmpc_recovers_after_one_garbage_cycle(garbage):
         ctrl.step(Estimate(np.full(6, 1e20), COV), REF)
     after = [ctrl.step(Estimate(X0, COV), REF).status for _ in range(5)]
     assert after[-1] == Status.ONLINE_QP, after
+
+
+@pytest.mark.xfail(strict=True, reason="BUGS.md #13")
+@pytest.mark.parametrize("scale", [1.0, 1e2])
+def test_tightened_input_set_empty_with_non_box_input_rows(scale):
+    """The exact tilt limit (box + inscribed tilt cone rows, a non-box input polytope): a
+    covariance that empties the tightened input set is TIGHTENED_EMPTY with a soft command,
+    as for the plain box (test_tightened_set_empty_with_huge_covariance)."""
+    box_g, box_l = QUADROTOR_0_79KG.input_constraint_rows()
+    cone_g, cone_l = QUADROTOR_0_79KG.tilt_cone_rows(8)
+    s = dataclasses.replace(quad_settings(), input_constraints=Polytope(
+        np.vstack([box_g, cone_g]), np.concatenate([box_l, cone_l])))
+    res = RobustEPC(quad_model(), s).step(Estimate(np.zeros(6), scale * np.eye(6)), REF)
+    _assert_sane(res)
+    assert res.status == Status.TIGHTENED_EMPTY, (res.status, res.reason)
