@@ -9,9 +9,9 @@ so separate per-output models would create exactly these fields. Inputs are scal
     w_j(zeta) = exp(-1/2 |s - c_j|^2),  s = zeta / length_scales
 
 Each field j keeps, per output i, an incremental partial-least-squares model with forgetting
-(Vijayakumar et al. 2005, Table 3): weighted means ``x0_j`` and ``beta0_ji``, R projection
-directions ``u_r`` and the statistics SS_r, SR_r, SZ_r giving ``beta_r = SR_r / SS_r`` and
-``p_r = SZ_r / SS_r``. The paper's prediction (sect. 2.4.1)
+(Vijayakumar et al. 2005): weighted means ``x0_j`` and ``beta0_ji``, R projection directions
+``u_r`` and the statistics SS_r, SR_r, SZ_r giving ``beta_r = SR_r / (SS_r + ridge)`` and
+``p_r = SZ_r / (SS_r + ridge)``. The paper's prediction (sect. 2.4.1)
 
     rho^_i(zeta) = sum_j w_j(zeta) yhat_ji(zeta) / sum_j w_j(zeta)
 
@@ -164,7 +164,7 @@ class LWPR:
 
     def _pls_update(self, rows: np.ndarray, s: np.ndarray, y: np.ndarray, w: np.ndarray,
                     centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Incremental PLS step (Vijayakumar et al. 2005, Table 3) on k fields, in place.
+        """Incremental PLS step (Vijayakumar et al. 2005) on k fields, in place.
 
         ``rows`` (k, width) gathered statistics, ``s`` (d,) scaled input, ``y`` (p,),
         ``w`` (k,) activations, ``centres`` (k, d). Per projection r (z_1 = s - x0,

@@ -12,7 +12,7 @@ from repc_companion.adaptation import LWPR, LWPRSettings, SampleStatus
 
 
 class ReferencePLSField:
-    """One receptive field, one output: Vijayakumar et al. (2005) Table 3, written with loops.
+    """One receptive field, one output: the incremental PLS of Vijayakumar et al. (2005), loops.
 
     Independent of the vectorized implementation: plain per-sample recursion and the PLS
     prediction chain (no cached linear model).
