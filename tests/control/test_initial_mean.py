@@ -189,3 +189,29 @@ def test_noise_free_loop_stays_in_the_nominal_set(cov_v, meas):
     assert v_max_seen <= VMAX + 1e-9 and recoveries == 0, (
         f"max |v| {v_max_seen:.4f} > {VMAX}, {recoveries} RECOVERY cycles of 300; "
         f"delta_x[0] {res.delta_x[0, 3]:.4f} vs delta_x[1] {res.delta_x[1, 3]:.4f}")
+
+
+@pytest.mark.parametrize("dist", [
+    100.0, 1000.0,
+    pytest.param(1e4, marks=pytest.mark.xfail(strict=True, reason="BUGS.md #14")),
+])
+def test_distant_waypoint_does_not_buy_constraint_violation(dist):
+    """A waypoint `dist` metres away, noise free, starting at rest: the tightened QP is always
+    feasible, so the intermediate (soft) controller must not trade velocity-limit violations
+    for tracking; the vehicle cruises at the limit and never needs RECOVERY."""
+    from ._ctl import G_M_S2, double_integrator_ab
+
+    s = quad_settings(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    ctrl = RobustEPC(quad_model(), s)
+    a, b = double_integrator_ab(s.dt_s, 3)
+    e = np.array([0, 0, 0.5 * G_M_S2 * s.dt_s**2, 0, 0, G_M_S2 * s.dt_s])
+    x = np.array([0, 0, 0, 0.5, 0, 0.0])
+    v_max_seen, statuses = 0.0, []
+    for _ in range(200):
+        res = ctrl.step(Estimate(x, 1e-6 * np.eye(6)), np.tile([dist, 0, 0, 0, 0, 0], (25, 1)))
+        statuses.append(res.status)
+        x = a @ x + b @ res.u_applied + e
+        v_max_seen = max(v_max_seen, float(np.abs(x[3:]).max()))
+    assert v_max_seen <= VMAX + 1e-6 and Status.RECOVERY not in statuses, (
+        f"max |v| {v_max_seen:.3f} m/s (limit {VMAX}), {statuses.count(Status.RECOVERY)} "
+        f"RECOVERY cycles of 200")
