@@ -252,3 +252,36 @@ def test_dare_terminal_weight():
                 [np.diag(k_dare @ sig[k] @ k_dare.T) for k in range(25)])), rtol=1e-7)
         x = a @ x + b @ res.u_applied + e
     assert hits >= 30
+
+
+def test_quadrotor_with_drag_hits_equal_quadprog():
+    """Linear drag k: exact ZOH (A, B analytic), hover u* unchanged; hits equal quadprog."""
+    from repc_companion.vehicle import QuadrotorTranslational
+
+    k, dt = 0.35, 0.01
+    model = QuadrotorTranslational(QUADROTOR_0_79KG, drag_per_s=k)
+    s = quad_settings(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    ctrl = RobustEPC(model, s)
+    ek = np.exp(-k * dt)
+    a = np.kron(np.array([[1.0, (1 - ek) / k], [0.0, ek]]), np.eye(3))
+    b = np.kron(np.array([[(dt - (1 - ek) / k) / k], [(1 - ek) / k]]), np.eye(3))
+    e = b @ np.array([0, 0, G_M_S2])
+    u_star = np.array([0, 0, -G_M_S2])
+    x = np.zeros(6)
+    hits = 0
+    for step in range(80):
+        ref = np.tile([3.0, 1.0, -1.0, 0, 0, 0], (s.horizon, 1))
+        res = ctrl.step(Estimate(x, COV), ref)
+        if res.hit and step % 2 == 0:
+            hits += 1
+            gx_t = s.state_constraints.g[None] - res.delta_x[1:] @ np.abs(
+                s.state_constraints.G).T
+            gu_t = s.input_constraints.g[None] - res.delta_u @ np.abs(s.input_constraints.G).T
+            H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0,
+                                               s.q, s.r, s.q, s.horizon,
+                                               s.state_constraints.G, gx_t,
+                                               s.input_constraints.G, gu_t, res.mu0, u_star,
+                                               ref, np.zeros(3))
+            assert_u_close(res.u_sequence, qp_reference(H, h, G, g), f"drag step {step}")
+        x = a @ x + b @ res.u_applied + e
+    assert hits >= 25

@@ -215,3 +215,22 @@ def test_distant_waypoint_does_not_buy_constraint_violation(dist):
     assert v_max_seen <= VMAX + 1e-6 and Status.RECOVERY not in statuses, (
         f"max |v| {v_max_seen:.3f} m/s (limit {VMAX}), {statuses.count(Status.RECOVERY)} "
         f"RECOVERY cycles of 200")
+
+
+def test_eq19_marginal_tightening_projection():
+    """tightening='marginal': the stage-0 set is g - z sqrt(g' Sigma_0 g); x0 between it and
+    the nominal set is clipped onto it, x0 inside is kept."""
+    from scipy.stats import norm
+
+    s = quad_settings(tightening="marginal")
+    ctrl = RobustEPC(quad_model(), s)
+    cov = np.diag([1e-4] * 3 + [0.05**2, 0.03**2, 0.04**2])
+    lim = VMAX - norm.ppf(1 - s.alpha) * np.sqrt(np.diag(cov)[3:])
+    x0 = np.array([0.3, 0.2, -0.1, lim[0] + 0.01, -(lim[1] + 0.005), 0.5 * lim[2]])
+    res = ctrl.step(Estimate(x0, cov), REF)
+    expected = x0.copy()
+    expected[3:] = np.clip(x0[3:], -lim, lim)
+    np.testing.assert_allclose(res.mu0, expected, atol=1e-12)
+    x_in = x0.copy()
+    x_in[3:] = 0.99 * np.clip(x0[3:], -lim, lim)
+    np.testing.assert_array_equal(ctrl.step(Estimate(x_in, cov), REF).mu0, x_in)
