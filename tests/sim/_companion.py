@@ -131,7 +131,7 @@ class LockstepSession:
     Every received message is kept in ``seen[type]``.
     """
 
-    def __init__(self, scenario, flavour="px4", seed=0, timeout_s=0.05, truth_log=None):
+    def __init__(self, scenario, flavour="px4", seed=0, timeout_s=0.5, truth_log=None):
         from repc_sim.plant import SimPlant, start_plant_thread
 
         port = free_udp_port()

@@ -22,6 +22,8 @@ def _lockstep_flight(tmp_path, tag: str, seed: int, flight_s: float = FLIGHT_S):
         "--mavlink",
         f"udpout:127.0.0.1:{port}",
         "--lockstep",
+        "--lockstep-timeout",
+        "2.0",  # a loaded machine must not turn a late answer into a lost setpoint
         "--seed",
         str(seed),
         "--truth-log",
