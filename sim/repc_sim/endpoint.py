@@ -107,9 +107,6 @@ class MavlinkEndpoint:
         except OSError:
             self.counters["tx_error"] += 1
 
-    def send_heartbeat(self) -> None:
-        self._send(tm.heartbeat(self.mav, self.world))
-
     def send_statustext(self, text: str) -> None:
         self._send(self.mav.statustext_encode(mavlink.MAV_SEVERITY_INFO, text[:50].encode()))
 

@@ -177,8 +177,7 @@ class SimPlant:
                 break
             if time.monotonic() >= next_beat:
                 next_beat += 1.0
-                ep.send_heartbeat()
-                ep.send_streams()
+                ep.send_streams()  # step 0: every stream, HEARTBEAT included
         return time.monotonic()
 
     def _run_lockstep(self, n_steps: int) -> None:
