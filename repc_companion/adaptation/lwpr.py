@@ -91,7 +91,9 @@ class LWPR:
     centres : ndarray, shape (n_fields, d)
         Field centres in input units (read-only view).
     n_refused_fields : int
-        Samples that asked for a new field when the cap was reached.
+        Samples that asked for a new field when the cap was reached (``when_full=refuse``).
+    n_replaced_fields : int
+        Fields re-used for a new centre at the cap (``when_full=replace_least_recent``).
     """
 
     def __init__(self, settings: LWPRSettings, n_inputs: int, n_outputs: int) -> None:
@@ -113,8 +115,11 @@ class LWPR:
         # beta_j), refreshed whenever a field is updated: (cap, p) and (cap, p, d).
         self._offset = np.zeros((cap, n_outputs))
         self._slope = np.zeros((cap, n_outputs, n_inputs))
+        self._last_used = np.zeros(cap, dtype=np.int64)  # sample count of the last update
+        self.n_samples = 0
         self.n_fields = 0
         self.n_refused_fields = 0
+        self.n_replaced_fields = 0
 
     # -- activations ---------------------------------------------------------------------
     def _activations(self, s: np.ndarray) -> np.ndarray:
@@ -142,15 +147,9 @@ class LWPR:
         s = zeta * self._inv_scale
         w = self._activations(s)
         if w.shape[0] == 0 or w.max() < self.settings.w_gen:
-            if self.n_fields < self.settings.max_fields:
-                self._c[self.n_fields] = s
-                self._c_sq[self.n_fields] = s @ s
-                self._stats[self.n_fields] = 0.0
-                self.n_fields += 1
-                w = np.append(w, 1.0)
-            else:
-                self.n_refused_fields += 1
+            w = self._new_field(s, w)
         idx = self._select(w, self.settings.max_updates_per_step)
+        self.n_samples += 1
         if idx.shape[0] == 0:
             return SampleStatus.ACCEPTED  # nothing close enough; the cap was hit
         rows = self._stats[idx]  # gathered copy (k, width)
@@ -160,7 +159,29 @@ class LWPR:
         self._stats[idx] = rows
         self._offset[idx] = offset
         self._slope[idx] = slope
+        self._last_used[idx] = self.n_samples
         return SampleStatus.ACCEPTED
+
+    def _new_field(self, s: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Place a field at ``s`` (scaled); returns the activations including it."""
+        if self.n_fields < self.settings.max_fields:
+            j = self.n_fields
+            self.n_fields += 1
+            w = np.append(w, 1.0)
+        elif self.settings.when_full == "replace_least_recent":
+            j = int(np.argmin(self._last_used[: self.n_fields]))
+            self.n_replaced_fields += 1
+            w = w.copy()
+            w[j] = 1.0
+        else:
+            self.n_refused_fields += 1
+            return w
+        self._c[j] = s
+        self._c_sq[j] = s @ s
+        self._stats[j] = 0.0
+        self._offset[j] = 0.0
+        self._slope[j] = 0.0
+        return w
 
     def _pls_update(self, rows: np.ndarray, s: np.ndarray, y: np.ndarray, w: np.ndarray,
                     centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,6 +254,7 @@ class LWPR:
         # yhat_j = alpha_j + beta_j^T (s - m_j) for the selected fields, (k, p)
         yhat = self._offset[idx] + (self._slope[idx] @ (s - self._c[idx])[:, :, None])[..., 0]
         return wk @ yhat / wk.sum()  # the paper's sum_j w_j yhat_j / W
+
     @property
     def centres(self) -> np.ndarray:
         c = self._c[: self.n_fields] / np.where(self._inv_scale > 0, self._inv_scale, np.inf)
@@ -244,3 +266,6 @@ class LWPR:
         if clear:
             self.n_fields = 0
             self.n_refused_fields = 0
+            self.n_replaced_fields = 0
+            self.n_samples = 0
+            self._last_used[:] = 0

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 KINDS = ("none", "observer", "lwpr", "issgpr")
 MAPPINGS = ("input_disturbance", "residual")
 GRAM_UPDATES = ("cholesky", "inverse")
+FULL_POLICIES = ("replace_least_recent", "refuse")
 
 
 def _number(name: str, value: object) -> float:
@@ -106,7 +107,11 @@ class LWPRSettings:
     n_projections : int
         PLS projections per receptive field (the paper's local models use few).
     max_fields : int
-        Cap on the number of receptive fields (memory bound); no field is created beyond it.
+        Cap on the number of receptive fields (memory bound).
+    when_full : {"replace_least_recent", "refuse"}
+        A sample that asks for a new field when the cap is reached either re-uses the field
+        updated least recently (the learner keeps following the flight into new regions) or is
+        learned only by the fields already there.
     max_updates_per_step : int
         At most this many (most activated) fields are updated per sample (time bound).
     max_predict_fields : int
@@ -124,6 +129,7 @@ class LWPRSettings:
     forgetting: float = 0.999
     n_projections: int = 2
     max_fields: int = 400
+    when_full: str = "replace_least_recent"
     max_updates_per_step: int = 4
     max_predict_fields: int = 8
     w_prune_min: float = 1e-3
@@ -137,6 +143,7 @@ class LWPRSettings:
         _in_range("lwpr.forgetting", self.forgetting, 0.0, 1.0, lo_open=True, hi_open=False)
         _count("lwpr.n_projections", self.n_projections)
         _count("lwpr.max_fields", self.max_fields)
+        _choice("lwpr.when_full", self.when_full, FULL_POLICIES)
         _count("lwpr.max_updates_per_step", self.max_updates_per_step)
         _count("lwpr.max_predict_fields", self.max_predict_fields)
         _in_range("lwpr.w_prune_min", self.w_prune_min, 0.0, self.w_gen, lo_open=False,

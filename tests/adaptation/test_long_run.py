@@ -39,7 +39,7 @@ def test_lwpr_over_1e5_samples_stays_under_its_cap_and_finite():
     lwpr = LWPR(cfg, 9, 3)
     for z, y in zip(zeta, rho):
         assert lwpr.update(z, y) is SampleStatus.ACCEPTED
-    assert lwpr.n_fields == 150 and lwpr.n_refused_fields > 0
+    assert lwpr.n_fields == 150 and lwpr.n_replaced_fields > 0
     assert lwpr._stats.shape[0] == 150
     pred = np.array([lwpr.predict(z) for z in zeta[-2000:]])
     assert np.all(np.isfinite(pred))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -104,9 +106,10 @@ def test_fields_are_created_only_where_data_is():
     assert lwpr.predict(np.array([1.0, -2.0]))[0] == pytest.approx(1.0, abs=1e-6)
 
 
-def test_field_cap_is_never_exceeded():
+@pytest.mark.parametrize("when_full", ["refuse", "replace_least_recent"])
+def test_field_cap_is_never_exceeded(when_full):
     rng = np.random.default_rng(14)
-    cfg = LWPRSettings(length_scales=(0.1, 0.1, 0.1), max_fields=25)
+    cfg = LWPRSettings(length_scales=(0.1, 0.1, 0.1), max_fields=25, when_full=when_full)
     lwpr = LWPR(cfg, 3, 2)
     stats_shape = lwpr._stats.shape
     for xi in rng.uniform(-3, 3, (2000, 3)):
@@ -114,8 +117,32 @@ def test_field_cap_is_never_exceeded():
         assert status is SampleStatus.ACCEPTED
         assert lwpr.n_fields <= 25
     assert lwpr.n_fields == 25
-    assert lwpr.n_refused_fields > 0
+    if when_full == "refuse":
+        assert lwpr.n_refused_fields > 0 and lwpr.n_replaced_fields == 0
+    else:
+        assert lwpr.n_replaced_fields > 0 and lwpr.n_refused_fields == 0
     assert lwpr._stats.shape == stats_shape  # preallocated: memory fixed by the settings
+
+
+def test_at_the_cap_the_least_recent_fields_move_to_the_new_region():
+    rng = np.random.default_rng(17)
+    cfg = LWPRSettings(length_scales=(0.3, 0.3), max_fields=8)
+    lwpr = LWPR(cfg, 2, 1)
+    for xi in rng.uniform(-1.0, 1.0, (3000, 2)):  # fills the cap around the origin
+        lwpr.update(xi, np.array([0.5]))
+    assert lwpr.n_fields == 8
+    far = np.array([6.0, 6.0])
+    for xi in far + 0.1 * rng.standard_normal((500, 2)):  # a new region
+        lwpr.update(xi, np.array([-1.0]))
+    assert lwpr.n_replaced_fields > 0
+    assert lwpr.predict(far)[0] == pytest.approx(-1.0, abs=1e-3)
+    assert np.min(np.linalg.norm(lwpr.centres - far, axis=1)) < 0.5
+    refusing = LWPR(dataclasses.replace(cfg, when_full="refuse"), 2, 1)
+    for xi in rng.uniform(-1.0, 1.0, (3000, 2)):
+        refusing.update(xi, np.array([0.5]))
+    for xi in far + 0.1 * rng.standard_normal((500, 2)):
+        refusing.update(xi, np.array([-1.0]))
+    np.testing.assert_array_equal(refusing.predict(far), [0.0])  # nothing learned there
 
 
 def test_forgetting_tracks_a_changed_target():

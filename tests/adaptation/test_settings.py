@@ -43,6 +43,7 @@ DT_S = 0.01
         (LWPRSettings, "forgetting", 1.5, "lwpr.forgetting"),
         (LWPRSettings, "n_projections", 0, "lwpr.n_projections"),
         (LWPRSettings, "max_fields", 2.5, "lwpr.max_fields"),
+        (LWPRSettings, "when_full", "evict", "lwpr.when_full"),
         (LWPRSettings, "max_updates_per_step", True, "lwpr.max_updates_per_step"),
         (LWPRSettings, "w_prune_min", 0.5, "lwpr.w_prune_min"),
         (LWPRSettings, "pls_ridge", 0.0, "lwpr.pls_ridge"),
