@@ -67,8 +67,13 @@ STRATEGIES = {
 }
 
 
-def fly(adaptation: AdaptationSettings | None, seed: int = 0) -> dict:
-    """Fly DURATION_S; return the mean tail error (east, down) and adaptation statistics."""
+def fly(adaptation: AdaptationSettings | None, seed: int = 0,
+        observe_after_step: bool = False) -> dict:
+    """Fly DURATION_S; return the mean tail error (east, down) and adaptation statistics.
+
+    ``observe_after_step``: learn from the last transition only after the controller has
+    decided (the learner update off the control path; the correction is one sample older).
+    """
     model = QuadrotorTranslational(QUADROTOR_0_79KG)
     settings = epc_settings()
     ctrl = RobustEPC(model, settings)
@@ -84,11 +89,13 @@ def fly(adaptation: AdaptationSettings | None, seed: int = 0) -> dict:
     statuses = []
     for k in range(steps):
         x_meas = x + rng.normal(0.0, [3e-3] * 3 + [5e-3] * 3)  # estimator noise
-        if x_prev is not None:
+        if x_prev is not None and not observe_after_step:
             statuses.append(adapt.observe(x_meas, u_prev, x_prev))
         corr = adapt.correction(x_meas, u_prev)
         ref = reference(k * DT_S, settings.horizon)
         res = ctrl.step(Estimate(x_meas, cov), ref, corr)
+        if x_prev is not None and observe_after_step:
+            statuses.append(adapt.observe(x_meas, u_prev, x_prev))
         assert np.all(np.isfinite(res.u_applied))
         err[k] = x - reference((k - 1) * DT_S, 1)[0]
         x_prev, u_prev = x_meas, res.u_applied
@@ -121,3 +128,10 @@ def test_each_strategy_removes_the_steady_state_offset(name, unadapted):
     assert abs(out["offset_down_m"]) < OFFSET_FRACTION * unadapted["offset_down_m"], out
     accepted = sum(s is SampleStatus.ACCEPTED for s in out["statuses"])
     assert accepted > 0.99 * len(out["statuses"])
+
+
+def test_learning_after_the_command_is_sent_works_as_well(unadapted):
+    """The update can leave the control path (only predict precedes ctrl.step)."""
+    out = fly(STRATEGIES["lwpr"], observe_after_step=True)
+    assert abs(out["offset_east_m"]) < OFFSET_FRACTION * unadapted["offset_east_m"], out
+    assert abs(out["offset_down_m"]) < OFFSET_FRACTION * unadapted["offset_down_m"], out
