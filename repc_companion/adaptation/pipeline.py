@@ -61,13 +61,20 @@ class Adaptation:
         self.settings = settings
         self.learner = learner
         self.predictor = predictor
-        self.b_d = b_d
         self._idx = idx
-        # d = pinv(B_rows) rho_learned: least-squares input disturbance (m, p)
-        self._d_from_rho = np.linalg.pinv(b_d[idx, :])
+        self.set_input_matrix(b_d)
         self.filter = LowPassFilter(idx.shape[0], settings.lowpass_cutoff_hz, dt_s)
         self.counts: Counter[SampleStatus] = Counter()
         self.last_residual = np.zeros(idx.shape[0])
+
+    def set_input_matrix(self, b_d: np.ndarray) -> None:
+        """Use a new discrete B (n, m) for the mapping (nonlinear models re-linearize)."""
+        b_d = np.asarray(b_d, dtype=float)
+        if b_d.shape != (self.n, self.m) or not np.isfinite(b_d).all():
+            raise ValueError(f"b_d must be a finite ({self.n}, {self.m}) matrix, got {b_d!r}")
+        self.b_d = b_d
+        # d = pinv(B_rows) rho_learned: least-squares input disturbance (m, p)
+        self._d_from_rho = np.linalg.pinv(b_d[self._idx, :])
 
     @property
     def enabled(self) -> bool:

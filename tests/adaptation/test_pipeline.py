@@ -148,3 +148,16 @@ def test_lowpass_step_response_is_first_order():
     for _ in range(round(1.0 / (2 * np.pi) / 1e-4)):
         out = g.step(np.array([1.0]))
     assert out[0] == pytest.approx(1.0 - np.exp(-1.0), abs=1e-3)
+
+
+def test_input_matrix_can_follow_a_relinearization(model):
+    adapt = _adapt(model, "observer")
+    for _ in range(300):
+        adapt.learner.update(None, np.array([0.0, 0.02, 0.0]))
+        corr = adapt.correction(np.zeros(6), np.zeros(3))
+    assert corr.u_comp[1] == pytest.approx(-2.0, rel=1e-3)  # B_v = dt I
+    adapt.set_input_matrix(2.0 * adapt.b_d)  # twice the control authority
+    corr = adapt.correction(np.zeros(6), np.zeros(3))
+    assert corr.u_comp[1] == pytest.approx(-1.0, rel=1e-3)
+    with pytest.raises(ValueError, match="b_d"):
+        adapt.set_input_matrix(np.zeros((6, 2)))
