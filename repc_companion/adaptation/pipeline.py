@@ -1,14 +1,18 @@
 """Once-per-cycle adaptation: residual, learner update, filtered correction (paper sect. 2.4).
 
-The daemon calls, every control cycle k (in this order)::
+The daemon calls, every control cycle k::
 
-    status = adapt.observe(x_k, u_prev, x_prev)   # learn rho_k = x_k - x~_k at zeta_{k-1}
     corr = adapt.correction(x_k, u_prev)           # low-pass-filtered ModelCorrection
     result = ctrl.step(estimate, reference, corr)
+    # ... send result.u_applied ...
+    status = adapt.observe(x_k, u_prev, x_prev)    # learn rho_k = x_k - x~_k at zeta_{k-1}
 
-``x~_k = f_d(x_{k-1}, u_{k-1})`` is the nominal discrete prediction (eq. 1/2 without rho^).
-Neither call raises on bad numbers: a bad sample is rejected (learner state untouched) and a bad
-prediction holds the filter.
+``x~_k = f_d(x_{k-1}, u_{k-1})`` is the nominal discrete prediction (eqs. 1-2 without rho^).
+Calling ``observe`` before ``correction`` instead uses the newest sample one cycle earlier; the
+order above keeps the learner update (the expensive part) off the path between the state
+arriving and the command leaving, at the cost of a one-sample-older correction (both orders are
+tested in closed loop). Neither call raises on bad numbers: a bad sample is rejected (learner
+state untouched) and a bad prediction holds the filter.
 """
 
 from __future__ import annotations
