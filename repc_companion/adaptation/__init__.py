@@ -6,9 +6,9 @@ predicts rho^ at (x_k, u_{k-1}), and the low-pass-filtered estimate becomes the 
 ``ModelCorrection`` (rho^ added to c~ in eq. 2, u_c in eq. 11)::
 
     adapt = make_adaptation(AdaptationSettings(kind="lwpr"), model, dt_s)
-    status = adapt.observe(x_k, u_prev, x_prev)       # SampleStatus, never raises
     corr = adapt.correction(x_k, u_prev)              # ModelCorrection, always finite
     result = ctrl.step(Estimate(x_k, cov), reference, corr)
+    status = adapt.observe(x_k, u_prev, x_prev)       # SampleStatus, never raises
     adapt.reset(clear=False)                          # after an estimator reset
 
 Modules: ``settings`` (frozen, validated configuration), ``pipeline`` (the per-cycle object),
