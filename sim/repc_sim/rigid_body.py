@@ -62,7 +62,8 @@ class MultirotorBody:
         ux, uy, uz = (float(x) for x in wind_ned_m_s)
         rotor = [float(x) for x in self.rotor_throttle]
         landed = self.landed
-        k, tmax, m = self._k, self._tmax, self._mass
+        m = self._mass
+        c_lin, c_sq = self._tmax * (1.0 - self._k), self._tmax * self._k
         jx, jy, jz = self._inertia
         dx, dy, dz = self._drag
         _, r_tx, r_ty, r_tz = self._alloc_rows
@@ -70,14 +71,16 @@ class MultirotorBody:
         for _ in range(substeps):
             cmd_thr = controller.update((qw, qx, qy, qz), (wx, wy, wz), cmd, h, landed)
             f_total = tx = ty = tz = 0.0
-            for i, c in enumerate(cmd_thr):
-                u = rotor[i] + (c - rotor[i]) * lag
-                rotor[i] = u
-                f = tmax * ((1.0 - k) * u + k * u * u)
+            lagged = []
+            for c, u, ax_i, ay_i, az_i in zip(cmd_thr, rotor, r_tx, r_ty, r_tz):
+                u += (c - u) * lag  # first-order motor lag
+                lagged.append(u)
+                f = u * (c_lin + c_sq * u)  # thrust curve tmax ((1 - k) u + k u^2)
                 f_total += f
-                tx += r_tx[i] * f
-                ty += r_ty[i] * f
-                tz += r_tz[i] * f
+                tx += ax_i * f
+                ty += ay_i * f
+                tz += az_i * f
+            rotor = lagged
             thrust_total = f_total
             # rotation body->NED
             r00 = 1 - 2 * (qy * qy + qz * qz)

@@ -24,6 +24,7 @@ TRUTH_SCHEMA = {
         "q_wxyz": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
     },
 }
+_ENCODER = json.JSONEncoder(separators=(",", ":"), check_circular=False)
 EVENT_SCHEMA = {"type": "object", "title": "repc_sim.event", "required": ["t_s", "text"]}
 
 
@@ -54,7 +55,7 @@ class TruthLogWriter:
     def write(self, record: dict) -> None:
         """Write one truth record (must hold "t_s")."""
         ns = round(record["t_s"] * 1e9)
-        self._w.add_message(self._truth, ns, json.dumps(record).encode(), ns)
+        self._w.add_message(self._truth, ns, _ENCODER.encode(record).encode(), ns)
         self.count += 1
 
     def event(self, t_s: float, text: str) -> None:
