@@ -142,6 +142,23 @@ class Adaptation:
         rho_full[self._idx] = rho_learned
         return ModelCorrection.from_residual(self.b_d, rho_full)
 
+    def diagnostics(self) -> dict:
+        """Plain-data snapshot for telemetry: kind, sample counts, filtered output, learner size.
+
+        ``filtered`` is the learned residual after the low-pass filter (p,), as a list;
+        ``fields`` (LWPR) and ``samples`` (ISSGPR) are present when the learner has them.
+        """
+        out = {
+            "kind": self.settings.kind,
+            "counts": {str(k): v for k, v in self.counts.items()},
+            "filtered": self.filter.y.tolist(),
+            "last_residual": np.asarray(self.last_residual).tolist(),
+        }
+        for attr, key in (("n_fields", "fields"), ("n_samples", "samples")):
+            if hasattr(self.learner, attr):
+                out[key] = int(getattr(self.learner, attr))
+        return out
+
     def reset(self, clear: bool = False) -> None:
         """Reset hook (e.g. after an estimator reset or a mode change).
 

@@ -161,3 +161,17 @@ def test_input_matrix_can_follow_a_relinearization(model):
     assert corr.u_comp[1] == pytest.approx(-1.0, rel=1e-3)
     with pytest.raises(ValueError, match="b_d"):
         adapt.set_input_matrix(np.zeros((6, 2)))
+
+
+def test_diagnostics_are_plain_data(model):
+    import json
+
+    adapt = _adapt(model, "lwpr")
+    x, u = np.zeros(6), model.nominal_input(np.zeros(6))
+    adapt.observe(x, u, x)
+    adapt.observe(np.full(6, np.nan), u, x)
+    adapt.correction(x, u)
+    diag = json.loads(json.dumps(adapt.diagnostics()))
+    assert diag["kind"] == "lwpr" and diag["fields"] == 1
+    assert diag["counts"] == {"accepted": 1, "rejected_nonfinite": 1}
+    assert len(diag["filtered"]) == 3
