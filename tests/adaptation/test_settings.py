@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 import pytest
 
 from repc_companion.adaptation import (
@@ -109,4 +108,3 @@ def test_factory_rejects_a_bad_period(model):
         make_adaptation(AdaptationSettings(), model, float("nan"))
     with pytest.raises(ValueError, match="settings"):
         make_adaptation({"kind": "lwpr"}, model, DT_S)  # type: ignore[arg-type]
-    assert np.isfinite(DT_S)
