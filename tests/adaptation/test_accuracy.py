@@ -68,3 +68,13 @@ def test_lwpr_places_fields_along_the_path_only(train_stream):
     c = lwpr.centres
     d = np.min(np.linalg.norm(c[:, None, :6] - train_stream.zeta[None, ::10, :6], axis=2), axis=1)
     assert np.all(d < 0.1)
+
+
+def test_issgpr_on_the_flown_path_equals_batch_ridge(train_stream):
+    """The production settings (D = 200) on the flown-path stream: incremental = batch."""
+    learner = ISSGPR(ISSGPRSettings(), 9, 3)
+    _train(learner, train_stream)
+    phi = np.array([learner.features(z) for z in train_stream.zeta])
+    a = phi.T @ phi + learner.noise_var * np.eye(phi.shape[1])
+    w_batch = np.linalg.solve(a, phi.T @ train_stream.rho)
+    np.testing.assert_allclose(learner.weights, w_batch, rtol=0, atol=1e-8)

@@ -26,12 +26,13 @@ def _batch_ridge(learner: ISSGPR, zeta: np.ndarray, rho: np.ndarray) -> np.ndarr
     return np.linalg.solve(a, phi.T @ rho)
 
 
+@pytest.mark.parametrize("n_freq", [50, 200])
 @pytest.mark.parametrize("gram", GRAMS)
-def test_incremental_weights_equal_batch_ridge(gram):
+def test_incremental_weights_equal_batch_ridge(gram, n_freq):
     rng = np.random.default_rng(3)
     zeta = rng.standard_normal((1500, 9))
     rho = np.sin(zeta[:, :3]) + 0.05 * rng.standard_normal((1500, 3))
-    learner = _learner(gram)
+    learner = _learner(gram, n_freq=n_freq)
     for z, y in zip(zeta, rho):
         assert learner.update(z, y) is SampleStatus.ACCEPTED
     w_batch = _batch_ridge(learner, zeta, rho)
