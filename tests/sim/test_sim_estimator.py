@@ -85,3 +85,41 @@ def test_nees_with_visual_odometry_at_altitude():
     sp_low, sv_low = vo.sigmas(np.array([0.0, 0.0, -0.5]), np.zeros(3))
     sp_high, sv_high = vo.sigmas(np.array([0.0, 0.0, -3.0]), np.array([2.0, 0.0, 0.0]))
     assert sp_high[0] > sp_low[0] and sv_high[0] > sv_low[0] and sv_high[0] > sv_high[1]
+
+
+def test_nees_while_flying_through_the_noise_region():
+    """Moving at ~1.5 m/s across |y| < 0.5 m: the measurement variance switches under the
+    filter; the pooled NEES over both regions stays consistent."""
+    import math
+
+    from repc_sim.position_control import attitude_from_accel
+
+    scn = load_scenario("linear_noise")
+    nees, inside = [], 0
+    for seed in range(RUNS):
+        w = World(scn, "px4", 300 + seed)
+        ap = w.autopilot
+        hover = w.vehicle.hover_throttle()
+        for k in range(500):
+            t = w.t_s
+            if k == 1:
+                ap.arm(t, True, False, 0.0)
+            if k == 110:
+                assert ap.request_mode(t, 6, 0) == 0
+            y_ref, vy_ref = (-1.8, 0.0) if t < 2.5 else (min(-1.8 + 1.5 * (t - 2.5), 1.8), 1.5)
+            pr, vr = np.array([0.0, y_ref, -1.0]), np.array([0.0, vy_ref, 0.0])
+            acc = 4.0 * (pr - w.estimator.pos_ned_m) + 3.0 * (vr - w.estimator.vel_ned_m_s)
+            q, thr = attitude_from_accel(acc, 0.0, hover, math.radians(30))
+            ap.on_setpoint(t, 7, q, (0, 0, 0), thr if k > 110 else 0.0)
+            w.step()
+            if k >= 260 and k % 20 == 0:
+                e = np.concatenate(
+                    [
+                        w.estimator.pos_ned_m - w.body.pos_ned_m,
+                        w.estimator.vel_ned_m_s - w.body.vel_ned_m_s,
+                    ]
+                )
+                nees.append(float(e @ np.linalg.solve(w.estimator.cov_pv, e)))
+                inside += abs(w.body.pos_ned_m[1]) < 0.5
+    assert 0.2 * len(nees) < inside < 0.8 * len(nees)  # both regions sampled
+    _assert_chi2(np.array(nees))
