@@ -324,3 +324,16 @@ def test_belief_propagator_minimal_reproduction():
     err_last = _rel_err(got[-1], ref[-1])
     assert _rel_err(got, ref) <= 1e-10, f"relative error {_rel_err(got, ref):.3e}, last " \
         f"stage {err_last:.3e}"
+
+
+@pytest.mark.slow
+@settings(max_examples=1500, **HYP)
+@given(seed=st.integers(0, 2**32 - 1), singular=st.booleans())
+def test_belief_propagator_equals_recursion_many(seed, singular):
+    rng = np.random.default_rng(seed)
+    a, b, gains, w, c, v, s0 = _random_system(rng, singular=singular)
+    bp = BeliefPropagator(a, b, gains, w, c)
+    for scale in (1.0, 1e-3):                     # the cached products are reused for a new V
+        got = bp.propagate(s0, v * scale)
+        ref = propagate_belief(a, b, gains, s0, w, c, v * scale)
+        assert _rel_err(got, ref) <= 1e-10
