@@ -87,14 +87,16 @@ def test_nees_with_visual_odometry_at_altitude():
     assert sp_high[0] > sp_low[0] and sv_high[0] > sv_low[0] and sv_high[0] > sv_high[1]
 
 
-def test_nees_while_flying_through_the_noise_region():
-    """Moving at ~1.5 m/s across |y| < 0.5 m: the measurement variance switches under the
-    filter; the pooled NEES over both regions stays consistent."""
+@pytest.mark.parametrize("name", ["linear_noise", "hexarotor_vo"])
+def test_nees_while_flying(name):
+    """Moving at ~1.5 m/s across |y| < 0.5 m (linear_noise: the measurement variance switches
+    under the filter) or on VO whose noise grows with speed (hexarotor_vo): the pooled NEES
+    stays consistent."""
     import math
 
     from repc_sim.position_control import attitude_from_accel
 
-    scn = load_scenario("linear_noise")
+    scn = load_scenario(name)
     nees, inside = [], 0
     for seed in range(RUNS):
         w = World(scn, "px4", 300 + seed)
@@ -121,5 +123,8 @@ def test_nees_while_flying_through_the_noise_region():
                 )
                 nees.append(float(e @ np.linalg.solve(w.estimator.cov_pv, e)))
                 inside += abs(w.body.pos_ned_m[1]) < 0.5
-    assert 0.2 * len(nees) < inside < 0.8 * len(nees)  # both regions sampled
+    if name == "linear_noise":
+        assert 0.2 * len(nees) < inside < 0.8 * len(nees)  # both regions sampled
+    else:
+        assert w.vel_sigma_in_force_m_s[1] > w.vel_sigma_in_force_m_s[0]  # faster along y
     _assert_chi2(np.array(nees))
