@@ -9,6 +9,9 @@ import sys
 
 # subcommand -> (module, help). Each module exposes `add_arguments(parser)` and `run(args) -> int`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("repc_companion.service.run_command", "run the companion daemon"),
+    "demo": ("repc_companion.demo.run", "fly a bundled SITL scenario (plant + daemon)"),
+    "check-config": ("repc_companion.service.check_config_command", "validate a settings file"),
     "bench": ("repc_companion.bench.core", "time the Robust EPC decision against daqp and OSQP"),
     "bench-adaptation": (
         "repc_companion.bench.adaptation",

@@ -1,0 +1,5 @@
+import sys
+
+from repc_companion.cli import main
+
+sys.exit(main())

@@ -1,0 +1,328 @@
+"""YAML -> validated, frozen settings (DESIGN.md section 1).
+
+One file configures the daemon: ``vehicle``, ``link``, ``controller``, ``constraints``,
+``adaptation``, ``mission``, ``supervisor``, ``telemetry``, ``persistence``, ``log``, ``loop``.
+The service-level sections are pydantic models (unknown keys refused); sections that map onto
+the pure layers' dataclasses (adaptation, supervisor, telemetry, measurement noise, mission)
+are passed to those dataclasses' own validation. Any mistake raises ``ConfigError`` whose one
+line names the field path and the bad value, e.g.
+``controller.alpha: must be in (0, 0.5), got 2.0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from repc_companion.adaptation.settings import (
+    AdaptationSettings,
+    ISSGPRSettings,
+    LWPRSettings,
+    ObserverSettings,
+)
+from repc_companion.control.constraints import Polytope
+from repc_companion.control.settings import MODES, EPCSettings
+from repc_companion.mission import Mission, mission_from_dict
+from repc_companion.service.supervisor import SupervisorSettings
+from repc_companion.telemetry.settings import TelemetrySettings
+from repc_companion.vehicle import (
+    HEXAROTOR_3_46KG,
+    QUADROTOR_0_79KG,
+    QuadrotorTranslational,
+    ThrustCurve,
+    VehicleParams,
+)
+
+
+class ConfigError(Exception):
+    """A configuration mistake: one line naming the field and the value."""
+
+
+VEHICLES = {"quadrotor_0_79kg": QUADROTOR_0_79KG, "hexarotor_3_46kg": HEXAROTOR_3_46KG}
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleSection(_Section):
+    id: str = Field("vehicle1", pattern=r"^[A-Za-z0-9_\-]+$")
+    params: Literal["quadrotor_0_79kg", "hexarotor_3_46kg"] = "quadrotor_0_79kg"
+    mass_kg: float | None = Field(None, gt=0)
+    hover_throttle: float | None = Field(None, gt=0, lt=1)
+    thr_mdl_fac: float | None = Field(None, ge=0, le=1)
+    tilt_max_deg: float | None = Field(None, gt=0, lt=80)
+    yaw_deg: float = 0.0
+
+
+class LinkSection(_Section):
+    url: str = "udpin:127.0.0.1:14540"
+    source_system: int = Field(1, ge=1, le=255)
+    source_component: int = Field(191, ge=1, le=255)
+    target_system: int | None = Field(None, ge=1, le=255)
+    signing_key: str | None = None
+    odometry_rate_hz: float = Field(100.0, gt=0, le=1000)
+    max_state_age_s: float = Field(0.05, gt=0)
+    noise: dict[str, Any] = Field(default_factory=dict)
+
+
+class ControllerSection(_Section):
+    mode: str = "robust-epc"
+    horizon: int = Field(25, ge=2, le=200)
+    q: list[float] = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0]
+    r: list[float] = [0.5, 0.5, 0.5]
+    alpha: float = 0.001
+    tightening: Literal["box", "marginal"] = "box"
+    # Terminal weight: "dare" (the infinite-horizon LQR cost-to-go, so the unconstrained MPC
+    # equals the LQR whatever the horizon; the paper matches weights per horizon instead) or
+    # "stage" (Q, eq. 11 literally).
+    terminal: Literal["dare", "stage"] = "dare"
+    process_noise_accel_m_s2: float = Field(0.5, ge=0)
+    fixed_delta_x: list[float] | None = None
+    capacity: int = Field(300, ge=1, le=10000)
+    intermediate_horizon: int = Field(10, ge=2, le=200)
+    repair_iterations: int = Field(4, ge=0, le=50)
+    solver_backend: Literal["daqp", "osqp"] = "daqp"
+    online_backend: Literal["daqp", "osqp"] = "daqp"
+
+    @field_validator("mode")
+    @classmethod
+    def _mode(cls, v):
+        if v not in MODES:
+            raise ValueError(f"must be one of {', '.join(MODES)}")
+        return v
+
+
+class ConstraintsSection(_Section):
+    vel_max_m_s: list[float] = [2.0, 2.0, 1.5]
+
+    @field_validator("vel_max_m_s")
+    @classmethod
+    def _vel(cls, v):
+        if len(v) != 3 or not all(math.isfinite(x) and x > 0 for x in v):
+            raise ValueError("must be three positive numbers (north, east, down)")
+        return v
+
+
+class TakeoffSection(_Section):
+    """The climb from where the vehicle stands to the mission's start (flown by the controller)."""
+
+    climb_speed_m_s: float = Field(0.8, gt=0, le=5)
+    accel_m_s2: float = Field(0.5, gt=0, le=10)
+    hover_s: float = Field(1.0, ge=0)
+
+
+class PersistenceSection(_Section):
+    state_dir: str = "./state"
+    database_file: str = "experience_db.json"
+    save_period_s: float = Field(30.0, gt=0)
+    load: bool = True
+
+
+class LogSection(_Section):
+    path: str | None = None
+
+
+class LoopSection(_Section):
+    rate_hz: float = Field(100.0, gt=0, le=1000)
+    trigger: Literal["deadline", "state"] = "deadline"
+    deadline_miss_ms: float = Field(5.0, gt=0)
+    duration_s: float | None = Field(None, gt=0)
+    exit_when_done: bool = True
+
+
+class _Root(_Section):
+    vehicle: VehicleSection = VehicleSection()
+    link: LinkSection = LinkSection()
+    controller: ControllerSection = ControllerSection()
+    constraints: ConstraintsSection = ConstraintsSection()
+    adaptation: dict[str, Any] = Field(default_factory=dict)
+    mission: dict[str, Any] = Field(default_factory=lambda: {
+        "type": "hover", "pos_ned_m": [0.0, 0.0, -1.0], "duration_s": 10.0})
+    takeoff: TakeoffSection = TakeoffSection()
+    supervisor: dict[str, Any] = Field(default_factory=dict)
+    telemetry: dict[str, Any] = Field(default_factory=dict)
+    persistence: PersistenceSection = PersistenceSection()
+    log: LogSection = LogSection()
+    loop: LoopSection = LoopSection()
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything the daemon needs, validated. Arrays are numpy (read-only by convention)."""
+
+    raw: dict
+    vehicle: VehicleSection
+    vehicle_params: VehicleParams
+    model: QuadrotorTranslational
+    link: LinkSection
+    noise: Any  # link.measurement_noise.NoiseMapping
+    mode: str
+    controller: EPCSettings
+    adaptation: AdaptationSettings
+    mission: Mission
+    takeoff: TakeoffSection
+    supervisor: SupervisorSettings
+    telemetry: TelemetrySettings
+    persistence: PersistenceSection
+    log: LogSection
+    loop: LoopSection
+
+    @property
+    def database_path(self) -> Path:
+        return Path(self.persistence.state_dir) / self.persistence.database_file
+
+    @property
+    def yaw_rad(self) -> float:
+        return math.radians(self.vehicle.yaw_deg)
+
+
+def _pydantic_message(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"])
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        return f"{loc}: unknown setting (got {err.get('input')!r})"
+    return f"{loc}: {msg}, got {err.get('input')!r}"
+
+
+def dataclass_from_dict(cls, data: Any, path: str, nested: dict | None = None):
+    """Build the frozen dataclass ``cls`` from a mapping, refusing unknown keys; errors name
+    ``path.field``. ``nested`` maps a field name to its own dataclass type."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: must be a mapping, got {data!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{path}.{unknown[0]}: unknown setting (got {data[unknown[0]]!r})")
+    kwargs = {}
+    for k, v in data.items():
+        if nested and k in nested:
+            kwargs[k] = dataclass_from_dict(nested[k], v, f"{path}.{k}")
+        elif isinstance(v, list):
+            kwargs[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        else:
+            kwargs[k] = v
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        text = str(exc)
+        prefix = path.split(".")[-1]
+        if text.startswith(prefix + "."):
+            text = text[len(prefix) + 1:]
+        raise ConfigError(f"{path}.{text}" if not text.startswith(path) else text) from None
+
+
+def _vehicle_params(v: VehicleSection) -> VehicleParams:
+    base = VEHICLES[v.params]
+    mass = v.mass_kg or base.mass_kg
+    curve = base.thrust_curve
+    hover = v.hover_throttle if v.hover_throttle is not None else curve.hover_throttle
+    fac = v.thr_mdl_fac if v.thr_mdl_fac is not None else curve.thr_mdl_fac
+    try:
+        new_curve = ThrustCurve(hover_throttle=hover, mass_kg=mass, thr_mdl_fac=fac)
+        return dataclasses.replace(
+            base, mass_kg=mass, thrust_curve=new_curve,
+            tilt_max_rad=math.radians(v.tilt_max_deg) if v.tilt_max_deg else base.tilt_max_rad)
+    except ValueError as exc:
+        raise ConfigError(f"vehicle: {exc}") from None
+
+
+def controller_settings(c: ControllerSection, k: ConstraintsSection, params: VehicleParams,
+                        dt_s: float) -> EPCSettings:
+    """The EPC settings of a quadrotor: velocity box, DESIGN.md section 3 input box, W from
+    an unmodelled-acceleration level, C = I (position and velocity measured)."""
+    lo, hi = params.input_bounds_ned_m_s2()
+    vn, ve, vd = k.vel_max_m_s
+    labels = ("pn", "pe", "pd", "vn", "ve", "vd")
+    xc = Polytope.box(6, {3: (-vn, vn), 4: (-ve, ve), 5: (-vd, vd)}, labels=labels)
+    uc = Polytope.box(3, {i: (lo[i], hi[i]) for i in range(3)}, labels=("un", "ue", "ud"))
+    sa = c.process_noise_accel_m_s2 * dt_s
+    w = np.diag([(0.5 * sa * dt_s) ** 2] * 3 + [sa ** 2] * 3)
+    if c.mode == "fixed-bound" and c.fixed_delta_x is None:
+        raise ConfigError("controller.fixed_delta_x: required for mode fixed-bound, got None")
+    try:
+        base = EPCSettings(
+            n=6, m=3, state_constraints=xc, input_constraints=uc, q=c.q, r=c.r,
+            horizon=c.horizon, dt_s=dt_s, alpha=c.alpha, tightening=c.tightening,
+            terminal=c.terminal,
+            process_noise=w, meas_matrix=np.eye(6), meas_noise=np.diag([0.02**2] * 3 +
+                                                                       [0.05**2] * 3),
+            fixed_delta_x=c.fixed_delta_x,
+            uncertainty="fixed" if c.mode == "fixed-bound" else "belief",
+            capacity=c.capacity, intermediate_horizon=c.intermediate_horizon,
+            repair_iterations=c.repair_iterations, solver_backend=c.solver_backend,
+            online_backend=c.online_backend, solve_mode="worker")
+        return base.for_mode(c.mode, **({"online_backend": c.online_backend}
+                                        if c.mode == "rmpc" else {}))
+    except ValueError as exc:
+        raise ConfigError(f"controller.{exc}") from None
+
+
+def build_settings(raw: dict) -> Settings:
+    """Validate a parsed YAML mapping into ``Settings``."""
+    from repc_companion.link.measurement_noise import NoiseMapping
+
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"config: the top level must be a mapping, got {type(raw).__name__}")
+    try:
+        root = _Root.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(_pydantic_message(exc)) from None
+    params = _vehicle_params(root.vehicle)
+    dt_s = 1.0 / root.loop.rate_hz
+    ctrl = controller_settings(root.controller, root.constraints, params, dt_s)
+    adapt = dataclass_from_dict(AdaptationSettings, root.adaptation, "adaptation",
+                                {"observer": ObserverSettings, "lwpr": LWPRSettings,
+                                 "issgpr": ISSGPRSettings})
+    sup = dataclass_from_dict(SupervisorSettings, root.supervisor, "supervisor")
+    tel_raw = dict(root.telemetry)
+    tel_raw.setdefault("vehicle_id", root.vehicle.id)
+    tel = dataclass_from_dict(TelemetrySettings, tel_raw, "telemetry")
+    noise = dataclass_from_dict(NoiseMapping, root.link.noise, "link.noise")
+    try:
+        mission = mission_from_dict(root.mission, path="mission")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return Settings(raw, root.vehicle, params, QuadrotorTranslational(params), root.link, noise,
+                    root.controller.mode, ctrl, adapt, mission, root.takeoff, sup, tel,
+                    root.persistence,
+                    root.log, root.loop)
+
+
+def load_settings(path, overrides: dict | None = None) -> Settings:
+    """Read a YAML file (plus optional nested overrides) into ``Settings``."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}:{where} not valid YAML ({getattr(exc, 'problem', exc)})") \
+            from None
+    if overrides:
+        raw = merge(raw or {}, overrides)
+    return build_settings(raw)
+
+
+def merge(base: dict, extra: dict) -> dict:
+    """Nested dict update (``extra`` wins), for command-line overrides."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

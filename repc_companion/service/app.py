@@ -1,0 +1,333 @@
+"""The companion daemon: asyncio wiring of link, control cycle, worker, telemetry, persistence.
+
+The 100 Hz loop runs on deadlines of the monotonic clock (``loop.trigger: deadline``) or, against
+a lockstep simulator, once per new state sample (``loop.trigger: state``). Each cycle reads the
+newest ODOMETRY, runs ``ControlCycle`` and sends SET_ATTITUDE_TARGET; nothing in it waits on a
+solver (worker thread), on Zenoh (bounded queue, background thread), or on disk (background
+writers). Latency (state in -> setpoint out) and lateness are recorded every cycle.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from repc_companion.config import Settings
+from repc_companion.control.persistence import problem_signature
+from repc_companion.link import codec
+from repc_companion.link.connection import MavlinkConnection
+from repc_companion.service.cycle import ControlCycle, CycleInputs
+from repc_companion.service.dbstore import DatabaseStore
+from repc_companion.service.notify import Notifier
+from repc_companion.service.stats import Ring
+from repc_companion.service.supervisor import Command, State
+from repc_companion.service.worker import SolveWorker
+from repc_companion.telemetry import schema
+from repc_companion.telemetry.mcap_log import FlightLog
+from repc_companion.telemetry.publisher import TelemetryPublisher
+
+log = logging.getLogger("repc_companion")
+
+_ODOMETRY_ID = 331
+
+
+def pin_blas_threads() -> None:
+    """One OpenBLAS/MKL thread: the loop's small matrices gain nothing from more and lose
+    to their wake-ups (must run before numpy first loads its BLAS)."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return
+    threadpool_limits(1)
+
+
+class CompanionApp:
+    def __init__(self, settings: Settings, *, summary_path: str | None = None):
+        self.s = settings
+        self.cycle = ControlCycle(settings)
+        self.ctrl = self.cycle.ctrl
+        self.store = DatabaseStore(settings.database_path,
+                                   problem_signature(settings.controller))
+        self.summary_path = summary_path
+        self.worker = SolveWorker(self.ctrl.make_solver())
+        self.notifier = Notifier()
+        self.cycle_us = Ring()
+        self.query_us = Ring()
+        self.late_ms = Ring()
+        self.deadline_misses = 0
+        self._acked: set = set()
+        self._rejected: set = set()
+        self._cmd_ids: dict[int, set] = {}   # MAV_CMD id -> supervisor commands sent with it
+        self._events_out = 0
+        self._db_rev = -1
+        self._last_save = time.monotonic()
+        self._t_offset = None
+        self._last_now = -1e18
+        self.pub = None
+        self.flog = None
+        self.conn = None
+        self.healthy = False
+        self.start_messages: list[str] = []
+        self.lap_stats: dict[int, dict] = {}
+
+    # ------------------------------------------------------------------ events
+    def _event(self, t_s: float, kind: str, message: str, severity: str = "info", data=None):
+        payload = schema.event_message(t_s, kind=kind, message=message, severity=severity,
+                                       data=data)
+        if self.pub is not None:
+            self.pub.publish_event(payload)
+        if self.flog is not None:
+            self.flog.write("events", payload)
+        level = {"info": logging.INFO, "warning": logging.WARNING}.get(severity, logging.ERROR)
+        log.log(level, "%s: %s", kind, message)
+        self._events_out += 1
+
+    # ------------------------------------------------------------------ commands
+    def _send_command(self, cmd: Command) -> None:
+        flavour = self.s.supervisor.autopilot
+        if cmd == Command.SET_MODE_OFFBOARD:
+            pair = codec.cmd_offboard(flavour)
+        elif cmd == Command.ARM:
+            pair = codec.cmd_arm(True)
+        elif cmd == Command.DISARM:
+            pair = codec.cmd_arm(False)
+        elif cmd == Command.LAND:
+            pair = codec.cmd_land()
+        elif cmd == Command.HOLD:
+            pair = codec.cmd_hold(flavour)
+        else:
+            return
+        self._cmd_ids.setdefault(pair[0], set()).add(cmd)
+        log.debug("command %s -> MAV_CMD %d %s", cmd.value, pair[0], pair[1])
+        self.conn.send_command_long(pair[0], pair[1])
+
+    def _on_ack(self, ack: codec.CommandAck, _t_rx: float) -> None:
+        cmds = self._cmd_ids.get(ack.command, set())
+        log.debug("ack of MAV_CMD %d: result %d", ack.command, ack.result)
+        target = self._acked if ack.result in (0, 5) else self._rejected
+        target.update(cmds)
+
+    # ------------------------------------------------------------------ clock
+    def _now(self, odom_slot) -> float:
+        """Supervisor/mission clock. Deadline mode: monotonic. State (lockstep) mode: the
+        sample's own time plus the wall time since it arrived, so simulated time rules."""
+        mono = time.monotonic()
+        if self.s.loop.trigger != "state":
+            t = mono
+        elif odom_slot is not None:
+            t = odom_slot.value.time_usec * 1e-6 + (mono - odom_slot.t_rx_s)
+        else:
+            t = self._last_now if self._last_now > -1e17 else 0.0
+        self._last_now = max(self._last_now, t)
+        return self._last_now
+
+    # ------------------------------------------------------------------ one cycle
+    def _one_cycle(self, deadline: float | None) -> None:
+        t_start = time.monotonic()
+        if deadline is not None:
+            late = (t_start - deadline) * 1e3
+            self.late_ms.add(late)
+            if late > self.s.loop.deadline_miss_ms:
+                self.deadline_misses += 1
+        conn = self.conn
+        odom_slot = conn.latest(codec.Odometry)
+        hb_slot = conn.latest(codec.Heartbeat)
+        now = self._now(odom_slot)
+        inp = CycleInputs(
+            odometry=odom_slot.value if odom_slot else None,
+            odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,
+            heartbeat=hb_slot.value if hb_slot else None,
+            heartbeat_age_s=(t_start - hb_slot.t_rx_s) if hb_slot else None,
+            acked=frozenset(self._acked), rejected=frozenset(self._rejected))
+        self._acked.clear()
+        self._rejected.clear()
+        out = self.cycle.run(now, inp)
+        if out.setpoint is not None:
+            conn.send_attitude_target(out.setpoint[0], out.setpoint[1], type_mask=7)
+        t_sent = time.monotonic()
+        if out.command is not None:
+            self._send_command(out.command)
+        for ev in out.events:
+            sev = ev.severity.value
+            self._event(now, ev.kind, ev.message, sev if sev in schema.SEVERITIES else "error",
+                        {"from": ev.from_state.value if ev.from_state else None,
+                         "to": ev.to_state.value if ev.to_state else None})
+        # New controllers: hand misses to the worker, merge finished solves (never wait).
+        for req in self.ctrl.take_requests():
+            self.worker.submit(req)
+        for res in self.worker.results():
+            self.ctrl.merge(res)
+        if out.control is not None and odom_slot is not None:
+            cyc = (t_sent - odom_slot.t_rx_s) * 1e6 if self.s.loop.trigger == "state" \
+                else (t_sent - t_start) * 1e6
+            self.cycle_us.add(cyc)
+            self.query_us.add(out.control["query_us"])
+            out.control["cycle_us"] = cyc
+        self._publish(now, out)
+        self.healthy = True
+
+    def _publish(self, now: float, out) -> None:
+        if out.state is not None:
+            st = schema.state_message(now, cov_source="odometry", **out.state)
+            self.pub.publish_state(st)
+            if self.flog is not None:
+                self.flog.write("state", st)
+        if out.control is not None:
+            cm = schema.control_message(now, **out.control)
+            cm["lap"] = out.lap          # repc.v1 extension: mission lap (-1 during takeoff)
+            self.pub.publish_control(cm)
+            if self.flog is not None:
+                self.flog.write("control", cm)
+        if out.tube is not None:
+            tm = schema.tube_message(now, alpha=self.ctrl.s.alpha, **out.tube)
+            self.pub.publish_tube(tm)
+            if self.flog is not None and self.cycle.cycles % 10 == 0:
+                self.flog.write("tube", tm)
+        db = self.ctrl.db
+        if db.changes != self._db_rev:
+            self._db_rev = db.changes
+            msg = self._db_message(now, "db")
+            self.pub.publish_db(msg)
+            self.pub.set_db_snapshot(self._db_message(now, "db_snapshot"))
+        if time.monotonic() - self._last_save > self.s.persistence.save_period_s:
+            self._last_save = time.monotonic()
+            self.store.save_async(self.ctrl.db.to_dict())
+
+    def _db_message(self, now: float, kind: str) -> dict:
+        db = self.ctrl.db
+        entries = [schema.db_entry(e.id, e.active, e.importance, e.hits, e.created)
+                   for e in db.entries()]
+        return schema.db_message(now, revision=db.changes, capacity=db.capacity,
+                                 entries=entries, layout=self.store.signature, kind=kind)
+
+    # ------------------------------------------------------------------ run
+    async def run(self, stop: asyncio.Event) -> int:
+        s = self.s
+        _n, msg = self.store.load_into(self.ctrl.db) if s.persistence.load else (0, "not loaded")
+        self.start_messages.append(msg)
+        self.pub = TelemetryPublisher(s.telemetry)
+        if s.log.path:
+            Path(s.log.path).parent.mkdir(parents=True, exist_ok=True)
+            self.flog = FlightLog(s.log.path, s.vehicle.id)
+        self._event(0.0, "startup", msg)
+        self.conn = MavlinkConnection(s.link.url, s.link.source_system,
+                                      source_component=s.link.source_component,
+                                      signing_key_path=s.link.signing_key,
+                                      target_system=s.link.target_system)
+        await self.conn.open()
+        self.conn.subscribe(codec.CommandAck, self._on_ack)
+        wake = asyncio.Event()
+        self.conn.subscribe(codec.Odometry, lambda *_: wake.set())
+        self.notifier.ready(f"{s.mode} on {s.link.url}")
+        wd_period = Notifier.watchdog_interval_s()
+        last_wd = time.monotonic()
+        period = 1.0 / s.loop.rate_hz
+        deadline = time.monotonic() + period
+        t_end = None if s.loop.duration_s is None else time.monotonic() + s.loop.duration_s
+        asked_rate = False
+        try:
+            while not stop.is_set():
+                if s.loop.trigger == "state":
+                    try:
+                        await asyncio.wait_for(wake.wait(), timeout=0.25)
+                    except TimeoutError:
+                        pass
+                    wake.clear()
+                    self._one_cycle(None)
+                else:
+                    delay = deadline - time.monotonic()
+                    if delay > 0:
+                        await asyncio.sleep(delay)
+                    self._one_cycle(deadline)
+                    deadline += period
+                    if time.monotonic() - deadline > 0.5:   # far behind: re-anchor, count it
+                        deadline = time.monotonic() + period
+                if not asked_rate and self.conn.autopilot is not None:
+                    asked_rate = True
+                    self.conn.send_command_long(*codec.cmd_set_message_interval(
+                        _ODOMETRY_ID, s.link.odometry_rate_hz))
+                now = time.monotonic()
+                if wd_period is not None and self.healthy and now - last_wd > wd_period:
+                    self.notifier.watchdog()
+                    self.notifier.status(f"{self.cycle.state.value}, db {len(self.ctrl.db)}")
+                    last_wd = now
+                    self.healthy = False
+                if self.cycle.finished and s.loop.exit_when_done:
+                    break
+                if t_end is not None and now > t_end:
+                    break
+                await asyncio.sleep(0)
+        finally:
+            await self._shutdown()
+        return 0
+
+    async def _shutdown(self) -> None:
+        """Neutral setpoint, hand the vehicle back, save the experience, close everything."""
+        self.notifier.stopping()
+        conn = self.conn
+        if conn is not None and self.cycle.state in (State.TAKEOFF, State.MISSION, State.HOLD,
+                                                     State.ARMING, State.PREFLIGHT,
+                                                     State.HANDBACK):
+            airborne = self.cycle.state in (State.TAKEOFF, State.MISSION, State.HOLD,
+                                            State.HANDBACK)
+            q, thr = self.cycle.hover_setpoint() if airborne else self.cycle.neutral_setpoint()
+            for _ in range(3):
+                conn.send_attitude_target(q, thr, type_mask=7)
+            self._send_command(Command.HOLD if self.s.supervisor.handback_mode == "hold"
+                               else Command.LAND)
+            self._event(0.0, "shutdown", "stopping: neutral setpoint sent, vehicle handed back "
+                        f"({self.s.supervisor.handback_mode})", "warning")
+        self.worker.close()
+        self.store.save_now(self.ctrl.db.to_dict())
+        self._event(0.0, "shutdown", f"saved {len(self.ctrl.db)} experience entries to "
+                    f"{self.store.path}")
+        summary = self.summary()
+        if self.summary_path:
+            Path(self.summary_path).write_text(json.dumps(summary, indent=1))
+        if self.flog is not None:
+            self.flog.write("events", schema.event_message(0.0, kind="summary",
+                                                           message="daemon statistics",
+                                                           data=summary))
+            self.flog.close()
+        if self.pub is not None:
+            self.pub.close()
+        if conn is not None:
+            await conn.close()
+        self.notifier.close()
+
+    def summary(self) -> dict:
+        st = self.ctrl.stats
+        return {"db_size": len(self.ctrl.db), "hits": st["hits"], "misses": st["misses"],
+                "added": st["added"], "derived": st["derived"],
+                "cycle_us": self.cycle_us.summary(), "query_us": self.query_us.summary(),
+                "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
+                "state": self.cycle.state.value, "worker": {"solved": self.worker.solved,
+                                                            "dropped": self.worker.dropped},
+                "link": self.conn.counters.as_dict() if self.conn is not None else {},
+                "telemetry": self.pub.status() if self.pub is not None else {},
+                "cpu_s": time.process_time()}
+
+
+def run_daemon(settings: Settings, summary_path: str | None = None) -> int:
+    """Run until SIGTERM/SIGINT, the end of the flight, or ``loop.duration_s``."""
+    pin_blas_threads()
+    sys.setswitchinterval(0.001)  # background threads hand the GIL back quickly
+    app = CompanionApp(settings, summary_path=summary_path)
+
+    async def main():
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+        return await app.run(stop)
+
+    return asyncio.run(main())
+

@@ -1,0 +1,30 @@
+"""`repc-companion check-config PATH`: validate a settings file and print what it means."""
+
+from __future__ import annotations
+
+
+def add_arguments(p) -> None:
+    p.add_argument("path", help="YAML settings file")
+
+
+def run(args) -> int:
+    from repc_companion.cli import UserError
+    from repc_companion.config import ConfigError, load_settings
+
+    try:
+        s = load_settings(args.path)
+    except ConfigError as exc:
+        raise UserError(str(exc)) from None
+    c = s.controller
+    print(f"{args.path}: OK")
+    print(f"  vehicle {s.vehicle.id}: {s.vehicle_params.name}, {s.vehicle_params.mass_kg} kg, "
+          f"hover throttle {s.vehicle_params.hover_throttle:.3f}")
+    print(f"  link {s.link.url} (autopilot {s.supervisor.autopilot}, component "
+          f"{s.link.source_component})")
+    print(f"  controller {s.mode}: N={c.horizon}, dt={c.dt_s} s, alpha={c.alpha}, "
+          f"{c.tightening} tightening, database capacity {c.capacity}")
+    print(f"  adaptation {s.adaptation.kind}; mission {type(s.mission).__name__} "
+          f"{s.mission.duration_s:.1f} s")
+    print(f"  telemetry {s.telemetry.mode} {list(s.telemetry.listen_endpoints)}; database "
+          f"{s.database_path}")
+    return 0

@@ -1,0 +1,241 @@
+"""One control cycle of the daemon, without I/O (DESIGN.md sections 2-4).
+
+``ControlCycle.run(now_s, inputs)`` takes what the link layer last received (newest ODOMETRY,
+HEARTBEAT, command acknowledgements) and returns what to send (attitude + thrust setpoint or
+nothing, an autopilot command) and what to publish. The asyncio app (``service.app``) owns the
+sockets, the clock and the worker; this class owns the flight logic: supervisor, reference,
+adaptation, Robust EPC, thrust mapping. It never raises on bad numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from repc_companion.adaptation.factory import make_adaptation
+from repc_companion.config import Settings
+from repc_companion.control.robust_epc import Estimate, RobustEPC, Status
+from repc_companion.link.codec import Heartbeat, Odometry
+from repc_companion.link.measurement_noise import measurement_noise_from_odometry
+from repc_companion.mission import with_takeoff
+from repc_companion.service.supervisor import (
+    Command,
+    ControllerStatus,
+    Setpoint,
+    State,
+    Supervisor,
+    SupervisorInputs,
+)
+from repc_companion.vehicle import thrust_vector_to_setpoint
+from repc_companion.vehicle.constants import GRAVITY_M_S2
+
+_BAD = {Status.BAD_ESTIMATE, Status.SOLVER_FAILED}
+
+
+@dataclass
+class CycleInputs:
+    """What the link layer has, for one cycle. Ages in s (None: never received)."""
+
+    odometry: Odometry | None = None
+    odometry_age_s: float | None = None
+    heartbeat: Heartbeat | None = None
+    heartbeat_age_s: float | None = None
+    acked: frozenset = frozenset()
+    rejected: frozenset = frozenset()
+
+
+@dataclass
+class CycleOutput:
+    setpoint: tuple[np.ndarray, float] | None      # (q_wxyz (4,), thrust_norm) or None
+    command: Command | None
+    events: list = field(default_factory=list)     # supervisor Events
+    state: dict | None = None                       # telemetry payload fields
+    control: dict | None = None
+    tube: dict | None = None
+    result: object = None                           # ControlResult or None
+    lap: int = -1                                   # mission lap (-1: takeoff / none)
+
+
+class ControlCycle:
+    """Flight logic for one vehicle. ``settings`` from ``config.load_settings``."""
+
+    def __init__(self, settings: Settings, ctrl: RobustEPC | None = None):
+        self.s = settings
+        self.ctrl = ctrl or RobustEPC(settings.model, settings.controller)
+        self.dt_s = settings.controller.dt_s
+        self.adapt = make_adaptation(settings.adaptation, settings.model, self.dt_s)
+        self.sup = Supervisor(settings.supervisor)
+        self.base_mission = settings.mission
+        self.mission = None           # the flown mission (takeoff from where we are + mission)
+        self.takeoff_s = 0.0
+        self.offset_ned_m = np.zeros(3)
+        self.params = settings.vehicle_params
+        self.curve = settings.vehicle_params.thrust_curve
+        self.yaw = settings.yaw_rad
+        self._x_prev = None
+        self._u_prev = None
+        self._pos_prev = None
+        self._ground_z = None
+        self.last_result = None
+        self.cycles = 0
+        self.state = State.IDLE
+        self.counts = {"controller": 0, "hover": 0, "neutral": 0, "none": 0}
+
+    # -------------------------------------------------------------- helpers
+    def _estimate(self, odom: Odometry):
+        """Controller state [p, v] (6,), covariance (6, 6), measurement noise V, validity."""
+        x = np.concatenate([odom.pos_ned_m, odom.vel_ned_m_s])
+        cov = np.zeros((6, 6))
+        ok = odom.pose_cov is not None and odom.vel_cov is not None
+        if ok:
+            cov[:3, :3] = odom.pose_cov[:3, :3]
+            cov[3:, 3:] = odom.vel_cov[:3, :3]
+            ok = odom.pose_cov_info.usable and odom.vel_cov_info.usable
+        else:
+            cov[:] = np.nan
+        noise = measurement_noise_from_odometry(odom, self.s.noise)
+        return x, cov, noise.V, ok
+
+    def _setpoint_level(self, thrust_norm: float):
+        from repc_companion.vehicle import euler_zyx_to_quat
+
+        return euler_zyx_to_quat(self.yaw, 0.0, 0.0), float(thrust_norm)
+
+    def hover_setpoint(self):
+        """Level attitude at hover thrust (the airborne fallback)."""
+        return self._setpoint_level(self.curve.hover_throttle)
+
+    def neutral_setpoint(self):
+        """Level attitude, idle thrust (on the ground; before/while arming; at shutdown)."""
+        return self._setpoint_level(0.0)
+
+    def _reference(self, mission_t_s, x):
+        N = self.ctrl.s.horizon
+        if self.mission is None or mission_t_s is None:
+            ref = np.zeros((N, 6))
+            ref[:, :3] = x[:3]
+            return ref
+        ref = self.mission.horizon(mission_t_s, self.dt_s, N)
+        ref[:, :3] += self.offset_ned_m
+        return ref
+
+    def _start_mission(self, x):
+        """Takeoff from the current position to the mission start, then the mission."""
+        to = self.s.takeoff
+        self.mission = with_takeoff(self.base_mission, to.climb_speed_m_s,
+                                    from_ned_m=tuple(float(v) for v in x[:3]),
+                                    accel_m_s2=to.accel_m_s2, hover_s=to.hover_s)
+        self.takeoff_s = self.mission.duration_s - self.base_mission.duration_s
+        self.offset_ned_m = np.zeros(3)
+        self._ground_z = float(x[2])
+
+    # -------------------------------------------------------------- the cycle
+    def run(self, now_s: float, inp: CycleInputs) -> CycleOutput:
+        t0 = time.perf_counter_ns()
+        self.cycles += 1
+        odom = inp.odometry
+        x = cov = V = None
+        finite = cov_ok = False
+        if odom is not None:
+            x, cov, V, cov_ok = self._estimate(odom)
+            finite = bool(np.isfinite(x).all())
+        hb = inp.heartbeat
+        in_offboard = bool(hb is not None and hb.in_offboard)
+        armed = bool(hb is not None and hb.armed)
+        landed = True
+        if finite and self._ground_z is not None:
+            landed = (x[2] > self._ground_z - 0.15) and float(np.linalg.norm(x[3:])) < 0.3
+        elif finite:
+            landed = not armed
+        mission_t = None
+        takeoff_done = finished = False
+        if self.mission is not None and self.sup.state in (State.TAKEOFF, State.MISSION,
+                                                           State.HOLD):
+            mission_t = self._mission_t_hint
+            takeoff_done = mission_t is not None and mission_t >= self.takeoff_s
+            finished = mission_t is not None and mission_t >= self.mission.duration_s
+        ctrl_status = ControllerStatus.OK
+        res = self.last_result
+        if res is not None:
+            ctrl_status = (ControllerStatus.NOT_OK if res.status in _BAD else
+                           ControllerStatus.INTERMEDIATE if not res.hit else ControllerStatus.OK)
+        sin = SupervisorInputs(
+            heartbeat_age_s=inp.heartbeat_age_s, in_offboard_mode=in_offboard, armed=armed,
+            landed=bool(landed), state_age_s=inp.odometry_age_s, state_finite=finite,
+            covariance_valid=bool(cov_ok), reset_counter=None if odom is None else
+            int(odom.reset_counter), controller_status=ctrl_status,
+            takeoff_complete=takeoff_done, mission_finished=finished,
+            acked=inp.acked, rejected=inp.rejected)
+        prev_state = self.sup.state
+        dec = self.sup.update(now_s, sin)
+        self.state = dec.state
+        if dec.state == State.TAKEOFF and prev_state != State.TAKEOFF and finite:
+            self._start_mission(x)
+        self._mission_t_hint = dec.mission_t_s
+        if dec.reanchor_reference and finite and self._pos_prev is not None:
+            self.offset_ned_m = self.offset_ned_m + (x[:3] - self._pos_prev)
+        if dec.reset_learners:
+            self.adapt.reset()
+        out = CycleOutput(None, dec.command, list(dec.events))
+        result = None
+        if dec.setpoint == Setpoint.CONTROLLER and finite:
+            ref = self._reference(dec.mission_t_s, x)
+            airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3
+            if self._x_prev is not None and self._u_prev is not None and airborne:
+                self.adapt.observe(x, self._u_prev, self._x_prev)
+            u_prev = self._u_prev if self._u_prev is not None else \
+                np.array([0.0, 0.0, -GRAVITY_M_S2])
+            corr = self.adapt.correction(x, u_prev)
+            result = self.ctrl.step(Estimate(x, cov, V), ref, corr)
+            self.last_result = result
+            sp = thrust_vector_to_setpoint(result.u_applied, self.yaw, self.params, self.curve)
+            if dec.controller_degraded:
+                out.setpoint = self.hover_setpoint()
+            else:
+                out.setpoint = (sp.q_wxyz, float(sp.thrust_norm))
+            self._u_prev = result.u_applied
+            self._x_prev = x
+            out.control = {"u_ned_m_s2": result.u_applied,
+                           "controller_index": result.controller_index, "hit": result.hit,
+                           "query_us": result.timings_us.get("query_us", 0.0)
+                           + result.timings_us.get("intermediate_us", 0.0),
+                           "mode": dec.state.value, "status": result.status.value,
+                           "setpoint_pos_ned_m": ref[0, :3], "setpoint_vel_ned_m_s": ref[0, 3:],
+                           "q_wxyz_cmd": out.setpoint[0], "thrust_norm": out.setpoint[1]}
+            mt = dec.mission_t_s
+            out.lap = (-1 if mt is None or mt < self.takeoff_s
+                       else int(self.base_mission.lap_index(mt - self.takeoff_s)))
+            out.tube = {"delta_x": result.delta_x, "delta_u": result.delta_u}
+            self.counts["controller"] += 1
+        elif dec.setpoint in (Setpoint.HOVER_LEVEL, Setpoint.CONTROLLER):
+            out.setpoint = self.hover_setpoint()
+            self.counts["hover"] += 1
+        elif dec.setpoint == Setpoint.NEUTRAL:
+            out.setpoint = self.neutral_setpoint()
+            self.counts["neutral"] += 1
+        else:
+            self.counts["none"] += 1
+        if finite:
+            self._pos_prev = x[:3].copy()
+            out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:],
+                         "cov_diag": np.diag(cov) if np.isfinite(cov).all() else np.full(6, np.nan),
+                         "vo_quality_pct": int(odom.quality_pct), "time_usec": int(odom.time_usec),
+                         "q_wxyz": odom.q_wxyz, "age_s": inp.odometry_age_s,
+                         "reset_counter": int(odom.reset_counter)}
+        out.result = result
+        if out.control is not None:
+            out.control["cycle_us"] = (time.perf_counter_ns() - t0) / 1e3
+        return out
+
+    _mission_t_hint = None
+
+    @property
+    def finished(self) -> bool:
+        return self.state == State.DONE
+
+    @staticmethod
+    def finite_or_none(v):
+        return v if v is not None and math.isfinite(v) else None

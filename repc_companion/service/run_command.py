@@ -1,0 +1,29 @@
+"""`repc-companion run --config PATH`: the daemon (systemd's ExecStart)."""
+
+from __future__ import annotations
+
+import logging
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--config", required=True, help="YAML settings (see configs/)")
+    p.add_argument("--summary", default=None, help="write run statistics (JSON) here at exit")
+    p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+
+
+def run(args) -> int:
+    from repc_companion.cli import UserError
+    from repc_companion.config import ConfigError, load_settings
+
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        settings = load_settings(args.config)
+    except ConfigError as exc:
+        raise UserError(str(exc)) from None
+    from repc_companion.service.app import run_daemon
+
+    try:
+        return run_daemon(settings, summary_path=args.summary)
+    except OSError as exc:   # e.g. the serial device or UDP port is not available
+        raise UserError(f"link {settings.link.url}: {exc}") from None
