@@ -194,3 +194,63 @@ def test_closed_loop_violation_frequency_long(alpha, tightening):
     print(msg)
     assert np.all(viol / steps <= _binomial_bound(alpha, steps)), msg
     assert np.all(freq_active <= [_binomial_bound(alpha, a) for a in active]), msg
+
+
+def _kf_loop(mode, steps, seed, fixed=None):
+    """Product quadrotor (N = 25, |v| <= 1, alpha = 0.05, box tightening) in a loop with a
+    Kalman filter on position-only measurements (the VO case): the controller gets the KF
+    estimate and its true posterior covariance, meas_matrix/meas_noise/process_noise equal to
+    the simulated ones. Returns the per-step frequency of |v_n| > 1 of the *true* state."""
+    from ._ctl import G_M_S2, quad_model, quad_settings
+
+    c = np.hstack([np.eye(3), np.zeros((3, 3))])
+    w = np.diag([1e-8] * 3 + [1e-5] * 3)
+    v = 1e-4 * np.eye(3)
+    kw = dict(meas_matrix=c, meas_noise=v, process_noise=w)
+    if fixed is not None:
+        kw["fixed_delta_x"] = fixed
+    s = quad_settings(**kw).for_mode(mode)
+    ctrl = RobustEPC(quad_model(), s)
+    a, b = double_integrator_ab(s.dt_s, 3)
+    e = np.array([0, 0, 0.5 * G_M_S2 * s.dt_s**2, 0, 0, G_M_S2 * s.dt_s])
+    rng = np.random.default_rng(seed)
+    x = np.zeros(6)
+    xh = x.copy()
+    p = np.diag([1e-4] * 3 + [1e-3] * 3)
+    viol = 0
+    for t in range(steps):
+        target = 10.0 if (t // 1500) % 2 == 0 else -10.0
+        res = ctrl.step(Estimate(xh, p), np.tile([target, 0, 0, 0, 0, 0], (25, 1)))
+        u = res.u_applied
+        x = a @ x + b @ u + e + rng.multivariate_normal(np.zeros(6), w)
+        xp, pp = a @ xh + b @ u + e, a @ p @ a.T + w
+        z = c @ x + rng.multivariate_normal(np.zeros(3), v)
+        k = pp @ c.T @ np.linalg.inv(c @ pp @ c.T + v)
+        xh = xp + k @ (z - c @ xp)
+        p = (np.eye(6) - k @ c) @ pp
+        p = 0.5 * (p + p.T)
+        viol += abs(x[3]) > 1.0
+    return viol / steps, res
+
+
+_KF_CASES = [
+    pytest.param("robust-epc", marks=pytest.mark.xfail(strict=True, reason="BUGS.md #10"),
+                 id="robust-epc-belief"),
+    pytest.param("fixed-bound", id="fixed-bound-at-delta0"),
+]
+
+
+@pytest.mark.parametrize("mode", _KF_CASES)
+def test_kalman_filtered_loop_violation_frequency(mode):
+    """The realistic loop (estimate with noise, not the true state): the velocity limit of the
+    true state is violated in at most alpha of the steps (binomial tolerance, 3000 steps;
+    the bound pressed ~90 % of the time). The fixed-bound configuration with the steady-state
+    stage-0 bound (0.0565) is the control case."""
+    alpha, steps = 0.05, 3000
+    fixed = np.array([0.01] * 3 + [0.0565] * 3) if mode == "fixed-bound" else None
+    freq, res = _kf_loop(mode, steps, 0, fixed)
+    msg = (f"{mode}: true-state |v_n| > 1 in {freq:.4f} of {steps} steps (alpha {alpha}); "
+           f"delta_x v_n at stages 0, 1, N: {res.delta_x[0, 3]:.4f}, {res.delta_x[1, 3]:.4f}, "
+           f"{res.delta_x[-1, 3]:.4f}")
+    print(msg)
+    assert freq <= _binomial_bound(alpha, steps), msg
