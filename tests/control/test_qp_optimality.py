@@ -308,7 +308,10 @@ def test_duplicate_and_parallel_rows(seed):
     res = Solver("daqp").solve(SolveRequest(0, 0, prob.H, prob.Gamma, h, gamma))
     sub = db.independent_subset(res.active, res.lam[list(res.active)])
     assert db.is_independent(sub)
-    assert len({prob.row_stage[i] for i in sub}) == len(sub) or len(sub) <= len(res.active)
+    # No stage keeps two copies of the velocity half-plane.
+    for k in range(prob.N):
+        assert len([i for i in sub if prob.row_stage[i] == k and prob.row_kind[i] == 0
+                    and prob.row_local[i] in (0, 2, 3)]) <= 1
     eid, why = db.add(sub, 0.0)
     assert eid >= 0, why
     q = db.query(h, gamma, 1.0)
