@@ -217,17 +217,31 @@ def _bench_one(name: str, args, zeta: np.ndarray, rho: np.ndarray, model) -> Non
               + " ".join(cells))
 
 
-def run(args) -> int:
+def _validate(args) -> list[str]:
+    """The learner names; UserError (one line, exit code 2) for a bad option."""
+    from repc_companion.cli import UserError
+
     names = [s.strip() for s in args.learners.split(",") if s.strip()]
     bad = [n for n in names if n not in LEARNERS]
-    if bad:
-        from repc_companion.cli import UserError
-
-        raise UserError(f"unknown learner(s) {', '.join(bad)}; choose from {', '.join(LEARNERS)}")
+    if bad or not names:
+        raise UserError(f"unknown learner(s) {', '.join(bad) or '(none)'}; choose from "
+                        f"{', '.join(LEARNERS)}")
     if not (math.isfinite(args.period_ms) and args.period_ms > 0):
-        from repc_companion.cli import UserError
-
         raise UserError(f"--period-ms must be > 0, got {args.period_ms!r}")
+    for flag, value, minimum in (("--paced-steps", args.paced_steps, 1),
+                                 ("--tight-steps", args.tight_steps, 1),
+                                 ("--growth-blocks", args.growth_blocks, 1),
+                                 ("--n-frequencies", args.n_frequencies, 1),
+                                 ("--warmup-samples", args.warmup_samples, 0),
+                                 ("--growth-samples", args.growth_samples, 0),
+                                 ("--blas-threads", args.blas_threads, 0)):
+        if value < minimum:
+            raise UserError(f"{flag} must be >= {minimum}, got {value}")
+    return names
+
+
+def run(args) -> int:
+    names = _validate(args)
     if args.blas_threads > 0:
         with blas_threads(args.blas_threads) as libs:
             print(f"OpenBLAS limited to {args.blas_threads} thread(s): "
