@@ -41,8 +41,10 @@ class Adaptation:
         None for ``kind = none`` (the correction is then always zero).
     predictor : callable (x (n,), u (m,)) -> x_next (n,)
         Nominal discrete model f_d.
-    b_d : ndarray, shape (n, m)
-        Discrete input matrix used to map the learned residual to rho^ and u_c.
+    e_d : ndarray, shape (n, m)
+        How a constant input-like disturbance d (m,) moves the state in one period (see
+        ``disturbance``; B_d when the input acts on the learned rows directly). Maps the
+        learned residual to rho^ = E_d d and u_c = -d.
     dt_s : float
         Control period (s).
 
@@ -53,9 +55,9 @@ class Adaptation:
     """
 
     def __init__(self, settings: AdaptationSettings, learner: Learner | None,
-                 predictor: Predictor, b_d: np.ndarray, dt_s: float) -> None:
-        b_d = np.asarray(b_d, dtype=float)
-        self.n, self.m = b_d.shape
+                 predictor: Predictor, e_d: np.ndarray, dt_s: float) -> None:
+        e_d = np.asarray(e_d, dtype=float)
+        self.n, self.m = e_d.shape
         idx = np.asarray(settings.learned_outputs, dtype=int)
         if idx.max() >= self.n:
             raise ValueError(
@@ -66,19 +68,19 @@ class Adaptation:
         self.learner = learner
         self.predictor = predictor
         self._idx = idx
-        self.set_input_matrix(b_d)
+        self.set_disturbance_matrix(e_d)
         self.filter = LowPassFilter(idx.shape[0], settings.lowpass_cutoff_hz, dt_s)
         self.counts: Counter[SampleStatus] = Counter()
         self.last_residual = np.zeros(idx.shape[0])
 
-    def set_input_matrix(self, b_d: np.ndarray) -> None:
-        """Use a new discrete B (n, m) for the mapping (nonlinear models re-linearize)."""
-        b_d = np.asarray(b_d, dtype=float)
-        if b_d.shape != (self.n, self.m) or not np.isfinite(b_d).all():
-            raise ValueError(f"b_d must be a finite ({self.n}, {self.m}) matrix, got {b_d!r}")
-        self.b_d = b_d
-        # d = pinv(B_rows) rho_learned: least-squares input disturbance (m, p)
-        self._d_from_rho = np.linalg.pinv(b_d[self._idx, :])
+    def set_disturbance_matrix(self, e_d: np.ndarray) -> None:
+        """Use a new E_d (n, m) for the mapping (e.g. a nonlinear model re-linearized)."""
+        e_d = np.asarray(e_d, dtype=float)
+        if e_d.shape != (self.n, self.m) or not np.isfinite(e_d).all():
+            raise ValueError(f"e_d must be a finite ({self.n}, {self.m}) matrix, got {e_d!r}")
+        self.e_d = e_d
+        # d = pinv(E_d rows) rho_learned: least-squares input-like disturbance (m, p)
+        self._d_from_rho = np.linalg.pinv(e_d[self._idx, :])
 
     @property
     def enabled(self) -> bool:
@@ -137,10 +139,10 @@ class Adaptation:
     def _to_correction(self, rho_learned: np.ndarray) -> ModelCorrection:
         """Learned residual (p,) -> ModelCorrection (rho^ (n,), u_c (m,))."""
         if self.settings.mapping == "input_disturbance":
-            return ModelCorrection.from_input_disturbance(self.b_d, self._d_from_rho @ rho_learned)
+            return ModelCorrection.from_input_disturbance(self.e_d, self._d_from_rho @ rho_learned)
         rho_full = np.zeros(self.n)
         rho_full[self._idx] = rho_learned
-        return ModelCorrection.from_residual(self.b_d, rho_full)
+        return ModelCorrection.from_residual(self.e_d, rho_full)
 
     def diagnostics(self) -> dict:
         """Plain-data snapshot for telemetry: kind, sample counts, filtered output, learner size.

@@ -211,9 +211,10 @@ class AdaptationSettings:
         velocity components (3, 4, 5).
     mapping : {"input_disturbance", "residual"}
         ``input_disturbance``: the learned residual is explained by an input-like disturbance
-        d (least squares on the learned rows of B), rho^ = B d and u_c = -d
-        (``ModelCorrection.from_input_disturbance``). ``residual``: rho^ is the learned residual
-        on its rows and zero elsewhere (``ModelCorrection.from_residual``).
+        d (least squares on the learned rows of E_d, see ``disturbance``), rho^ = E_d d and
+        u_c = -d (``ModelCorrection.from_input_disturbance``). ``residual``: rho^ is the
+        learned residual on its rows and zero elsewhere, u_c its least-squares input
+        (``ModelCorrection.from_residual``).
     max_abs_residual : float
         Residual components (state units per control period) beyond this are absurd (e.g. after
         an estimator reset): the sample is rejected. Learner outputs are clipped to it too.

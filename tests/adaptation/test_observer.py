@@ -50,7 +50,7 @@ def test_error_dynamics_match_the_analytic_poles():
 
 def test_step_disturbance_converges_within_the_stated_time():
     adapt = make_adaptation(AdaptationSettings(kind="observer", learned_outputs=(1,)), None,
-                            DT_S, predictor=lambda x, u: x, b_d=np.array([[0.0], [DT_S]]))
+                            DT_S, predictor=lambda x, u: x, e_d=np.array([[0.0], [DT_S]]))
     step = 0.02  # residual per period (a 2 m/s^2 acceleration step on the velocity row)
     x = np.zeros(2)
     obs_settle = filt_settle = None
@@ -92,7 +92,7 @@ def _linear_plant_loop(gain_per_s: float, cutoff_hz: float, steps: int = 1500):
     adapt = make_adaptation(
         AdaptationSettings(kind="observer", learned_outputs=(1,), lowpass_cutoff_hz=cutoff_hz,
                            observer=ObserverSettings(gain_per_s=gain_per_s)),
-        None, DT_S, predictor=lambda x, u: a @ x + b @ u, b_d=b)
+        None, DT_S, predictor=lambda x, u: a @ x + b @ u, e_d=b)
     x = np.array([0.5, 0.0])
     x_prev = u_prev = None
     hist = np.zeros(steps)

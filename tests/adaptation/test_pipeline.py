@@ -15,6 +15,7 @@ from repc_companion.adaptation import (
 from repc_companion.adaptation.lowpass import lowpass_coefficient
 from repc_companion.control.discretize import Discretizer
 from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
+from repc_companion.vehicle.quadrotor import QuadrotorTranslationalLag
 
 DT_S = 0.01
 KINDS = ("observer", "lwpr", "issgpr")
@@ -150,17 +151,17 @@ def test_lowpass_step_response_is_first_order():
     assert out[0] == pytest.approx(1.0 - np.exp(-1.0), abs=1e-3)
 
 
-def test_input_matrix_can_follow_a_relinearization(model):
+def test_disturbance_matrix_can_follow_a_relinearization(model):
     adapt = _adapt(model, "observer")
     for _ in range(300):
         adapt.learner.update(None, np.array([0.0, 0.02, 0.0]))
         corr = adapt.correction(np.zeros(6), np.zeros(3))
     assert corr.u_comp[1] == pytest.approx(-2.0, rel=1e-3)  # B_v = dt I
-    adapt.set_input_matrix(2.0 * adapt.b_d)  # twice the control authority
+    adapt.set_disturbance_matrix(2.0 * adapt.e_d)  # twice the effect per unit d
     corr = adapt.correction(np.zeros(6), np.zeros(3))
     assert corr.u_comp[1] == pytest.approx(-1.0, rel=1e-3)
-    with pytest.raises(ValueError, match="b_d"):
-        adapt.set_input_matrix(np.zeros((6, 2)))
+    with pytest.raises(ValueError, match="e_d"):
+        adapt.set_disturbance_matrix(np.zeros((6, 2)))
 
 
 def test_diagnostics_are_plain_data(model):
@@ -175,3 +176,30 @@ def test_diagnostics_are_plain_data(model):
     assert diag["kind"] == "lwpr" and diag["fields"] == 1
     assert diag["counts"] == {"accepted": 1, "rejected_nonfinite": 1}
     assert len(diag["filtered"]) == 3
+
+
+def test_lag_model_maps_the_disturbance_past_the_actuator_states():
+    """With the thrust lag the input reaches the velocity only through the lag states: the
+    learned acceleration must still come out as d (u_c = -d), not (2 lag / dt) d."""
+    lag_model = QuadrotorTranslationalLag(QUADROTOR_0_79KG, lag_s=0.1)
+    adapt = make_adaptation(AdaptationSettings(kind="observer"), lag_model, DT_S)
+    disc = Discretizer(lag_model, DT_S)
+    d = np.array([0.0, 1.5, 1.0])  # acceleration disturbance on the velocity rows (m/s^2)
+    x = np.zeros(9)
+    u = lag_model.nominal_input(x)
+    x[6:9] = u  # lag state at hover
+    for _ in range(300):
+        x_next = disc.predict(x, u)
+        x_next[0:3] += 0.5 * DT_S**2 * d
+        x_next[3:6] += DT_S * d
+        adapt.observe(x_next, u, x)
+        corr = adapt.correction(x_next, u)
+        x = x_next
+    np.testing.assert_allclose(corr.u_comp, -d, rtol=2e-3, atol=1e-6)
+    np.testing.assert_allclose(corr.rho_hat[3:6], DT_S * d, rtol=2e-3, atol=1e-9)
+    np.testing.assert_array_equal(corr.rho_hat[6:9], 0.0)  # nothing injected into the lag
+    # and without actuator states E_d is exactly the discrete B
+    plain = QuadrotorTranslational(QUADROTOR_0_79KG)
+    b_d = Discretizer(plain, DT_S).linearize(np.zeros(6), plain.nominal_input(np.zeros(6))).B
+    np.testing.assert_allclose(make_adaptation(AdaptationSettings(), plain, DT_S).e_d, b_d,
+                               atol=1e-15)
