@@ -9,6 +9,7 @@ import pytest
 from repc_companion.adaptation import (
     AdaptationSettings,
     ISSGPRSettings,
+    LWPRSettings,
     SampleStatus,
     make_adaptation,
 )
@@ -16,6 +17,7 @@ from repc_companion.control.constraints import Polytope
 from repc_companion.control.robust_epc import Estimate, RobustEPC
 from repc_companion.control.settings import EPCSettings
 from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
+from repc_companion.vehicle.quadrotor import QuadrotorTranslationalLag
 
 DT_S = 0.01
 G_M_S2 = QUADROTOR_0_79KG.gravity_m_s2
@@ -27,15 +29,23 @@ TAIL_S = 6.0  # the steady-state offset is the mean error over the last TAIL_S s
 OFFSET_FRACTION = 0.1  # adapted offset must be below this fraction of the unadapted one
 
 
-def plant_step(x: np.ndarray, u: np.ndarray, substeps: int = 10) -> np.ndarray:
-    """True dynamics: p_dot = v, v_dot = 0.9 u + g e_z + k (v_wind - v) (Euler substeps)."""
+def plant_step(x: np.ndarray, u: np.ndarray, lag_s: float | None = None,
+               substeps: int = 10) -> np.ndarray:
+    """True dynamics (Euler substeps): p_dot = v, v_dot = 0.9 a + g e_z + k (v_wind - v).
+
+    ``a`` is the commanded thrust acceleration u, or with ``lag_s`` the lag state x[6:9]
+    (a_dot = (u - a) / lag_s, the thrust-lag model's extra states).
+    """
     h = DT_S / substeps
     x = x.copy()
     for _ in range(substeps):
-        acc = THRUST_GAIN * u + DRAG_PER_S * (WIND_NED_M_S - x[3:6])
+        a = u if lag_s is None else x[6:9].copy()
+        acc = THRUST_GAIN * a + DRAG_PER_S * (WIND_NED_M_S - x[3:6])
         acc[2] += G_M_S2
         x[0:3] += h * x[3:6] + 0.5 * h * h * acc
         x[3:6] += h * acc
+        if lag_s is not None:
+            x[6:9] += h * (u - x[6:9]) / lag_s
     return x
 
 
@@ -50,13 +60,14 @@ def reference(t0_s: float, horizon: int) -> np.ndarray:
     return ref
 
 
-def epc_settings() -> EPCSettings:
+def epc_settings(n: int = 6) -> EPCSettings:
+    """Velocity box and the vehicle's input box; n = 9 adds unweighted lag states."""
     g_in, lim_in = QUADROTOR_0_79KG.input_constraint_rows()
     vmax = 2.0
-    sc = Polytope.box(6, {3: (-vmax, vmax), 4: (-vmax, vmax), 5: (-vmax, vmax)})
-    return EPCSettings(6, 3, sc, Polytope(g_in, lim_in), q=[10.0, 10.0, 10.0, 1.0, 1.0, 1.0],
-                       r=0.1, horizon=25, dt_s=DT_S, process_noise=1e-6, alpha=0.05,
-                       meas_noise=1e-4)
+    sc = Polytope.box(n, {3: (-vmax, vmax), 4: (-vmax, vmax), 5: (-vmax, vmax)})
+    q = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0] + [0.0] * (n - 6)
+    return EPCSettings(n, 3, sc, Polytope(g_in, lim_in), q=q, r=0.1, horizon=25, dt_s=DT_S,
+                       process_noise=1e-6, alpha=0.05, meas_noise=1e-4)
 
 
 STRATEGIES = {
@@ -68,38 +79,47 @@ STRATEGIES = {
 
 
 def fly(adaptation: AdaptationSettings | None, seed: int = 0,
-        observe_after_step: bool = False) -> dict:
+        observe_after_step: bool = False, lag_s: float | None = None) -> dict:
     """Fly DURATION_S; return the mean tail error (east, down) and adaptation statistics.
 
     ``observe_after_step``: learn from the last transition only after the controller has
     decided (the learner update off the control path; the correction is one sample older).
+    ``lag_s``: plant and controller model with the thrust lag (QuadrotorTranslationalLag).
     """
-    model = QuadrotorTranslational(QUADROTOR_0_79KG)
-    settings = epc_settings()
+    if lag_s is None:
+        model = QuadrotorTranslational(QUADROTOR_0_79KG)
+    else:
+        model = QuadrotorTranslationalLag(QUADROTOR_0_79KG, lag_s=lag_s)
+    n = model.n
+    settings = epc_settings(n)
     ctrl = RobustEPC(model, settings)
     adapt = make_adaptation(adaptation or AdaptationSettings(kind="none"), model, DT_S)
     rng = np.random.default_rng(seed)
-    cov = np.diag([1e-4] * 3 + [4e-4] * 3)
-    x = np.array([0.0, 0.0, -1.5, 0.9, 0.0, 0.0])
+    cov = np.diag([1e-4] * 3 + [4e-4] * 3 + [1e-4] * (n - 6))
+    x = np.zeros(n)
+    x[2], x[3] = -1.5, 0.9
     u_prev = model.nominal_input(x)
+    x[6:] = u_prev[: n - 6]  # lag states (if any) at hover
     x_prev = None
     steps = int(DURATION_S / DT_S)
     tail = int(TAIL_S / DT_S)
     err = np.zeros((steps, 6))
     statuses = []
     for k in range(steps):
-        x_meas = x + rng.normal(0.0, [3e-3] * 3 + [5e-3] * 3)  # estimator noise
+        x_meas = x + rng.normal(0.0, [3e-3] * 3 + [5e-3] * 3 + [1e-3] * (n - 6))  # estimator
         if x_prev is not None and not observe_after_step:
             statuses.append(adapt.observe(x_meas, u_prev, x_prev))
         corr = adapt.correction(x_meas, u_prev)
         ref = reference(k * DT_S, settings.horizon)
+        if n > 6:  # lag states: hover thrust acceleration
+            ref = np.hstack([ref, np.tile(model.nominal_input(x), (settings.horizon, 1))])
         res = ctrl.step(Estimate(x_meas, cov), ref, corr)
         if x_prev is not None and observe_after_step:
             statuses.append(adapt.observe(x_meas, u_prev, x_prev))
         assert np.all(np.isfinite(res.u_applied))
-        err[k] = x - reference((k - 1) * DT_S, 1)[0]
+        err[k] = x[:6] - reference((k - 1) * DT_S, 1)[0]
         x_prev, u_prev = x_meas, res.u_applied
-        x = plant_step(x, res.u_applied)
+        x = plant_step(x, res.u_applied, lag_s)
         assert np.all(np.abs(x[0:3]) < 20.0), "diverged"
     return {
         "offset_east_m": float(np.mean(err[-tail:, 1])),
@@ -133,5 +153,28 @@ def test_each_strategy_removes_the_steady_state_offset(name, unadapted):
 def test_learning_after_the_command_is_sent_works_as_well(unadapted):
     """The update can leave the control path (only predict precedes ctrl.step)."""
     out = fly(STRATEGIES["lwpr"], observe_after_step=True)
+    assert abs(out["offset_east_m"]) < OFFSET_FRACTION * unadapted["offset_east_m"], out
+    assert abs(out["offset_down_m"]) < OFFSET_FRACTION * unadapted["offset_down_m"], out
+
+
+LAG_S = 0.1
+LAG_LWPR = AdaptationSettings(  # the lag states are not learner inputs (length scale inf)
+    kind="lwpr", lwpr=LWPRSettings(length_scales=(0.4,) * 6 + (float("inf"),) * 3 + (1.5,) * 3)
+)
+
+
+@pytest.fixture(scope="module")
+def unadapted_lag() -> dict:
+    return fly(None, lag_s=LAG_S)
+
+
+@pytest.mark.parametrize("adaptation", [AdaptationSettings(kind="observer"), LAG_LWPR],
+                         ids=["observer", "lwpr"])
+def test_thrust_lag_model_removes_the_offset(adaptation, unadapted_lag):
+    """n = 9 (thrust lag 0.1 s): the disturbance is mapped past the lag states (E_d, not
+    B_d, whose use diverged here)."""
+    unadapted = unadapted_lag
+    assert unadapted["offset_east_m"] > 0.05 and unadapted["offset_down_m"] > 0.05
+    out = fly(adaptation, lag_s=LAG_S)
     assert abs(out["offset_east_m"]) < OFFSET_FRACTION * unadapted["offset_east_m"], out
     assert abs(out["offset_down_m"]) < OFFSET_FRACTION * unadapted["offset_down_m"], out
