@@ -104,7 +104,8 @@ class SimPlant:
     def describe(self) -> str:
         """The one start-up line: where the plant sends / listens."""
         url = self.endpoint.url
-        verb = "listening on" if url.startswith(("udpin:", "tcpin:")) else "sending to"
+        listens = url.startswith(("udpin:", "udp:", "tcpin:"))  # pymavlink: udp: = udpin:
+        verb = "listening on" if listens else "sending to"
         mode = f"lockstep (timeout {self.lockstep_timeout_s:g} s)" if self.lockstep else "real time"
         return (
             f"repc-sim: scenario {self.scenario.name}, {self.flavour}, vehicle "
