@@ -257,6 +257,7 @@ class LWPR:
 
     @property
     def centres(self) -> np.ndarray:
+        """Field centres (n_fields, d) in input units (0 for inputs with length scale inf)."""
         c = self._c[: self.n_fields] / np.where(self._inv_scale > 0, self._inv_scale, np.inf)
         c.setflags(write=False)
         return c

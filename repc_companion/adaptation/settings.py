@@ -173,9 +173,10 @@ class ISSGPRSettings:
         ``cholesky``: rank-1 update of the Cholesky factor of the regularized Gram matrix
         (Gijsberts and Metta; LAPACK tpqrt). ``inverse``: Sherman-Morrison update of its
         inverse (BLAS symv/syr). Both are O(D^2) per sample and equal batch ridge regression
-        to 1e-8 (tests). Default ``inverse``: at D = 200 it costs ~10 us tight here against
-        ~400 us for the factor update (LAPACK call overhead per column), the only way to stay
-        in the 150 us budget; ``cholesky`` is the numerically more robust form.
+        to 1e-8 (tests, also after 10^5 samples). Default ``inverse``: at D = 200 a learner
+        step (update + predict) measured ~60 us tight on the 2-core dev VM against ~400 us with
+        the factor update (LAPACK tpqrt overhead per column); ``cholesky`` is the numerically
+        more robust form.
     """
 
     n_frequencies: int = 200
