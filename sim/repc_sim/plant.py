@@ -4,7 +4,8 @@ Lockstep: simulated time starts when the first SET_ATTITUDE_TARGET arrives (unti
 is frozen at t = 0, answers commands and re-sends HEARTBEAT and the state once per wall second).
 Then, for every step k, the plant sends the state messages of step k and waits for a setpoint;
 when one arrives (or ``lockstep_timeout_s`` of wall time passes: a lost setpoint, counted) it
-advances one control period (0.01 s). Deterministic for a seed and a deterministic companion.
+advances one control period (0.01 s). While setpoints stay away it advances at real-time pace
+until one arrives again. Deterministic for a seed and a deterministic companion.
 Real time: one control period per 10 ms of the monotonic clock; setpoints apply when they arrive.
 """
 
@@ -184,9 +185,18 @@ class SimPlant:
     def _run_lockstep(self, n_steps: int) -> None:
         ep = self.endpoint
         got = True  # the first setpoint is already in
+        streaming = True
         while self.world.step_index < n_steps and not self._stop.is_set():
             if not got:
-                deadline = time.monotonic() + self.lockstep_timeout_s
+                # The first missing setpoint waits the full timeout; while none arrive after
+                # that, time runs at real-time pace (autopilot-side modes and failsafes play out
+                # naturally, HEARTBEAT stays ~1 Hz of wall time) until a setpoint resumes lockstep.
+                wait_s = (
+                    self.lockstep_timeout_s
+                    if streaming
+                    else min(self.lockstep_timeout_s, self.world.dt_s)
+                )
+                deadline = time.monotonic() + wait_s
                 while not self._stop.is_set():
                     if ep.poll() > 0:
                         got = True
@@ -197,6 +207,7 @@ class SimPlant:
                     ep.wait(remaining)
                 if not got:
                     self.lost_setpoints += 1
+            streaming = got
             self._advance()
             got = ep.poll() > 0
 

@@ -208,3 +208,17 @@ def test_set_mode_message_command_int_and_capabilities(session_factory):
     s.comp.mav.command_long_send(7, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
     assert s._collect_until("COMMAND_ACK", 0.3) is None
     assert not s.world.autopilot.armed
+
+
+def test_lockstep_runs_at_real_time_pace_while_setpoints_stay_away(session_factory):
+    import time
+
+    s = session_factory(timeout_s=0.05)
+    _offboard_airborne(s, climb_steps=30, thrust=0.6)
+    assert s.command(mavlink.MAV_CMD_NAV_LAND) == ACCEPTED  # the companion stops streaming
+    t0 = time.monotonic()
+    s.idle(150)  # 1.5 s of simulated time
+    wall = time.monotonic() - t0
+    assert 1.4 < wall < 4.0  # ~real time, not 150 x the 50 ms timeout (7.5 s)
+    assert s.plant.lost_setpoints >= 150
+    assert s.step(1, thrust=0.0) is not None  # a setpoint resumes lockstep
