@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from _adapt_streams import Stream, make_stream
 
 from repc_companion.bench.adaptation import blas_threads
+
+from ._adapt_streams import Stream, make_stream
 
 
 @pytest.fixture(scope="module", autouse=True)

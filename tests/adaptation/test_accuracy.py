@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _adapt_streams import nmse
 
 from repc_companion.adaptation import (
     ISSGPR,
@@ -19,6 +18,8 @@ from repc_companion.adaptation import (
     LWPRSettings,
     ObserverSettings,
 )
+
+from ._adapt_streams import nmse
 
 NMSE_ISSGPR = 0.02  # held-out, D = 200 (measured ~0.001-0.003)
 NMSE_LWPR = 0.12  # held-out, defaults (measured ~0.005-0.065, 20 fields)
