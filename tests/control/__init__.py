@@ -12,6 +12,7 @@
 7     test_baselines.py        epc / rmpc / fixed-bound / reactive, solve modes
 8     test_discretize.py       ZOH, RK4 Jacobians, Discretizer.version
       test_facade_details.py   correction, reference padding, non-box inputs, reported bounds
+      test_constraints.py      Polytope construction, box recognition
 
 Independent references live in _ctl.py; bugs found are in BUGS.md.
 """
