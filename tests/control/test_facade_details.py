@@ -285,3 +285,25 @@ def test_quadrotor_with_drag_hits_equal_quadprog():
             assert_u_close(res.u_sequence, qp_reference(H, h, G, g), f"drag step {step}")
         x = a @ x + b @ res.u_applied + e
     assert hits >= 25
+
+
+def test_model_correction_constructors():
+    a, b = double_integrator_ab(0.01, 3)
+    d = np.array([0.3, -0.2, 0.5])
+    c1 = ModelCorrection.from_input_disturbance(b, d)
+    np.testing.assert_allclose(c1.rho_hat, b @ d)
+    np.testing.assert_allclose(c1.u_comp, -d)
+    c2 = ModelCorrection.from_residual(b, b @ d)
+    np.testing.assert_allclose(c2.u_comp, -d, rtol=1e-9)
+    np.testing.assert_allclose(c2.rho_hat, b @ d)
+    # A residual B cannot explain still enters c~ in full; only the explainable part is
+    # compensated.
+    rho = b @ d + np.array([1e-3, 0, 0, 0, 0, 0])
+    c3 = ModelCorrection.from_residual(b, rho)
+    np.testing.assert_allclose(c3.rho_hat, rho)
+    lsq = np.linalg.lstsq(b, rho, rcond=None)[0]
+    np.testing.assert_allclose(c3.u_comp, -lsq)
+    assert c1.is_finite() and not ModelCorrection(np.full(6, np.nan), np.zeros(3)).is_finite()
+    z = ModelCorrection.zero(6, 3)
+    assert not z.rho_hat.any() and not z.u_comp.any()
+    del a
