@@ -74,21 +74,27 @@ class Autopilot:
 
     # ----------------------------------------------------------------------- inputs
     def on_setpoint(self, t_s: float, type_mask: int, q_wxyz, rates, thrust: float) -> None:
-        """Record a SET_ATTITUDE_TARGET (type_mask honoured; non-finite fields ignored)."""
+        """Record a SET_ATTITUDE_TARGET (type_mask honoured; non-finite fields ignored).
+
+        Attitude given: track it. ATTITUDE_IGNORE with some body rate given: track the rates
+        (ignored rate axes = 0). Everything ignored: a keep-alive that refreshes the stream but
+        keeps the previous attitude/rate setpoint, as PX4 does. THROTTLE_IGNORE keeps the thrust.
+        """
         sp = self.setpoint
+        rate_bits = (IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE)
         if not type_mask & ATTITUDE_IGNORE:
             w, x, y, z = (float(v) for v in q_wxyz)
             n = math.sqrt(w * w + x * x + y * y + z * z)
             if not math.isfinite(n) or n < 1e-6:
                 return
             sp.q_wxyz = np.array([w / n, x / n, y / n, z / n])
-        else:
+        elif any(not type_mask & bit for bit in rate_bits):
+            r = [0.0 if not math.isfinite(v) else float(v) for v in rates]
+            for i, bit in enumerate(rate_bits):
+                if type_mask & bit:
+                    r[i] = 0.0
             sp.q_wxyz = None
-        r = [0.0 if not math.isfinite(v) else float(v) for v in rates]
-        for i, bit in enumerate((IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE)):
-            if type_mask & bit:
-                r[i] = 0.0
-        sp.rates_frd_rad_s = np.array(r)
+            sp.rates_frd_rad_s = np.array(r)
         if not type_mask & THROTTLE_IGNORE and math.isfinite(thrust):
             sp.thrust = min(max(float(thrust), 0.0), 1.0)
         if t_s - sp.t_s > self.loss_timeout_s:

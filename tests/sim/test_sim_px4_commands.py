@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from repc_sim.frames import quat_to_euler
 from repc_sim.scenario import load_scenario
 
 from ._companion import mavlink
@@ -155,6 +156,13 @@ def test_type_mask_throttle_ignore_and_body_rates(session_factory):
         s._next_marker()
     att = s.seen["ATTITUDE_QUATERNION"][-1]
     assert abs(att.yawspeed - 0.5) < 0.05 and abs(att.rollspeed) < 0.05
+    # everything ignored (7 | 64 | 128): a keep-alive, the previous setpoint stays
+    s.step(50, roll_rad=0.2, thrust=hover)
+    s.step(30, thrust=0.0, type_mask=7 | 64 | 128)
+    sp = s.world.autopilot.setpoint
+    assert sp.q_wxyz is not None and sp.thrust == pytest.approx(hover, abs=1e-6)
+    assert abs(quat_to_euler(s.world.body.q_wxyz)[0] - 0.2) < 0.02
+    assert s.world.autopilot.mode.name == "OFFBOARD"
 
 
 def test_odometry_frames_covariance_and_status(session_factory):
