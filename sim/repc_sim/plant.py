@@ -198,18 +198,18 @@ class SimPlant:
                 )
                 deadline = time.monotonic() + wait_s
                 while not self._stop.is_set():
-                    if ep.poll() > 0:
-                        got = True
-                        break
                     remaining = deadline - time.monotonic()
                     if remaining <= 0:
                         break
-                    ep.wait(remaining)
+                    # select first: the answer is rarely in yet, and every empty read costs
+                    if ep.wait(remaining) and ep.poll() > 0:
+                        got = True
+                        break
                 if not got:
                     self.lost_setpoints += 1
             streaming = got
             self._advance()
-            got = ep.poll() > 0
+            got = False
 
     def _run_realtime(self, n_steps: int) -> None:
         ep = self.endpoint
