@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from repc_sim import reference
 from repc_sim.errors import SimUserError
 from repc_sim.scenario import bundled_names, load_scenario
@@ -103,3 +105,46 @@ def test_bad_scenario_names_field_and_value(tmp_path, text, needle):
 def test_unknown_scenario_name_lists_bundled():
     with pytest.raises(SimUserError, match=r"scenario = 'nosuch'.*linear_noise"):
         load_scenario("nosuch")
+
+
+_values = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-5, 5),
+    st.floats(allow_nan=True),
+    st.text(max_size=5),
+    st.lists(st.floats(-10, 10), max_size=4),
+)
+_keys = st.sampled_from(
+    [
+        "name",
+        "vehicle",
+        "sensors",
+        "environment",
+        "mission",
+        "constraints",
+        "autopilot",
+        "telemetry",
+        "initial",
+        "duration_s",
+        "junk",
+    ]
+)
+
+
+@settings(max_examples=150, derandomize=True, deadline=None)
+@given(
+    st.dictionaries(
+        _keys,
+        st.one_of(_values, st.dictionaries(st.text(max_size=8), _values, max_size=3)),
+        max_size=6,
+    )
+)
+def test_arbitrary_documents_give_a_scenario_or_one_clear_error(doc):
+    from repc_sim.scenario import parse_scenario
+
+    try:
+        parse_scenario(doc)
+    except SimUserError as err:
+        msg = str(err)
+        assert (msg and "\n" not in msg and " = " in msg) or "mapping" in msg
