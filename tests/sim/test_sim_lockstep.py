@@ -84,12 +84,13 @@ def test_truth_log_shows_the_flown_motion_and_context(two_runs):
     assert "armed" in events and any("OFFBOARD" in e for e in events)
 
 
-def test_lockstep_speedup_is_reported(two_runs):
+def test_lockstep_speedup_is_reported(two_runs, capsys):
     (_, _, speed_a, _), (_, _, speed_b, _) = two_runs
-    print(
-        f"lockstep speed-up over real time for a {FLIGHT_S:.0f} s flight: "
-        f"{speed_a:.1f}x, {speed_b:.1f}x"
-    )
+    with capsys.disabled():  # shown in the normal test output
+        print(
+            f"\nrepc-sim lockstep speed-up over real time for a {FLIGHT_S:.0f} s flight: "
+            f"{speed_a:.1f}x, {speed_b:.1f}x"
+        )
     # >= 20x is asserted by the slow test (idle machine); in the default run other engineers'
     # suites share the two cores, so only "well faster than real time" is asserted here.
     assert max(speed_a, speed_b) > 4.0
