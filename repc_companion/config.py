@@ -36,6 +36,7 @@ from repc_companion.vehicle import (
     HEXAROTOR_3_46KG,
     QUADROTOR_0_79KG,
     QuadrotorTranslational,
+    QuadrotorTranslationalLag,
     ThrustCurve,
     VehicleParams,
 )
@@ -60,6 +61,10 @@ class VehicleSection(_Section):
     thr_mdl_fac: float | None = Field(None, ge=0, le=1)
     tilt_max_deg: float | None = Field(None, gt=0, lt=80)
     yaw_deg: float = 0.0
+    # Time constant of the autopilot's thrust-vector response (attitude loop + motors). With a
+    # value the controller's model carries it as three more states (n = 9,
+    # QuadrotorTranslationalLag); null gives DESIGN.md's n = 6 model.
+    attitude_lag_s: float | None = Field(0.15, gt=0, le=2.0)
 
 
 class LinkSection(_Section):
@@ -161,7 +166,7 @@ class Settings:
     raw: dict
     vehicle: VehicleSection
     vehicle_params: VehicleParams
-    model: QuadrotorTranslational
+    model: QuadrotorTranslational   # or QuadrotorTranslationalLag (n = 9)
     link: LinkSection
     noise: Any  # link.measurement_noise.NoiseMapping
     mode: str
@@ -238,25 +243,28 @@ def _vehicle_params(v: VehicleSection) -> VehicleParams:
 
 
 def controller_settings(c: ControllerSection, k: ConstraintsSection, params: VehicleParams,
-                        dt_s: float) -> EPCSettings:
+                        dt_s: float, n: int = 6) -> EPCSettings:
     """The EPC settings of a quadrotor: velocity box, DESIGN.md section 3 input box, W from
-    an unmodelled-acceleration level, C = I (position and velocity measured)."""
+    an unmodelled-acceleration level, C = [I_6 0] (position and velocity measured). With the
+    lag model (n = 9) the thrust-acceleration states get zero weight and a small W."""
     lo, hi = params.input_bounds_ned_m_s2()
     vn, ve, vd = k.vel_max_m_s
-    labels = ("pn", "pe", "pd", "vn", "ve", "vd")
-    xc = Polytope.box(6, {3: (-vn, vn), 4: (-ve, ve), 5: (-vd, vd)}, labels=labels)
+    labels = ("pn", "pe", "pd", "vn", "ve", "vd", "an", "ae", "ad")[:n]
+    xc = Polytope.box(n, {3: (-vn, vn), 4: (-ve, ve), 5: (-vd, vd)}, labels=labels)
     uc = Polytope.box(3, {i: (lo[i], hi[i]) for i in range(3)}, labels=("un", "ue", "ud"))
     sa = c.process_noise_accel_m_s2 * dt_s
-    w = np.diag([(0.5 * sa * dt_s) ** 2] * 3 + [sa ** 2] * 3)
+    w = np.diag([(0.5 * sa * dt_s) ** 2] * 3 + [sa ** 2] * 3 + [(0.2 * sa / dt_s) ** 2 * dt_s]
+                * (n - 6))
+    q = list(c.q) + [0.0] * (n - len(c.q)) if len(c.q) == 6 else c.q
     if c.mode == "fixed-bound" and c.fixed_delta_x is None:
         raise ConfigError("controller.fixed_delta_x: required for mode fixed-bound, got None")
     try:
         base = EPCSettings(
-            n=6, m=3, state_constraints=xc, input_constraints=uc, q=c.q, r=c.r,
+            n=n, m=3, state_constraints=xc, input_constraints=uc, q=q, r=c.r,
             horizon=c.horizon, dt_s=dt_s, alpha=c.alpha, tightening=c.tightening,
             terminal=c.terminal,
-            process_noise=w, meas_matrix=np.eye(6), meas_noise=np.diag([0.02**2] * 3 +
-                                                                       [0.05**2] * 3),
+            process_noise=w, meas_matrix=np.eye(n)[:6],
+            meas_noise=np.diag([0.02**2] * 3 + [0.05**2] * 3),
             fixed_delta_x=c.fixed_delta_x,
             uncertainty="fixed" if c.mode == "fixed-bound" else "belief",
             capacity=c.capacity, intermediate_horizon=c.intermediate_horizon,
@@ -266,6 +274,21 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
                                         if c.mode == "rmpc" else {}))
     except ValueError as exc:
         raise ConfigError(f"controller.{exc}") from None
+
+
+def _lag_inputs(adaptation: dict, n: int) -> dict:
+    """The learners' length scales are given for (p, v, u) (9 inputs); the lag model adds the
+    thrust-acceleration states, which the learners ignore (length scale inf)."""
+    if n == 6:
+        return adaptation
+    out = dict(adaptation)
+    for kind, cls in (("lwpr", LWPRSettings), ("issgpr", ISSGPRSettings)):
+        sub = dict(out.get(kind) or {})
+        ls = list(sub.get("length_scales", cls().length_scales))
+        if len(ls) == 9:
+            sub["length_scales"] = ls[:6] + [math.inf] * (n - 6) + ls[6:]
+        out[kind] = sub
+    return out
 
 
 def build_settings(raw: dict) -> Settings:
@@ -282,10 +305,13 @@ def build_settings(raw: dict) -> Settings:
         raise ConfigError(_pydantic_message(exc)) from None
     params = _vehicle_params(root.vehicle)
     dt_s = 1.0 / root.loop.rate_hz
-    ctrl = controller_settings(root.controller, root.constraints, params, dt_s)
-    adapt = dataclass_from_dict(AdaptationSettings, root.adaptation, "adaptation",
-                                {"observer": ObserverSettings, "lwpr": LWPRSettings,
-                                 "issgpr": ISSGPRSettings})
+    lag = root.vehicle.attitude_lag_s
+    model = QuadrotorTranslational(params) if lag is None else \
+        QuadrotorTranslationalLag(params, lag_s=lag)
+    ctrl = controller_settings(root.controller, root.constraints, params, dt_s, model.n)
+    adapt = dataclass_from_dict(AdaptationSettings, _lag_inputs(root.adaptation, model.n),
+                                "adaptation", {"observer": ObserverSettings,
+                                               "lwpr": LWPRSettings, "issgpr": ISSGPRSettings})
     sup = dataclass_from_dict(SupervisorSettings, root.supervisor, "supervisor")
     tel_raw = dict(root.telemetry)
     tel_raw.setdefault("vehicle_id", root.vehicle.id)
@@ -295,7 +321,7 @@ def build_settings(raw: dict) -> Settings:
         mission = mission_from_dict(root.mission, path="mission")
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    return Settings(raw, root.vehicle, params, QuadrotorTranslational(params), root.link, noise,
+    return Settings(raw, root.vehicle, params, model, root.link, noise,
                     root.controller.mode, ctrl, adapt, mission, root.takeoff, sup, tel,
                     root.persistence,
                     root.log, root.loop)

@@ -35,6 +35,8 @@ from repc_companion.telemetry.publisher import TelemetryPublisher
 log = logging.getLogger("repc_companion")
 
 _ODOMETRY_ID = 331
+_TICK_MASK = 1 | 2 | 4 | 64 | 128   # ignore body rates, throttle and attitude
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 
 
 def pin_blas_threads() -> None:
@@ -152,6 +154,10 @@ class CompanionApp:
         out = self.cycle.run(now, inp)
         if out.setpoint is not None:
             conn.send_attitude_target(out.setpoint[0], out.setpoint[1], type_mask=7)
+        elif self.s.loop.trigger == "state":
+            # Lockstep tick: a setpoint that ignores attitude, rates and thrust lets a lockstep
+            # plant advance while we do not command (an autopilot ignores it).
+            conn.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=_TICK_MASK)
         t_sent = time.monotonic()
         if out.command is not None:
             self._send_command(out.command)

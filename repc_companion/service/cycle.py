@@ -79,6 +79,7 @@ class ControlCycle:
         self._u_prev = None
         self._pos_prev = None
         self._ground_z = None
+        self._a_filt = np.array([0.0, 0.0, -GRAVITY_M_S2])
         self.last_result = None
         self.cycles = 0
         self.state = State.IDLE
@@ -86,18 +87,42 @@ class ControlCycle:
 
     # -------------------------------------------------------------- helpers
     def _estimate(self, odom: Odometry):
-        """Controller state [p, v] (6,), covariance (6, 6), measurement noise V, validity."""
-        x = np.concatenate([odom.pos_ned_m, odom.vel_ned_m_s])
-        cov = np.zeros((6, 6))
+        """Controller state [p, v] (6,) or [p, v, a] (9,) with the lag model, its covariance,
+        the measurement noise V (6, 6) and whether the covariance is usable."""
+        n = self.ctrl.model.n
+        x = np.concatenate([odom.pos_ned_m, odom.vel_ned_m_s, self._thrust_acc(odom)[: n - 6]])
+        cov = np.zeros((n, n))
+        if n > 6:
+            cov[6:, 6:] = np.eye(n - 6) * self.A_SIGMA_M_S2 ** 2
         ok = odom.pose_cov is not None and odom.vel_cov is not None
         if ok:
             cov[:3, :3] = odom.pose_cov[:3, :3]
-            cov[3:, 3:] = odom.vel_cov[:3, :3]
+            cov[3:6, 3:6] = odom.vel_cov[:3, :3]
             ok = odom.pose_cov_info.usable and odom.vel_cov_info.usable
         else:
             cov[:] = np.nan
         noise = measurement_noise_from_odometry(odom, self.s.noise)
         return x, cov, noise.V, ok
+
+    A_SIGMA_M_S2 = 0.3   # uncertainty of the thrust-acceleration estimate (lag model)
+
+    def _thrust_acc(self, odom: Odometry) -> np.ndarray:
+        """Thrust acceleration the vehicle produces now: the magnitude of the lag-filtered
+        command along the measured body -z axis (the commanded vector if no attitude)."""
+        a = self._a_filt
+        q = odom.q_wxyz
+        if q is None or not np.isfinite(q).all():
+            return a.copy()
+        w, x, y, z = q
+        body_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        return -float(np.linalg.norm(a)) * body_z
+
+    def _filter_command(self, u: np.ndarray) -> None:
+        lag = getattr(self.ctrl.model, "lag_s", None)
+        if lag is None:
+            return
+        k = 1.0 - math.exp(-self.dt_s / lag)
+        self._a_filt = self._a_filt + k * (u - self._a_filt)
 
     def _setpoint_level(self, thrust_norm: float):
         from repc_companion.vehicle import euler_zyx_to_quat
@@ -113,13 +138,17 @@ class ControlCycle:
         return self._setpoint_level(0.0)
 
     def _reference(self, mission_t_s, x):
-        N = self.ctrl.s.horizon
+        """(N, n) reference: the mission's [p, v] (held position if none), and for the lag
+        model's thrust-acceleration states the hover value (they carry no weight)."""
+        N, n = self.ctrl.s.horizon, self.ctrl.model.n
+        ref = np.zeros((N, n))
         if self.mission is None or mission_t_s is None:
-            ref = np.zeros((N, 6))
             ref[:, :3] = x[:3]
-            return ref
-        ref = self.mission.horizon(mission_t_s, self.dt_s, N)
-        ref[:, :3] += self.offset_ned_m
+        else:
+            ref[:, :6] = self.mission.horizon(mission_t_s, self.dt_s, N)
+            ref[:, :3] += self.offset_ned_m
+        if n > 6:
+            ref[:, 8] = -GRAVITY_M_S2
         return ref
 
     def _start_mission(self, x):
@@ -147,7 +176,7 @@ class ControlCycle:
         armed = bool(hb is not None and hb.armed)
         landed = True
         if finite and self._ground_z is not None:
-            landed = (x[2] > self._ground_z - 0.15) and float(np.linalg.norm(x[3:])) < 0.3
+            landed = (x[2] > self._ground_z - 0.15) and float(np.linalg.norm(x[3:6])) < 0.3
         elif finite:
             landed = not armed
         mission_t = None
@@ -198,30 +227,34 @@ class ControlCycle:
                 out.setpoint = (sp.q_wxyz, float(sp.thrust_norm))
             self._u_prev = result.u_applied
             self._x_prev = x
+            self._filter_command(result.u_applied)
             out.control = {"u_ned_m_s2": result.u_applied,
                            "controller_index": result.controller_index, "hit": result.hit,
                            "query_us": result.timings_us.get("query_us", 0.0)
                            + result.timings_us.get("intermediate_us", 0.0),
                            "mode": dec.state.value, "status": result.status.value,
-                           "setpoint_pos_ned_m": ref[0, :3], "setpoint_vel_ned_m_s": ref[0, 3:],
+                           "setpoint_pos_ned_m": ref[0, :3], "setpoint_vel_ned_m_s": ref[0, 3:6],
                            "q_wxyz_cmd": out.setpoint[0], "thrust_norm": out.setpoint[1]}
             mt = dec.mission_t_s
             out.lap = (-1 if mt is None or mt < self.takeoff_s
                        else int(self.base_mission.lap_index(mt - self.takeoff_s)))
-            out.tube = {"delta_x": result.delta_x, "delta_u": result.delta_u}
+            out.tube = {"delta_x": result.delta_x[:, :6], "delta_u": result.delta_u}
             self.counts["controller"] += 1
         elif dec.setpoint in (Setpoint.HOVER_LEVEL, Setpoint.CONTROLLER):
             out.setpoint = self.hover_setpoint()
+            self._filter_command(np.array([0.0, 0.0, -GRAVITY_M_S2]))
             self.counts["hover"] += 1
         elif dec.setpoint == Setpoint.NEUTRAL:
             out.setpoint = self.neutral_setpoint()
+            self._filter_command(np.zeros(3))
             self.counts["neutral"] += 1
         else:
             self.counts["none"] += 1
         if finite:
             self._pos_prev = x[:3].copy()
-            out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:],
-                         "cov_diag": np.diag(cov) if np.isfinite(cov).all() else np.full(6, np.nan),
+            d = np.diag(cov)[:6]
+            out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:6],
+                         "cov_diag": d if np.isfinite(d).all() else np.full(6, np.nan),
                          "vo_quality_pct": int(odom.quality_pct), "time_usec": int(odom.time_usec),
                          "q_wxyz": odom.q_wxyz, "age_s": inp.odometry_age_s,
                          "reset_counter": int(odom.reset_counter)}

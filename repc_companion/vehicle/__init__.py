@@ -22,6 +22,7 @@ from repc_companion.vehicle.quadrotor import (
     HEXAROTOR_3_46KG,
     QUADROTOR_0_79KG,
     QuadrotorTranslational,
+    QuadrotorTranslationalLag,
     VehicleParams,
 )
 from repc_companion.vehicle.skid_steer import SKID_STEER_50KG, SkidSteer, SkidSteerParams
@@ -35,6 +36,7 @@ __all__ = [
     "AttitudeSetpoint",
     "DynamicsModel",
     "QuadrotorTranslational",
+    "QuadrotorTranslationalLag",
     "SkidSteer",
     "SkidSteerParams",
     "ThrustCurve",

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from repc_companion.vehicle._checks import require_finite
-from repc_companion.vehicle.base import DynamicsModel
+from repc_companion.vehicle.affine import AffineModel
 from repc_companion.vehicle.thrust_curve import ThrustCurve
 
 
@@ -146,7 +146,7 @@ HEXAROTOR_3_46KG = VehicleParams(
 )
 
 
-class QuadrotorTranslational(DynamicsModel):
+class QuadrotorTranslational(AffineModel):
     """Translational multirotor dynamics in NED, input = thrust acceleration (DESIGN.md 3).
 
     Parameters
@@ -156,15 +156,27 @@ class QuadrotorTranslational(DynamicsModel):
         input box and the attitude mapping).
     drag_per_s : float, optional
         Linear drag coefficient ``k_drag`` (1/s), >= 0; ``v_dot`` gains ``-k_drag v``.
+
+    ``f(x, u) = [v, u + g e_z - k_drag v]``; x (6,), u (3,).
     """
 
     n = 6
     m = 3
     state_names = ("pos_n_m", "pos_e_m", "pos_d_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s")
     input_names = ("acc_thrust_n_m_s2", "acc_thrust_e_m_s2", "acc_thrust_d_m_s2")
-    is_linear = True
 
     def __init__(self, params: VehicleParams, drag_per_s: float = 0.0) -> None:
+        self._init_common(params, drag_per_s)
+        a_c = np.zeros((6, 6))
+        a_c[0:3, 3:6] = np.eye(3)
+        a_c[3:6, 3:6] = -self.drag_per_s * np.eye(3)
+        b_c = np.zeros((6, 3))
+        b_c[3:6, :] = np.eye(3)
+        e_c = np.zeros(6)
+        e_c[5] = self.gravity_m_s2
+        self._set_affine(a_c, b_c, e_c)
+
+    def _init_common(self, params: VehicleParams, drag_per_s: float) -> None:
         if not isinstance(params, VehicleParams):
             raise ValueError(f"params must be a VehicleParams, got {params!r}")
         require_finite("drag_per_s", drag_per_s)
@@ -173,36 +185,43 @@ class QuadrotorTranslational(DynamicsModel):
         self.params = params
         self.drag_per_s = float(drag_per_s)
         self.gravity_m_s2 = params.gravity_m_s2
-        a_c = np.zeros((6, 6))
-        a_c[0:3, 3:6] = np.eye(3)
-        a_c[3:6, 3:6] = -self.drag_per_s * np.eye(3)
-        b_c = np.zeros((6, 3))
-        b_c[3:6, :] = np.eye(3)
-        e_c = np.zeros(6)
-        e_c[5] = self.gravity_m_s2
-        self._a_c, self._b_c, self._e_c = a_c, b_c, e_c
-        for arr in (a_c, b_c, e_c):
-            arr.setflags(write=False)
-
-    def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """State derivative ``[v, u + g e_z - k_drag v]``. x (6,), u (3,) -> (6,)."""
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        if x.shape != (6,) or u.shape != (3,):
-            raise ValueError(f"expected x (6,), u (3,), got {x.shape}, {u.shape}")
-        vel_ned_m_s = x[3:6]
-        acc_ned_m_s2 = u - self.drag_per_s * vel_ned_m_s
-        acc_ned_m_s2[2] += self.gravity_m_s2
-        return np.concatenate([vel_ned_m_s, acc_ned_m_s2])
-
-    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(A_c (6, 6), B_c (6, 3))``, constant."""
-        return self._a_c.copy(), self._b_c.copy()
 
     def nominal_input(self, x: np.ndarray) -> np.ndarray:
         """Hover ``u* = [0, 0, -g]`` (m/s^2, NED), shape (3,), independent of x."""
         return np.array([0.0, 0.0, -self.gravity_m_s2])
 
-    def affine_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(A_c (6, 6), B_c (6, 3), e_c (6,))`` with ``f = A_c x + B_c u + e_c``."""
-        return self._a_c.copy(), self._b_c.copy(), self._e_c.copy()
+
+class QuadrotorTranslationalLag(QuadrotorTranslational):
+    """The translational model with the autopilot's attitude/thrust response as a first-order
+    lag of the thrust acceleration (beyond DESIGN.md section 3's n = 6 model).
+
+    State ``x = [p_ned (3), v_ned (3), a_ned (3)]`` (n = 9), where ``a`` is the thrust
+    acceleration the vehicle actually produces; input ``u`` = commanded thrust acceleration::
+
+        p_dot = v,   v_dot = a + g e_z - k_drag v,   a_dot = (u - a) / lag_s
+
+    Without the lag a velocity-constrained plan keeps accelerating until the limit and the
+    vehicle overshoots by about ``a * lag_s``; with it the plan cuts the command early.
+    """
+
+    n = 9
+    state_names = (*QuadrotorTranslational.state_names,
+                   "acc_thrust_n_m_s2", "acc_thrust_e_m_s2", "acc_thrust_d_m_s2")
+
+    def __init__(self, params: VehicleParams, lag_s: float = 0.1,
+                 drag_per_s: float = 0.0) -> None:
+        self._init_common(params, drag_per_s)
+        require_finite("lag_s", lag_s)
+        if lag_s <= 0.0:
+            raise ValueError(f"lag_s must be > 0, got {lag_s!r}")
+        self.lag_s = float(lag_s)
+        a_c = np.zeros((9, 9))
+        a_c[0:3, 3:6] = np.eye(3)
+        a_c[3:6, 3:6] = -self.drag_per_s * np.eye(3)
+        a_c[3:6, 6:9] = np.eye(3)
+        a_c[6:9, 6:9] = -np.eye(3) / self.lag_s
+        b_c = np.zeros((9, 3))
+        b_c[6:9, :] = np.eye(3) / self.lag_s
+        e_c = np.zeros(9)
+        e_c[5] = self.gravity_m_s2
+        self._set_affine(a_c, b_c, e_c)

@@ -155,3 +155,25 @@ def test_custom_params_construct():
         thrust_curve=ThrustCurve(hover_throttle=0.45, mass_kg=1.5, thr_mdl_fac=0.0),
     )
     assert p.t_max_n == pytest.approx(1.5 * GRAVITY_M_S2 / 0.45**2)
+
+
+def test_lag_model_hover_equilibrium_and_step_response():
+    """The attitude-lag model: hover (a = u* = -g e_z) is an equilibrium, and a commanded
+    thrust-acceleration step reaches 1 - 1/e of its value after one lag time."""
+    from repc_companion.control.discretize import Discretizer
+    from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslationalLag
+
+    model = QuadrotorTranslationalLag(QUADROTOR_0_79KG, lag_s=0.15)
+    g = QUADROTOR_0_79KG.gravity_m_s2
+    x_hover = np.zeros(9)
+    x_hover[8] = -g
+    u_star = model.nominal_input(x_hover)
+    np.testing.assert_allclose(model.f(x_hover, u_star), np.zeros(9), atol=1e-12)
+    disc = Discretizer(model, 0.01)
+    x = x_hover.copy()
+    u = u_star + np.array([1.0, 0.0, 0.0])
+    for _ in range(15):
+        x = disc.predict(x, u)
+    assert abs(x[6] - (1.0 - np.exp(-1.0))) < 1e-9
+    with pytest.raises(ValueError, match="lag_s"):
+        QuadrotorTranslationalLag(QUADROTOR_0_79KG, lag_s=0.0)
