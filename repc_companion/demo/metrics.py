@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Controller statuses that mean "the intermediate (soft, short-horizon) controller flew".
+INTERMEDIATE = frozenset({"intermediate", "recovery", "tightened_empty"})
+
 
 def violation_runs(t_s: np.ndarray, vel: np.ndarray, vmax: np.ndarray):
     """Violations of the per-axis box |v_i| <= vmax_i.
@@ -46,7 +49,7 @@ def flight_metrics(truth: list[dict], control: list[dict], vmax_m_s) -> dict:
     j = nearest(tc, tt)
     err = np.linalg.norm(pos_t[j] - ref, axis=1)
     laps = [int(m.get("lap", 0) or 0) for m in control]
-    miss = [not m.get("hit", False) for m in control]
+    miss = [m.get("status") in INTERMEDIATE for m in control]
     n_laps = max(laps) + 1 if laps else 0
     per_lap = [int(sum(1 for lap, mi in zip(laps, miss) if lap == k and mi))
                for k in range(n_laps)]

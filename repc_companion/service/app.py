@@ -159,6 +159,7 @@ class CompanionApp:
             # plant advance while we do not command (an autopilot ignores it).
             conn.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=_TICK_MASK)
         t_sent = time.monotonic()
+        self.cycle.learn()
         if out.command is not None:
             self._send_command(out.command)
         for ev in out.events:

@@ -214,7 +214,8 @@ class ControlCycle:
             ref = self._reference(dec.mission_t_s, x)
             airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3
             if self._x_prev is not None and self._u_prev is not None and airborne:
-                self.adapt.observe(x, self._u_prev, self._x_prev)
+                # Learned after the setpoint is out (``learn``): not on the latency path.
+                self._to_learn = (x, self._u_prev, self._x_prev)
             u_prev = self._u_prev if self._u_prev is not None else \
                 np.array([0.0, 0.0, -GRAVITY_M_S2])
             corr = self.adapt.correction(x, u_prev)
@@ -264,6 +265,13 @@ class ControlCycle:
         return out
 
     _mission_t_hint = None
+    _to_learn = None
+
+    def learn(self) -> None:
+        """The learner update for the sample of the last cycle (call after sending)."""
+        if self._to_learn is not None:
+            self.adapt.observe(*self._to_learn)
+            self._to_learn = None
 
     @property
     def finished(self) -> bool:

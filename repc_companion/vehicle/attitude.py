@@ -115,17 +115,25 @@ def attitude_from_body_z(
     ndarray, shape (3, 3)
         ``[x_b y_b z_b]`` as columns.
     """
-    z_b = np.asarray(z_b_ned, dtype=float)
+    z_b = [float(v) for v in np.asarray(z_b_ned, dtype=float)]
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     if zyx_yaw_exact:
-        x_b = np.cross(np.array([-s, c, 0.0]), z_b)
-        x_b /= np.linalg.norm(x_b)
-        y_b = np.cross(z_b, x_b)
+        x_b = _unit(_cross((-s, c, 0.0), z_b))
+        y_b = _cross(z_b, x_b)
     else:
-        y_b = np.cross(z_b, np.array([c, s, 0.0]))
-        y_b /= np.linalg.norm(y_b)
-        x_b = np.cross(y_b, z_b)
-    return np.column_stack([x_b, y_b, z_b])
+        y_b = _unit(_cross(z_b, (c, s, 0.0)))
+        x_b = _cross(y_b, z_b)
+    return np.array([x_b, y_b, z_b]).T
+
+
+def _cross(a, b) -> tuple[float, float, float]:
+    """3-vector cross product on floats (numpy's is ~20x slower for one pair)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _unit(a) -> tuple[float, float, float]:
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    return (a[0] / n, a[1] / n, a[2] / n)
 
 
 def _limit_thrust_vector(
