@@ -1,0 +1,213 @@
+"""Issue 5 failsafe acceptance: the real daemon process against a scripted autopilot.
+
+The autopilot (``_fake_px4.FakePX4``) is a pymavlink peer on loopback that this test drives
+directly: it stops ODOMETRY, changes the mode as a pilot would, sends NaN/garbage covariances
+and garbage bytes, and records every message the daemon sends with its arrival time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from repc_companion.config import build_settings, merge
+
+from ._daemon import BASE, Daemon, free_port
+from ._fake_px4 import NAN_COV, OFFBOARD, POSCTL, FakePX4, diag_cov
+
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_DO_SET_MODE = 176
+
+
+@contextlib.contextmanager
+def airborne(tmp_path, cfg=None, *, lockstep=False, name="daemon", settle_s=0.3):
+    """Daemon + fake autopilot, yielded once the daemon has armed the vehicle and streams
+    controller setpoints in TAKEOFF. Both are stopped (by PID / thread join) on exit."""
+    cfg = dict(cfg or {})
+    if lockstep:
+        cfg.setdefault("loop", {})["trigger"] = "state"
+    d = Daemon(tmp_path, cfg, name=name)
+    ap = FakePX4(d.port, lockstep=lockstep).start()
+    try:
+        d.start()
+        armed = ap.wait(lambda: ap.armed and ap.custom_mode == OFFBOARD, 15.0)
+        assert armed, f"the daemon did not arm the vehicle in OFFBOARD:\n{d.output()[-2000:]}"
+        time.sleep(settle_s)
+        assert d.alive(), d.output()[-2000:]
+        yield ap, d
+    finally:
+        d.stop()
+        ap.close()
+
+
+def kinds(events) -> list[str]:
+    return [e["kind"] for e in events]
+
+
+def test_state_loss_hands_back_within_the_configured_bound(tmp_path):
+    sup = {"state_timeout_s": 0.2, "stale_hold_s": 0.5, "handback_mode": "land"}
+    bound = sup["state_timeout_s"] + sup["stale_hold_s"]
+    hover = build_settings(merge(BASE, {"supervisor": sup})).vehicle_params.hover_throttle
+    with airborne(tmp_path, {"supervisor": sup}) as (ap, d):
+        ap.stream_odometry = False
+        time.sleep(0.02)
+        t_last = ap.odometry_sent[-1]
+        land = ap.wait(lambda: ap.commands(MAV_CMD_NAV_LAND, since=t_last), 3.0)
+        assert land, "no hand-back (NAV_LAND) after the state stopped"
+        t_land = land[0][0]
+        delay = t_land - t_last
+        print(f"\nlast ODOMETRY -> NAV_LAND: {delay * 1e3:.1f} ms (bound "
+              f"state_timeout_s + stale_hold_s = {bound * 1e3:.0f} ms)")
+        # Not before the bound (no premature hand-back), and within it plus scheduling slack.
+        assert bound - 0.02 <= delay <= bound + 0.15
+        # Meanwhile (HOLD) the daemon streamed a level hover setpoint, not the controller's.
+        hold = [m for t, m in ap.setpoints() if t_last + sup["state_timeout_s"] + 0.05 < t < t_land]
+        assert len(hold) > 20
+        for m in hold:
+            assert m.q[0] == pytest.approx(1.0, abs=1e-6)          # level, yaw 0
+            assert m.thrust == pytest.approx(hover, abs=1e-6)
+        # The autopilot acknowledged LAND and switched mode: commanding stops.
+        time.sleep(0.3)
+        late = ap.setpoints(since=t_land + 0.05)
+        assert late == [], f"{len(late)} setpoints after the hand-back was acknowledged"
+        assert d.alive()
+    assert d.proc.returncode == 0
+    ev = kinds(d.events())
+    for k in ("state_stale", "hold_timeout", "handback_complete"):
+        assert k in ev, ev
+
+
+def test_mode_changed_externally_stops_commanding_within_one_cycle(tmp_path):
+    with airborne(tmp_path) as (ap, d):
+        n_before = len(ap.setpoints())
+        t_sw = ap.set_mode(POSCTL)            # the pilot takes over
+        time.sleep(0.5)
+        after = [t - t_sw for t, _m in ap.setpoints(since=t_sw)]
+        print(f"\nsetpoints before the switch {n_before}, after it: "
+              f"{[round(x * 1e3, 1) for x in after]} ms")
+        # At most the one already computed when the heartbeat arrived, within one 10 ms cycle
+        # (plus scheduling slack on a loaded VM).
+        assert len(after) <= 1
+        assert all(x < 0.010 + 0.015 for x in after)
+        assert d.alive()
+        # A pilot take-over is not a hand-back: no LAND/HOLD request, not even at shutdown.
+        rc = d.stop()
+        assert ap.commands(MAV_CMD_NAV_LAND, since=t_sw) == []
+        assert [m for _t, m in ap.commands(MAV_CMD_DO_SET_MODE, since=t_sw)] == []
+    assert rc == 0
+    assert "pilot_took_over" in kinds(d.events())
+
+
+def test_mode_changed_externally_lockstep_no_setpoint_answers_the_next_state(tmp_path):
+    """Lockstep (loop.trigger: state): every ODOMETRY sent after the mode-change heartbeat is
+    answered by a non-commanding tick, never by an attitude/thrust setpoint."""
+    with airborne(tmp_path, lockstep=True) as (ap, d):
+        assert len(ap.setpoints()) > 20
+        t_sw = ap.set_mode(POSCTL)
+        time.sleep(0.4)
+        first_after = next(t for t in ap.odometry_sent if t > t_sw)
+        commanding = ap.setpoints(since=first_after)
+        ticks = [m for t, m in ap.of_type("SET_ATTITUDE_TARGET", since=first_after)
+                 if m.type_mask & 128]
+        print(f"\nafter the switch: {len(commanding)} setpoints, {len(ticks)} lockstep ticks")
+        assert commanding == []
+        assert len(ticks) > 10          # still answering each state (a lockstep plant advances)
+    assert "pilot_took_over" in kinds(d.events())
+
+
+def _bad_covariances():
+    good = diag_cov([1e-4] * 6)
+    neg = diag_cov([-1e-2] + [1e-4] * 5)
+    inf = diag_cov([math.inf] + [1e-4] * 5)
+    non_psd = list(good)
+    non_psd[1] = 5.0                     # off-diagonal far beyond sqrt(var_x var_y)
+    nan_off = [math.nan if i not in (0, 6, 11, 15, 18, 20) else 1e-4 for i in range(21)]
+    return {"nan": NAN_COV, "negative": neg, "inf": inf, "non_psd": non_psd,
+            "nan_off_diagonal_px4": nan_off}
+
+
+def test_nan_and_garbage_covariance_no_crash_event_published(tmp_path):
+    with airborne(tmp_path) as (ap, d):
+        good_pose, good_vel = list(ap.pose_cov), list(ap.vel_cov)
+        counts = {}
+        for name, cov in _bad_covariances().items():
+            t0 = time.monotonic()
+            ap.pose_cov = cov
+            ap.vel_cov = cov if name != "non_psd" else good_vel
+            time.sleep(0.3)
+            ap.pose_cov, ap.vel_cov = good_pose, good_vel
+            time.sleep(0.25)
+            sps = ap.setpoints(since=t0)
+            counts[name] = len(sps)
+            assert d.alive(), f"daemon died on {name} covariance:\n{d.output()[-2000:]}"
+            assert all(math.isfinite(m.thrust) and np.isfinite(m.q).all() for _t, m in sps)
+        # Garbage on the wire too: random datagrams are counted and dropped.
+        rng = np.random.default_rng(5)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for _ in range(50):
+                s.sendto(rng.bytes(int(rng.integers(1, 300))), ("127.0.0.1", d.port))
+        time.sleep(0.2)
+        assert d.alive()
+        print(f"\nsetpoints per 0.55 s window: {counts}")
+        # Kept flying (streaming at ~100 Hz) through every bad covariance.
+        assert all(n > 25 for n in counts.values()), counts
+        rc = d.stop()
+    assert rc == 0
+    ev = d.events()
+    invalid = [e for e in ev if e["kind"] == "covariance_invalid"]
+    print(f"covariance events: {len(invalid)} invalid, "
+          f"{kinds(ev).count('covariance_valid')} valid again")
+    # One per onset (warning_interval_s 0.1 s < the 0.55 s between onsets): nan, negative,
+    # inf, non-PSD. The PX4 style (NaN off-diagonals, finite diagonal) is a valid covariance.
+    assert len(invalid) == 4, [e["message"] for e in invalid]
+    assert kinds(ev).count("covariance_valid") == 4
+    states = d.channel("state")
+    assert any(s["cov_diag"] is None or s["cov_diag"][0] is None for s in states)
+    assert d.summary()["link"]["dropped_malformed"] > 0
+
+
+def _cycle_stats(tmp_path, name, telemetry, seconds):
+    with airborne(tmp_path, {"telemetry": telemetry}, name=name, settle_s=seconds) as (_ap, d):
+        pass
+    s = d.summary()
+    return s["cycle_us"], s["telemetry"]["state"], s["deadline_misses"]
+
+
+def test_zenoh_unreachable_control_timing_unchanged(tmp_path):
+    unused = free_port(socket.SOCK_STREAM)
+    normal, st_n, dm_n = _cycle_stats(tmp_path, "normal", {"mode": "peer"}, 2.0)
+    away, st_a, dm_a = _cycle_stats(
+        tmp_path, "unreachable",
+        {"mode": "client", "listen_endpoints": [],
+         "connect_endpoints": [f"tcp/127.0.0.1:{unused}"]}, 2.0)
+    print(f"\ncycle_us normal (zenoh {st_n}): {normal}, deadline misses {dm_n}"
+          f"\ncycle_us router unreachable (zenoh {st_a}): {away}, deadline misses {dm_a}")
+    assert st_n == "up"
+    assert st_a == "degraded"          # really unreachable, not silently connected
+    assert normal["count"] > 150 and away["count"] > 150
+    # Generous: a loaded 2-core VM; the point is "not slowed by a dead endpoint".
+    assert away["p50"] <= 2.0 * normal["p50"] + 300.0
+
+
+def test_corrupt_database_is_moved_aside_and_the_flight_still_flies(tmp_path):
+    state = tmp_path / "state"
+    state.mkdir()
+    db = state / "experience_db.json"
+    db.write_text('{"version": 1, "entries": [garbage')
+    with airborne(tmp_path) as (ap, d):
+        assert len(ap.setpoints()) > 20
+    assert d.proc.returncode == 0
+    start = next(e for e in d.events() if e["kind"] == "startup")
+    print(f"\nstartup event: {start['message']}")
+    aside = list(state.glob("experience_db.json.rejected-*"))
+    assert len(aside) == 1
+    assert aside[0].read_text() == '{"version": 1, "entries": [garbage'
+    assert str(aside[0]) in start["message"] and "started empty" in start["message"]
+    assert db.exists() and db.read_text() != aside[0].read_text()   # a fresh save
+    assert os.path.getsize(db) > 0
