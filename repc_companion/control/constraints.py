@@ -105,17 +105,20 @@ class Polytope:
                 lo[i] = max(lo[i], bound)
         return lo, hi
 
-    def box_pairs(self):
+    def box_pairs(self, partial: bool = False):
         """For box rows: (upper_rows, upper_coef, lower_rows, lower_coef) pairing each upper
         row with each lower row of the same coordinate (emptiness test: g_up/c_up < g_lo/c_lo,
-        with c_lo < 0). None if the set is not a box."""
-        if not self.is_box() or self.rows == 0:
+        with c_lo < 0). None if the set is not a box; with ``partial`` the single-coordinate
+        rows of any polytope are paired (None if there are none)."""
+        if self.rows == 0 or not (partial or self.is_box()):
             return None
         up, cu, lo, cl = [], [], [], []
-        col = [int(np.flatnonzero(self.G[j])[0]) for j in range(self.rows)]
+        single = (self.G != 0.0).sum(axis=1) == 1
+        col = [int(np.flatnonzero(self.G[j])[0]) if single[j] else -1 - j
+               for j in range(self.rows)]
         for j in range(self.rows):
             for k in range(self.rows):
-                if col[j] == col[k] and self.G[j, col[j]] > 0 > self.G[k, col[k]]:
+                if col[j] == col[k] and col[j] >= 0 and self.G[j, col[j]] > 0 > self.G[k, col[k]]:
                     up.append(j)
                     cu.append(self.G[j, col[j]])
                     lo.append(k)

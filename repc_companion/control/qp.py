@@ -105,15 +105,21 @@ class OsqpBackend:
     def solve(self, h, gamma) -> QPSolution:
         h = np.asarray(h, dtype=float)
         gamma = np.asarray(gamma, dtype=float)
+        if not (np.isfinite(h).all() and np.isfinite(gamma).all()
+                and np.abs(h).max(initial=0.0) < 1e15 and np.abs(gamma).max(initial=0.0) < 1e15):
+            return QPSolution(np.zeros(self._nz), np.zeros(self._rows), False, "bad QP data")
         if self._solver is None:
             s = self._osqp.OSQP()
             s.setup(self._P, h, self._A, self._lower, gamma, **self._opts)
             self._solver = s
-        else:
-            self._solver.update(q=h, u=gamma)
+        elif self._solver.update(q=h, u=gamma) not in (None, 0):
+            self._solver = None  # the update was refused: never solve stale data
+            return QPSolution(np.zeros(self._nz), np.zeros(self._rows), False, "update refused")
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         ok = status in ("solved", "solved inaccurate") and np.all(np.isfinite(res.x))
+        if not ok:
+            self._solver = None  # a diverged iterate must not warm-start the next solve
         lam = np.maximum(np.asarray(res.y, dtype=float), 0.0) if ok else np.zeros(self._rows)
         z = np.asarray(res.x, dtype=float) if ok else np.zeros(self._nz)
         return QPSolution(z, lam, ok, status, int(res.info.iter))

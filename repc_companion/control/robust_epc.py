@@ -111,6 +111,9 @@ class RobustEPC:
                                                  repair_iterations=settings.repair_iterations)
         self.level = (chi2_quantile(settings.alpha, model.n)
                       if settings.tightening == "box" else normal_quantile(settings.alpha))
+        # delta = scale * sigma per axis: sqrt(chi2) for the box (eq. 7), z for marginal rows.
+        self.scale = math.sqrt(self.level) if settings.tightening == "box" else self.level
+        self.level_sq = self.scale ** 2
         self._gx = settings.state_constraints.G
         self._gx_lim = settings.state_constraints.g
         self._gu = settings.input_constraints.G
@@ -122,6 +125,7 @@ class RobustEPC:
         self._sat = self._box_u if settings.input_constraints.rows else None
         self._ver = None
         self._online = make_backend(settings.online_backend)
+        self._hard_i = make_backend("daqp")
         self._solver = Solver(settings.solver_backend, settings.active_tol)
         self._pending: deque = deque()
         self._ready: deque = deque()
@@ -172,15 +176,22 @@ class RobustEPC:
             if s.fixed_delta_u is not None:
                 du = np.tile(s.fixed_delta_u, (N, 1))
             else:
-                sig = np.diag(s.fixed_delta_x ** 2 / self.level)
-                du = box_bounds(input_covariances(self._gains, np.broadcast_to(
-                    sig, (N + 1, n, n))), self.level)
+                sig = np.diag(s.fixed_delta_x ** 2 / self.level_sq)
+                du = diag_bounds(input_variances(self._gains, np.broadcast_to(
+                    sig, (N + 1, n, n))), self.level_sq)
             return (tighten_box(self._gx, self._gx_lim, dx[1:]),
                     tighten_box(self._gu, self._gu_lim, du), dx, du)
         v = s.meas_noise if meas_cov is None else meas_cov
         sigma = self._belief.propagate(sigma0, v)
-        dx = box_bounds(sigma, self.level)
-        du = diag_bounds(input_variances(self._gains, sigma), self.level)
+        dx = box_bounds(sigma, self.level_sq)
+        du = diag_bounds(input_variances(self._gains, sigma), self.level_sq)
+        if s.tube == "monotone":
+            # The propagated covariance can shrink along the horizon (measurement update,
+            # contracting A - BK); a plan that uses the looser later bounds sits outside the
+            # stage-0 tightened set and eq. 19's projection ratchets it to the limit. The
+            # monotone envelope never credits that shrinkage (beyond the paper; BUGS.md #10).
+            dx = np.maximum.accumulate(dx, axis=0)
+            du = np.maximum.accumulate(np.maximum(du, du[:1]), axis=0)
         if s.tightening == "box":
             gx_t = tighten_box(self._gx, self._gx_lim, dx[1:])
             gu_t = tighten_box(self._gu, self._gu_lim, du)
@@ -188,6 +199,11 @@ class RobustEPC:
             gx_t = tighten_marginal(self._gx, self._gx_lim, sigma[1:], self.level)
             ucov = input_covariances(self._gains, sigma)
             gu_t = tighten_marginal(self._gu, self._gu_lim, ucov, self.level)
+            if s.tube == "monotone":
+                g0 = tighten_marginal(self._gx, self._gx_lim, sigma[:1], self.level)
+                gx_t = self._gx_lim - np.maximum.accumulate(
+                    self._gx_lim - np.vstack([g0, gx_t]), axis=0)[1:]
+                gu_t = self._gu_lim - np.maximum.accumulate(self._gu_lim - gu_t, axis=0)
         return gx_t, gu_t, dx, du
 
     # ------------------------------------------------------------ eq. 19
@@ -245,7 +261,7 @@ class RobustEPC:
             status, reason = Status.BAD_COVARIANCE, problem
             cov = s.fallback_cov if s.fallback_cov is not None else np.diag(
                 (s.fixed_delta_x if s.fixed_delta_x is not None else np.full(n, 0.1)) ** 2
-                / self.level)
+                / self.level_sq)
         meas_cov = estimate.meas_cov
         if meas_cov is not None:
             meas_cov = np.asarray(meas_cov, dtype=float)
@@ -269,7 +285,7 @@ class RobustEPC:
         # Stage-0 bound -> mu_0 (eq. 19) -> linearize about (mu_0, u*) (sect. 2.3).
         t1 = time.perf_counter_ns()
         if s.uncertainty == "belief":
-            d0 = box_bounds(cov, self.level) if s.tightening == "box" else None
+            d0 = box_bounds(cov, self.level_sq) if s.tightening == "box" else None
             g0 = (tighten_box(self._gx, self._gx_lim, d0[None])[0] if d0 is not None else
                   tighten_marginal(self._gx, self._gx_lim, cov[None], self.level)[0])
         elif s.uncertainty == "fixed":
@@ -315,7 +331,10 @@ class RobustEPC:
                     self._request(prob, h, gamma)
             if u_seq is None:
                 t4 = time.perf_counter_ns()
-                u_seq = self._soft_solve(c_tilde, ref, corr, gx_t, gu_t, mu0, u_star, h, gamma)
+                u_seq, relaxed = self._soft_solve(c_tilde, ref, corr, gx_t, gu_t, mu0, u_star,
+                                                  h, gamma, where in ("inside", "projected")
+                                                  and not empty)
+                empty = empty or relaxed
                 timings["intermediate_us"] = (time.perf_counter_ns() - t4) / 1e3
                 if u_seq is None:
                     return self._neutral(Status.SOLVER_FAILED, "online QP failed", t0, mu0,
@@ -358,7 +377,7 @@ class RobustEPC:
     @staticmethod
     def _width_matrix(poly):
         """(rows, pairs) matrix D with (limits @ D)_p = upper_p - lower_p for box pairs."""
-        pairs = poly.box_pairs()
+        pairs = poly.box_pairs(partial=True)
         if pairs is None:
             return None
         up, cu, lo, cl = pairs
@@ -374,23 +393,41 @@ class RobustEPC:
                 return True
         return False
 
-    def _soft_solve(self, c_tilde, ref, corr, gx_t, gu_t, mu0, u_star, h_full, gam_full):
-        """The slack-softened QP: R-MPC's online solve or the intermediate controller."""
+    def _soft_solve(self, c_tilde, ref, corr, gx_t, gu_t, mu0, u_star, h_full, gam_full,
+                    hard_first: bool):
+        """R-MPC's online solve or the intermediate controller (Alg. 1 line 17).
+
+        The intermediate controller first tries the hard tightened QP (an L1 slack penalty
+        is exact only while it exceeds the hard problem's multipliers, which grow with the
+        tracking error: BUGS.md #14), then the slack-softened one; if that fails too (an
+        empty tightened input set of a non-box polytope), once more within the nominal input
+        set. Returns (u (N m,) or None, relaxed_inputs)."""
         s = self.s
         if s.controller == "online-qp":
-            prob, h, gamma = self._prob, h_full, gam_full
+            prob = self._prob
         else:
             prob = self._prob_i
-            ni = prob.N
+        ni = prob.N
+        if s.controller == "online-qp":
+            h, gamma = h_full, gam_full
+        else:
             h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, corr.u_comp, gx_t[:ni], gu_t[:ni],
                                     mu0, u_star)
+            if hard_first:
+                self._hard_i.setup(prob.H, prob.Gamma, key=("hard", self._ver))
+                sol = self._hard_i.solve(h, gamma)
+                if sol.ok and np.isfinite(sol.z).all():
+                    return sol.z[: prob.nu], False
         nxr = prob.N * prob.rx
-        hs = np.concatenate([h, self._slack_h])
-        gs = np.concatenate([gamma, np.zeros(nxr)])
-        sol = self._online.solve(hs, gs)
-        if not sol.ok or not np.all(np.isfinite(sol.z)):
-            return None
-        return sol.z[: prob.nu]
+        for relaxed in (False, True):
+            if relaxed:
+                h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, corr.u_comp, gx_t[:ni],
+                                        np.tile(self._gu_lim, (ni, 1)), mu0, u_star)
+            sol = self._online.solve(np.concatenate([h, self._slack_h]),
+                                     np.concatenate([gamma, np.zeros(nxr)]))
+            if sol.ok and np.isfinite(sol.z).all():
+                return sol.z[: prob.nu], relaxed
+        return None, False
 
     def _saturate(self, u):
         if self._sat is not None:

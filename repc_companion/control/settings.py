@@ -18,6 +18,7 @@ UNCERTAINTY = ("belief", "fixed", "none")
 TIGHTENING = ("box", "marginal")
 SOLVE_MODES = ("worker", "inline", "delayed")
 TERMINAL = ("stage", "dare")
+TUBES = ("monotone", "paper")
 MODES = ("robust-epc", "epc", "rmpc", "fixed-bound", "reactive")
 
 
@@ -65,6 +66,7 @@ class EPCSettings:
     terminal: str = "stage"
     alpha: float = 0.001
     tightening: str = "box"
+    tube: str = "monotone"                 # monotone envelope of the bounds, or "paper" (eq. 3)
     uncertainty: str = "belief"
     controller: str = "experience"
     fixed_delta_x: object = None           # (n,) state bound for uncertainty="fixed"
@@ -154,18 +156,21 @@ class EPCSettings:
             if np.linalg.eigvalsh(fc)[0] < 0:
                 bad("fallback_cov", self.fallback_cov, "must be positive semidefinite")
             set_(self, "fallback_cov", fc)
-        if self.uncertainty == "fixed":
-            if self.fixed_delta_x is None:
-                bad("fixed_delta_x", None, "is required when uncertainty is 'fixed'")
+        if self.uncertainty == "fixed" and self.fixed_delta_x is None:
+            bad("fixed_delta_x", None, "is required when uncertainty is 'fixed'")
+        # Converted whenever given (one settings object serves every mode via for_mode).
+        if self.fixed_delta_x is not None:
             dx = _broadcast("fixed_delta_x", self.fixed_delta_x, n)
             if not np.all(np.isfinite(dx)) or np.any(dx < 0):
                 bad("fixed_delta_x", self.fixed_delta_x, "must be finite and >= 0")
             set_(self, "fixed_delta_x", dx)
-            if self.fixed_delta_u is not None:
-                du = _broadcast("fixed_delta_u", self.fixed_delta_u, m)
-                if not np.all(np.isfinite(du)) or np.any(du < 0):
-                    bad("fixed_delta_u", self.fixed_delta_u, "must be finite and >= 0")
-                set_(self, "fixed_delta_u", du)
+        if self.fixed_delta_u is not None:
+            du = _broadcast("fixed_delta_u", self.fixed_delta_u, m)
+            if not np.all(np.isfinite(du)) or np.any(du < 0):
+                bad("fixed_delta_u", self.fixed_delta_u, "must be finite and >= 0")
+            set_(self, "fixed_delta_u", du)
+        if self.tube not in TUBES:
+            bad("tube", self.tube, f"must be one of {', '.join(TUBES)}")
 
     def for_mode(self, mode: str, **overrides) -> EPCSettings:
         """These settings turned into one of the compared controllers (DESIGN.md 2, end).

@@ -79,7 +79,7 @@ def test_epc_has_no_tightening_and_hits_the_nominal_qp():
 
 
 def test_rmpc_solves_online_every_cycle_at_horizon_10():
-    s, ctrl, out, _ = _fly("rmpc", steps=40)
+    s, ctrl, out, _ = _fly("rmpc", steps=40, tube="paper")  # eq. 3 exactly
     assert s.horizon == 10 and s.online_backend == "osqp"
     a, b = double_integrator_ab(s.dt_s, 3)
     gains = riccati_gains(a, b, s.q, s.r, 10)

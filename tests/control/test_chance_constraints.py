@@ -234,8 +234,7 @@ def _kf_loop(mode, steps, seed, fixed=None):
 
 
 _KF_CASES = [
-    pytest.param("robust-epc", marks=pytest.mark.xfail(strict=True, reason="BUGS.md #10"),
-                 id="robust-epc-belief"),
+    pytest.param("robust-epc", id="robust-epc-belief"),
     pytest.param("fixed-bound", id="fixed-bound-at-delta0"),
 ]
 

@@ -150,7 +150,7 @@ def _tube(s, cov):
 
 def test_box_mode_reports_the_applied_bounds():
     """tightening='box': delta_x = sqrt(chi2_n diag Sigma_k) (eq. 7), delta_u by eq. 8."""
-    s = quad_settings()
+    s = quad_settings(tube="paper")
     res = RobustEPC(quad_model(), s).step(Estimate(np.zeros(6), COV),
                                           np.tile([1.0, 0, 0, 0, 0, 0], (25, 1)))
     var_x, var_u = _tube(s, COV)
@@ -159,12 +159,11 @@ def test_box_mode_reports_the_applied_bounds():
     np.testing.assert_allclose(res.delta_u, np.sqrt(lvl * var_u), rtol=1e-8)
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #9")
 def test_marginal_mode_reports_the_applied_bounds():
     """tightening='marginal' on box rows tightens each row by z sqrt(Sigma_ii) (z =
     Phi^-1(1 - alpha)); the reported delta_x/delta_u (telemetry 'tube') must be that bound,
     not sqrt(z Sigma_ii)."""
-    s = quad_settings(tightening="marginal")
+    s = quad_settings(tightening="marginal", tube="paper")
     res = RobustEPC(quad_model(), s).step(Estimate(np.zeros(6), COV),
                                           np.tile([1.0, 0, 0, 0, 0, 0], (25, 1)))
     var_x, var_u = _tube(s, COV)
@@ -201,7 +200,7 @@ def test_measurement_noise_of_the_estimate_drives_the_tube():
     alternating V1, V2, V1 (cache invalidation of the fast propagator) always gives the
     independent recursion's bounds, and a worse sensor gives a wider tube."""
     c = np.hstack([np.eye(3), np.zeros((3, 3))])
-    s = quad_settings(meas_matrix=c, meas_noise=1e-4)
+    s = quad_settings(meas_matrix=c, meas_noise=1e-4, tube="paper")
     ctrl = RobustEPC(quad_model(), s)
     a, b, _ = _plant(s)
     gains = riccati_gains(a, b, s.q, s.r, s.horizon)
@@ -224,7 +223,8 @@ def test_dare_terminal_weight():
     import scipy.linalg
 
     # Position-only measurement: avoids the RECOVERY ratchet of BUGS.md #10 in this loop.
-    s = quad_settings(terminal="dare", meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    s = quad_settings(terminal="dare", tube="paper",
+                      meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
     ctrl = RobustEPC(quad_model(), s)
     a, b, e = _plant(s)
     p = scipy.linalg.solve_discrete_are(a, b, s.q, s.r)

@@ -159,8 +159,7 @@ def test_recovery_returns_into_the_set():
 
 
 _RATCHET = [
-    pytest.param(4e-4, "full", marks=pytest.mark.xfail(strict=True, reason="BUGS.md #10"),
-                 id="full-state-meas-cov-above-V"),
+    pytest.param(4e-4, "full", id="full-state-meas-cov-above-V"),
     pytest.param(4e-4, "position", id="position-meas"),
     pytest.param(1e-5, "full", id="full-state-small-cov"),
 ]
@@ -193,7 +192,7 @@ def test_noise_free_loop_stays_in_the_nominal_set(cov_v, meas):
 
 @pytest.mark.parametrize("dist", [
     100.0, 1000.0,
-    pytest.param(1e4, marks=pytest.mark.xfail(strict=True, reason="BUGS.md #14")),
+    1e4,
 ])
 def test_distant_waypoint_does_not_buy_constraint_violation(dist):
     """A waypoint `dist` metres away, noise free, starting at rest: the tightened QP is always

@@ -339,7 +339,8 @@ def test_facade_closed_loop_hits_equal_quadprog():
     """Robust EPC (product settings, N = 25) flies a 3 m step with a 1 m/s velocity box and
     noisy dynamics; every hit's u_sequence equals quadprog on the independently rebuilt QP,
     and the reported delta_x equals the independent belief recursion (eqs. 3, 7)."""
-    s = quad_settings(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]), meas_noise=1e-4)
+    s = quad_settings(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]), meas_noise=1e-4,
+                      tube="paper")
     ctrl = RobustEPC(quad_model(), s)
     rng = np.random.default_rng(7)
     cov = np.diag([1e-4, 1e-4, 1e-4, 4e-4, 4e-4, 4e-4])

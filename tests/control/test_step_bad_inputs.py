@@ -248,8 +248,7 @@ _MODES = {}
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
-@pytest.mark.parametrize("mode", ["epc", pytest.param("rmpc", marks=pytest.mark.xfail(
-    strict=True, reason="BUGS.md #12")), "fixed-bound", "reactive"])
+@pytest.mark.parametrize("mode", ["epc", "rmpc", "fixed-bound", "reactive"])
 @settings(max_examples=40, derandomize=True, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                  HealthCheck.function_scoped_fixture])
@@ -268,7 +267,6 @@ def test_garbage_every_mode(mode, x, cov, ref, corr):
     _check_garbage_result(ctrl, res, x)
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #11")
 @pytest.mark.parametrize("mode", ["robust-epc", "epc", "rmpc"])
 @pytest.mark.parametrize("fixed", [0.05, [0.05] * 6])
 def test_bad_covariance_with_fixed_delta_configured_for_another_mode(mode, fixed):
@@ -281,7 +279,6 @@ def test_bad_covariance_with_fixed_delta_configured_for_another_mode(mode, fixed
     _assert_sane(res, N=ctrl.s.horizon)
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #12")
 @pytest.mark.parametrize("garbage", ["reference", "state"])
 def test_rmpc_recovers_after_one_garbage_cycle(garbage):
     """R-MPC (OSQP, warm-started): one cycle with a 1e20 reference or state must not break
@@ -296,7 +293,6 @@ def test_rmpc_recovers_after_one_garbage_cycle(garbage):
     assert after[-1] == Status.ONLINE_QP, after
 
 
-@pytest.mark.xfail(strict=True, reason="BUGS.md #13")
 @pytest.mark.parametrize("scale", [1.0, 1e2])
 def test_tightened_input_set_empty_with_non_box_input_rows(scale):
     """The exact tilt limit (box + inscribed tilt cone rows, a non-box input polytope): a
