@@ -1,0 +1,76 @@
+# Flight configuration: companion <-> ArduPilot Copter (GUIDED_NOGPS) over a UART.
+# `repc-companion check-config configs/companion_ardupilot.yaml` validates it.
+#
+# ArduPilot side (parameters), REQUIRED:
+#   GUID_OPTIONS bit 3 set (value 8, "SetAttitudeTarget interprets Thrust As Thrust"). The daemon
+#     sends SET_ATTITUDE_TARGET.thrust as the normalized collective throttle from the thrust
+#     curve below. With the default GUID_OPTIONS = 0, GUIDED_NOGPS reads `thrust` as a CLIMB
+#     RATE (0.5 = hold altitude): a hover throttle of 0.6 would then climb at 0.2 * PILOT_SPEED_UP
+#     and the controller would fight a different actuator model. The daemon does not read or set
+#     GUID_OPTIONS: set it before flying.
+#   GUID_TIMEOUT (3 s default): ArduPilot levels and holds altitude when setpoints stop.
+#   SERIALn_PROTOCOL = 2 (MAVLink 2), SERIALn_BAUD = 921 (921600) on the companion's port.
+#   MOT_THST_HOVER / MOT_THST_EXPO: use them for vehicle.hover_throttle / thr_mdl_fac.
+#
+# KNOWN LIMITATION (see the issue-5 report): ArduPilot streams LOCAL_POSITION_NED,
+# ATTITUDE_QUATERNION and EKF_STATUS_REPORT, not ODOMETRY; the daemon's control cycle reads the
+# state from ODOMETRY only, so against ArduPilot it stays in IDLE (waiting for a state) and never
+# requests GUIDED_NOGPS. This file is the configuration to fly with once the link layer maps
+# LOCAL_POSITION_NED + EKF_STATUS_REPORT to the controller's state.
+vehicle:
+  id: copter1
+  params: quadrotor_0_79kg
+  hover_throttle: 0.6          # MOT_THST_HOVER
+  thr_mdl_fac: 0.5             # MOT_THST_EXPO
+  yaw_deg: 0.0
+link:
+  url: /dev/ttyTHS1,921600     # pymavlink "DEVICE,BAUD"; needs pyserial and the dialout group
+  source_system: 1
+  source_component: 191
+  odometry_rate_hz: 100
+  max_state_age_s: 0.05
+controller:
+  mode: robust-epc
+  horizon: 25
+  q: [10, 10, 10, 1, 1, 1]
+  r: [0.05, 0.05, 0.05]
+  alpha: 0.001
+  capacity: 300
+constraints:
+  vel_max_m_s: [2.0, 2.0, 1.5]
+adaptation:
+  kind: lwpr
+  lowpass_cutoff_hz: 2.0       # the z-axis disturbance estimate also absorbs a wrong hover throttle
+mission:
+  type: waypoint_laps
+  a_ned_m: [0.0, -1.8, -1.0]
+  b_ned_m: [0.0, 1.8, -1.0]
+  laps: 5
+  peak_speed_m_s: 2.7
+  accel_m_s2: 2.0
+takeoff:
+  climb_speed_m_s: 0.8
+  accel_m_s2: 0.5
+  hover_s: 1.0
+supervisor:
+  autopilot: ardupilot         # GUIDED_NOGPS = Copter mode 20 (DO_SET_MODE param2 = 20)
+  prestream_s: 0.5             # GUIDED_NOGPS needs no prior stream (PX4's > 1 s rule not applied)
+  state_timeout_s: 0.2
+  stale_hold_s: 1.0
+  # Hand-back: "land" sends MAV_CMD_NAV_LAND (Copter switches to LAND); "hold" sends
+  # DO_SET_MODE ALT_HOLD (2): LOITER needs a position source a GPS-denied vehicle may lack.
+  handback_mode: land
+  heartbeat_timeout_s: 3.0
+telemetry:
+  mode: peer
+  listen_endpoints: ["tcp/127.0.0.1:7447"]
+persistence:
+  state_dir: /var/lib/repc-companion
+  save_period_s: 30
+log:
+  path: /var/log/repc-companion/flight.mcap
+loop:
+  rate_hz: 100
+  trigger: deadline
+  deadline_miss_ms: 5.0
+  exit_when_done: true
