@@ -307,3 +307,39 @@ def test_model_correction_constructors():
     z = ModelCorrection.zero(6, 3)
     assert not z.rho_hat.any() and not z.u_comp.any()
     del a
+
+
+@pytest.mark.parametrize("tightening", ["box", "marginal"])
+@pytest.mark.parametrize("meas", ["full", "position"])
+def test_monotone_tube_is_the_running_maximum(tightening, meas):
+    """tube='monotone' (a BUGS.md #10 fix option): reported state and input bounds are the
+    running maximum over the stages of the eq. 3/7/8 bounds (scale sqrt(chi2_n) for box, z for
+    marginal), and the QP's tightened limits use exactly those bounds."""
+    kw = {} if meas == "full" else dict(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    s = quad_settings(tightening=tightening, tube="monotone", **kw)
+    ctrl = RobustEPC(quad_model(), s)
+    x = np.array([0, 0, 0, 0.9, 0, 0.0])
+    ref = np.tile([0.0, 0, 0, 3.0, 0, 0], (25, 1))
+    ctrl.step(Estimate(x, COV), ref)
+    res = ctrl.step(Estimate(x, COV), ref)
+    assert res.hit
+    var_x, var_u = _tube(s, COV)
+    k = np.sqrt(chi2.ppf(1 - s.alpha, 6)) if tightening == "box" else norm.ppf(1 - s.alpha)
+    dx = np.maximum.accumulate(k * np.sqrt(var_x), axis=0)
+    du = np.maximum.accumulate(k * np.sqrt(var_u), axis=0)
+    np.testing.assert_allclose(res.delta_x, dx, rtol=1e-8)
+    np.testing.assert_allclose(res.delta_u, du, rtol=1e-8)
+    assert np.all(np.diff(res.delta_x, axis=0) >= 0) and np.all(np.diff(res.delta_u, axis=0) >= 0)
+    # The hit is the QP with these limits (box rows: g - |G| delta).
+    a, b, e = _plant(s)
+    u_star = np.array([0, 0, -G_M_S2])
+    gx_t = s.state_constraints.g[None] - dx[1:] @ np.abs(s.state_constraints.G).T
+    gu_t = s.input_constraints.g[None] - du @ np.abs(s.input_constraints.G).T
+    H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0, s.q, s.r,
+                                       s.q, s.horizon, s.state_constraints.G, gx_t,
+                                       s.input_constraints.G, gu_t, res.mu0, u_star, ref,
+                                       np.zeros(3))
+    assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "monotone tube")
+    # The envelope matters here (the paper's tube shrinks somewhere), so this can fail.
+    if meas == "full":
+        assert np.any(dx > k * np.sqrt(var_x) * (1 + 1e-6))

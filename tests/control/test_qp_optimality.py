@@ -335,12 +335,14 @@ def _quad_expected(settings, res, x0, ref):
                                  np.zeros(3)), (a, b, e, u_star)
 
 
-def test_facade_closed_loop_hits_equal_quadprog():
+@pytest.mark.parametrize("tube", ["paper", "monotone"])
+def test_facade_closed_loop_hits_equal_quadprog(tube):
     """Robust EPC (product settings, N = 25) flies a 3 m step with a 1 m/s velocity box and
     noisy dynamics; every hit's u_sequence equals quadprog on the independently rebuilt QP,
-    and the reported delta_x equals the independent belief recursion (eqs. 3, 7)."""
+    and the reported delta_x equals the independent belief recursion (eqs. 3, 7) - for the
+    monotone tube (default) its running maximum over the stages."""
     s = quad_settings(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]), meas_noise=1e-4,
-                      tube="paper")
+                      tube=tube)
     ctrl = RobustEPC(quad_model(), s)
     rng = np.random.default_rng(7)
     cov = np.diag([1e-4, 1e-4, 1e-4, 4e-4, 4e-4, 4e-4])
@@ -354,6 +356,8 @@ def test_facade_closed_loop_hits_equal_quadprog():
     sig = belief_recursion([a - b @ k for k in gains], cov, s.process_noise, s.meas_matrix,
                            s.meas_noise)
     dx_expected = np.sqrt(level * np.diagonal(sig, axis1=1, axis2=2))
+    if tube == "monotone":
+        dx_expected = np.maximum.accumulate(dx_expected, axis=0)
     for step in range(160):
         target = np.array([3.0, -2.0, -1.0]) if step < 100 else np.zeros(3)
         ref = np.tile(np.concatenate([target, np.zeros(3)]), (s.horizon, 1))
