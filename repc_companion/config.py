@@ -89,6 +89,9 @@ class ControllerSection(_Section):
     # equals the LQR whatever the horizon; the paper matches weights per horizon instead) or
     # "stage" (Q, eq. 11 literally).
     terminal: Literal["dare", "stage"] = "dare"
+    # "monotone": bounds never shrink along the horizon (no credit for future measurements
+    # in the state rows; see EPCSettings.tube); "paper": eq. 3 literally.
+    tube: Literal["monotone", "anchored", "paper"] = "anchored"
     process_noise_accel_m_s2: float = Field(0.5, ge=0)
     fixed_delta_x: list[float] | None = None
     capacity: int = Field(300, ge=1, le=10000)
@@ -262,7 +265,7 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
         base = EPCSettings(
             n=n, m=3, state_constraints=xc, input_constraints=uc, q=q, r=c.r,
             horizon=c.horizon, dt_s=dt_s, alpha=c.alpha, tightening=c.tightening,
-            terminal=c.terminal,
+            terminal=c.terminal, tube=c.tube,
             process_noise=w, meas_matrix=np.eye(n)[:6],
             meas_noise=np.diag([0.02**2] * 3 + [0.05**2] * 3),
             fixed_delta_x=c.fixed_delta_x,

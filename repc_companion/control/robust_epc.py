@@ -192,6 +192,10 @@ class RobustEPC:
             # monotone envelope never credits that shrinkage (beyond the paper; BUGS.md #10).
             dx = np.maximum.accumulate(dx, axis=0)
             du = np.maximum.accumulate(np.maximum(du, du[:1]), axis=0)
+        elif s.tube == "anchored":
+            # The least change that stops the ratchet: the next state (stage 1), which becomes
+            # the next cycle's x0, is held to at least the stage-0 bound.
+            dx[1] = np.maximum(dx[1], dx[0])
         if s.tightening == "box":
             gx_t = tighten_box(self._gx, self._gx_lim, dx[1:])
             gu_t = tighten_box(self._gu, self._gu_lim, du)

@@ -18,7 +18,7 @@ UNCERTAINTY = ("belief", "fixed", "none")
 TIGHTENING = ("box", "marginal")
 SOLVE_MODES = ("worker", "inline", "delayed")
 TERMINAL = ("stage", "dare")
-TUBES = ("monotone", "paper")
+TUBES = ("monotone", "anchored", "paper")
 MODES = ("robust-epc", "epc", "rmpc", "fixed-bound", "reactive")
 
 
@@ -66,7 +66,7 @@ class EPCSettings:
     terminal: str = "stage"
     alpha: float = 0.001
     tightening: str = "box"
-    tube: str = "monotone"                 # monotone envelope of the bounds, or "paper" (eq. 3)
+    tube: str = "anchored"                 # stage-1 bound >= stage 0 | "monotone" | "paper"
     uncertainty: str = "belief"
     controller: str = "experience"
     fixed_delta_x: object = None           # (n,) state bound for uncertainty="fixed"
