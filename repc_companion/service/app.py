@@ -72,7 +72,7 @@ class CompanionApp:
         self._db_rev = -1
         self._last_save = time.monotonic()
         self._t_offset = None
-        self._last_now = -1e18
+        self._t_ap = 0.0     # autopilot clock (its time_usec + time since the sample arrived)
         self.pub = None
         self.flog = None
         self.conn = None
@@ -120,16 +120,16 @@ class CompanionApp:
     # ------------------------------------------------------------------ clock
     def _now(self, odom_slot) -> float:
         """Supervisor/mission clock. Deadline mode: monotonic. State (lockstep) mode: the
-        sample's own time plus the wall time since it arrived, so simulated time rules."""
+        autopilot clock (the sample's own time plus the wall time since it arrived), so
+        simulated time rules. Telemetry and the flight log always carry the autopilot clock,
+        which lines up with the autopilot's (and the plant's truth) logs."""
         mono = time.monotonic()
+        if odom_slot is not None:
+            t_ap = odom_slot.value.time_usec * 1e-6 + (mono - odom_slot.t_rx_s)
+            self._t_ap = max(self._t_ap, t_ap)
         if self.s.loop.trigger != "state":
-            t = mono
-        elif odom_slot is not None:
-            t = odom_slot.value.time_usec * 1e-6 + (mono - odom_slot.t_rx_s)
-        else:
-            t = self._last_now if self._last_now > -1e17 else 0.0
-        self._last_now = max(self._last_now, t)
-        return self._last_now
+            return mono
+        return self._t_ap
 
     # ------------------------------------------------------------------ one cycle
     def _one_cycle(self, deadline: float | None) -> None:
@@ -164,7 +164,8 @@ class CompanionApp:
             self._send_command(out.command)
         for ev in out.events:
             sev = ev.severity.value
-            self._event(now, ev.kind, ev.message, sev if sev in schema.SEVERITIES else "error",
+            self._event(self._t_ap, ev.kind, ev.message,
+                        sev if sev in schema.SEVERITIES else "error",
                         {"from": ev.from_state.value if ev.from_state else None,
                          "to": ev.to_state.value if ev.to_state else None})
         # New controllers: hand misses to the worker, merge finished solves (never wait).
@@ -178,7 +179,7 @@ class CompanionApp:
             self.cycle_us.add(cyc)
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
-        self._publish(now, out)
+        self._publish(self._t_ap, out)
         self.healthy = True
 
     def _publish(self, now: float, out) -> None:
