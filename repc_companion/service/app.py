@@ -62,6 +62,7 @@ class CompanionApp:
         self.worker = SolveWorker(self.ctrl.make_solver())
         self.notifier = Notifier()
         self.cycle_us = Ring()
+        self.state_to_setpoint_us = Ring()   # ODOMETRY received -> setpoint sent
         self.query_us = Ring()
         self.late_ms = Ring()
         self.deadline_misses = 0
@@ -69,6 +70,7 @@ class CompanionApp:
         self._rejected: set = set()
         self._cmd_ids: dict[int, set] = {}   # MAV_CMD id -> supervisor commands sent with it
         self._events_out = 0
+        self._degraded_reported = False
         self._db_rev = -1
         self._last_save = time.monotonic()
         self._t_offset = None
@@ -177,12 +179,17 @@ class CompanionApp:
             cyc = (t_sent - odom_slot.t_rx_s) * 1e6 if self.s.loop.trigger == "state" \
                 else (t_sent - t_start) * 1e6
             self.cycle_us.add(cyc)
+            self.state_to_setpoint_us.add((t_sent - odom_slot.t_rx_s) * 1e6)
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
         self._publish(self._t_ap, out)
         self.healthy = True
 
     def _publish(self, now: float, out) -> None:
+        if not self._degraded_reported and self.pub.state == "degraded":
+            self._degraded_reported = True
+            self._event(now, "telemetry_degraded", f"telemetry degraded: {self.pub.error}",
+                        "warning", {"mode": self.s.telemetry.mode})
         if out.state is not None:
             st = schema.state_message(now, cov_source="odometry", **out.state)
             self.pub.publish_state(st)
@@ -291,17 +298,17 @@ class CompanionApp:
                 conn.send_attitude_target(q, thr, type_mask=7)
             self._send_command(Command.HOLD if self.s.supervisor.handback_mode == "hold"
                                else Command.LAND)
-            self._event(0.0, "shutdown", "stopping: neutral setpoint sent, vehicle handed back "
-                        f"({self.s.supervisor.handback_mode})", "warning")
+            self._event(self._t_ap, "shutdown", "stopping: neutral setpoint sent, vehicle "
+                        f"handed back ({self.s.supervisor.handback_mode})", "warning")
         self.worker.close()
         self.store.save_now(self.ctrl.db.to_dict())
-        self._event(0.0, "shutdown", f"saved {len(self.ctrl.db)} experience entries to "
+        self._event(self._t_ap, "shutdown", f"saved {len(self.ctrl.db)} experience entries to "
                     f"{self.store.path}")
         summary = self.summary()
         if self.summary_path:
             Path(self.summary_path).write_text(json.dumps(summary, indent=1))
         if self.flog is not None:
-            self.flog.write("events", schema.event_message(0.0, kind="summary",
+            self.flog.write("events", schema.event_message(self._t_ap, kind="summary",
                                                            message="daemon statistics",
                                                            data=summary))
             self.flog.close()
@@ -316,6 +323,7 @@ class CompanionApp:
         return {"db_size": len(self.ctrl.db), "hits": st["hits"], "misses": st["misses"],
                 "added": st["added"], "derived": st["derived"],
                 "cycle_us": self.cycle_us.summary(), "query_us": self.query_us.summary(),
+                "state_to_setpoint_us": self.state_to_setpoint_us.summary(),
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
                 "state": self.cycle.state.value, "worker": {"solved": self.worker.solved,
                                                             "dropped": self.worker.dropped},

@@ -176,13 +176,13 @@ def _cycle_stats(tmp_path, name, telemetry, seconds):
     with airborne(tmp_path, {"telemetry": telemetry}, name=name, settle_s=seconds) as (_ap, d):
         pass
     s = d.summary()
-    return s["cycle_us"], s["telemetry"]["state"], s["deadline_misses"]
+    return s["cycle_us"], s["telemetry"]["state"], s["deadline_misses"], kinds(d.events())
 
 
 def test_zenoh_unreachable_control_timing_unchanged(tmp_path):
     unused = free_port(socket.SOCK_STREAM)
-    normal, st_n, dm_n = _cycle_stats(tmp_path, "normal", {"mode": "peer"}, 2.0)
-    away, st_a, dm_a = _cycle_stats(
+    normal, st_n, dm_n, ev_n = _cycle_stats(tmp_path, "normal", {"mode": "peer"}, 2.0)
+    away, st_a, dm_a, ev_a = _cycle_stats(
         tmp_path, "unreachable",
         {"mode": "client", "listen_endpoints": [],
          "connect_endpoints": [f"tcp/127.0.0.1:{unused}"]}, 2.0)
@@ -190,6 +190,7 @@ def test_zenoh_unreachable_control_timing_unchanged(tmp_path):
           f"\ncycle_us router unreachable (zenoh {st_a}): {away}, deadline misses {dm_a}")
     assert st_n == "up"
     assert st_a == "degraded"          # really unreachable, not silently connected
+    assert "telemetry_degraded" in ev_a and "telemetry_degraded" not in ev_n
     assert normal["count"] > 150 and away["count"] > 150
     # Generous: a loaded 2-core VM; the point is "not slowed by a dead endpoint".
     assert away["p50"] <= 2.0 * normal["p50"] + 300.0
