@@ -237,7 +237,16 @@ class CompanionApp:
                                       source_component=s.link.source_component,
                                       signing_key_path=s.link.signing_key,
                                       target_system=s.link.target_system)
-        await self.conn.open()
+        try:
+            await self.conn.open()
+        except BaseException:
+            # Nothing flew: close the flight log (a valid MCAP, not a truncated file) and the
+            # telemetry session; the database file stays untouched.
+            if self.flog is not None:
+                self.flog.close()
+            self.pub.close()
+            self.notifier.close()
+            raise
         self.conn.subscribe(codec.CommandAck, self._on_ack)
         wake = asyncio.Event()
         self.conn.subscribe(codec.Odometry, lambda *_: wake.set())

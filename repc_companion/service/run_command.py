@@ -27,3 +27,8 @@ def run(args) -> int:
         return run_daemon(settings, summary_path=args.summary)
     except OSError as exc:   # e.g. the serial device or UDP port is not available
         raise UserError(f"link {settings.link.url}: {exc}") from None
+    except ModuleNotFoundError as exc:   # pymavlink opens serial ports with pyserial
+        if exc.name != "serial":
+            raise
+        raise UserError(f"link {settings.link.url}: a serial link needs pyserial "
+                        "(pip install pyserial)") from None
