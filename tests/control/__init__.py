@@ -11,7 +11,8 @@
 6     test_step_bad_inputs.py  bad-input statuses, garbage (hypothesis), settings validation
 7     test_baselines.py        epc / rmpc / fixed-bound / reactive, solve modes
 8     test_discretize.py       ZOH, RK4 Jacobians, Discretizer.version
-      test_facade_details.py   correction, reference padding, non-box inputs, reported bounds
+      test_facade_details.py   correction, reference padding, non-box inputs, reported bounds,
+                               tube variants (paper / monotone / anchored default)
       test_constraints.py      Polytope construction, box recognition
 
 Independent references live in _ctl.py; bugs found are in BUGS.md.

@@ -343,3 +343,35 @@ def test_monotone_tube_is_the_running_maximum(tightening, meas):
     # The envelope matters here (the paper's tube shrinks somewhere), so this can fail.
     if meas == "full":
         assert np.any(dx > k * np.sqrt(var_x) * (1 + 1e-6))
+
+
+@pytest.mark.parametrize("meas", ["full", "position"])
+def test_anchored_tube_default(meas):
+    """tube='anchored' (the default since the BUGS.md #10 fix): only the stage-1 state bound
+    is raised to the stage-0 bound, delta_x[1] = max(delta_x[1], delta_x[0]); every other
+    stage and the input bounds are eq. 3/7/8; the hit is the QP with those limits."""
+    kw = {} if meas == "full" else dict(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
+    s = quad_settings(**kw)
+    assert s.tube == "anchored"
+    ctrl = RobustEPC(quad_model(), s)
+    x = np.array([0, 0, 0, 0.9, 0, 0.0])
+    ref = np.tile([0.0, 0, 0, 3.0, 0, 0], (25, 1))
+    ctrl.step(Estimate(x, COV), ref)
+    res = ctrl.step(Estimate(x, COV), ref)
+    assert res.hit
+    var_x, var_u = _tube(s, COV)
+    k = np.sqrt(chi2.ppf(1 - s.alpha, 6))
+    dx = k * np.sqrt(var_x)
+    dx[1] = np.maximum(dx[1], dx[0])
+    du = k * np.sqrt(var_u)
+    np.testing.assert_allclose(res.delta_x, dx, rtol=1e-8)
+    np.testing.assert_allclose(res.delta_u, du, rtol=1e-8)
+    a, b, e = _plant(s)
+    u_star = np.array([0, 0, -G_M_S2])
+    gx_t = s.state_constraints.g[None] - dx[1:] @ np.abs(s.state_constraints.G).T
+    gu_t = s.input_constraints.g[None] - du @ np.abs(s.input_constraints.G).T
+    H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0, s.q, s.r,
+                                       s.q, s.horizon, s.state_constraints.G, gx_t,
+                                       s.input_constraints.G, gu_t, res.mu0, u_star, ref,
+                                       np.zeros(3))
+    assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "anchored tube")
