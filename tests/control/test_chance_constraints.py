@@ -196,7 +196,7 @@ def test_closed_loop_violation_frequency_long(alpha, tightening):
     assert np.all(freq_active <= [_binomial_bound(alpha, a) for a in active]), msg
 
 
-def _kf_loop(mode, steps, seed, fixed=None):
+def _kf_loop(mode, steps, seed, fixed=None, **extra):
     """Product quadrotor (N = 25, |v| <= 1, alpha = 0.05, box tightening) in a loop with a
     Kalman filter on position-only measurements (the VO case): the controller gets the KF
     estimate and its true posterior covariance, meas_matrix/meas_noise/process_noise equal to
@@ -206,7 +206,7 @@ def _kf_loop(mode, steps, seed, fixed=None):
     c = np.hstack([np.eye(3), np.zeros((3, 3))])
     w = np.diag([1e-8] * 3 + [1e-5] * 3)
     v = 1e-4 * np.eye(3)
-    kw = dict(meas_matrix=c, meas_noise=v, process_noise=w)
+    kw = dict(meas_matrix=c, meas_noise=v, process_noise=w, **extra)
     if fixed is not None:
         kw["fixed_delta_x"] = fixed
     s = quad_settings(**kw).for_mode(mode)
@@ -234,21 +234,24 @@ def _kf_loop(mode, steps, seed, fixed=None):
 
 
 _KF_CASES = [
-    pytest.param("robust-epc", id="robust-epc-belief"),
-    pytest.param("fixed-bound", id="fixed-bound-at-delta0"),
+    pytest.param("robust-epc", "box", id="robust-epc-belief"),
+    pytest.param("fixed-bound", "box", id="fixed-bound-at-delta0"),
+    pytest.param("robust-epc", "marginal", id="robust-epc-belief-marginal",
+                 marks=pytest.mark.xfail(strict=True, reason="BUGS.md #15")),
 ]
 
 
-@pytest.mark.parametrize("mode", _KF_CASES)
-def test_kalman_filtered_loop_violation_frequency(mode):
+@pytest.mark.parametrize("mode,tightening", _KF_CASES)
+def test_kalman_filtered_loop_violation_frequency(mode, tightening):
     """The realistic loop (estimate with noise, not the true state): the velocity limit of the
     true state is violated in at most alpha of the steps (binomial tolerance, 3000 steps;
     the bound pressed ~90 % of the time). The fixed-bound configuration with the steady-state
     stage-0 bound (0.0565) is the control case."""
     alpha, steps = 0.05, 3000
     fixed = np.array([0.01] * 3 + [0.0565] * 3) if mode == "fixed-bound" else None
-    freq, res = _kf_loop(mode, steps, 0, fixed)
-    msg = (f"{mode}: true-state |v_n| > 1 in {freq:.4f} of {steps} steps (alpha {alpha}); "
+    freq, res = _kf_loop(mode, steps, 0, fixed, tightening=tightening)
+    msg = (f"{mode}/{tightening}: true-state |v_n| > 1 in {freq:.4f} of {steps} steps "
+           f"(alpha {alpha}); "
            f"delta_x v_n at stages 0, 1, N: {res.delta_x[0, 3]:.4f}, {res.delta_x[1, 3]:.4f}, "
            f"{res.delta_x[-1, 3]:.4f}")
     print(msg)

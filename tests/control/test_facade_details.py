@@ -340,18 +340,21 @@ def test_monotone_tube_is_the_running_maximum(tightening, meas):
                                        s.input_constraints.G, gu_t, res.mu0, u_star, ref,
                                        np.zeros(3))
     assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "monotone tube")
+    np.testing.assert_allclose(ctrl.last_qp[1], g, rtol=1e-9, atol=1e-9)
     # The envelope matters here (the paper's tube shrinks somewhere), so this can fail.
     if meas == "full":
         assert np.any(dx > k * np.sqrt(var_x) * (1 + 1e-6))
 
 
+@pytest.mark.parametrize("tightening", ["box", pytest.param(
+    "marginal", marks=pytest.mark.xfail(strict=True, reason="BUGS.md #15"))])
 @pytest.mark.parametrize("meas", ["full", "position"])
-def test_anchored_tube_default(meas):
+def test_anchored_tube_default(meas, tightening):
     """tube='anchored' (the default since the BUGS.md #10 fix): only the stage-1 state bound
     is raised to the stage-0 bound, delta_x[1] = max(delta_x[1], delta_x[0]); every other
     stage and the input bounds are eq. 3/7/8; the hit is the QP with those limits."""
     kw = {} if meas == "full" else dict(meas_matrix=np.hstack([np.eye(3), np.zeros((3, 3))]))
-    s = quad_settings(**kw)
+    s = quad_settings(tightening=tightening, **kw)
     assert s.tube == "anchored"
     ctrl = RobustEPC(quad_model(), s)
     x = np.array([0, 0, 0, 0.9, 0, 0.0])
@@ -360,7 +363,7 @@ def test_anchored_tube_default(meas):
     res = ctrl.step(Estimate(x, COV), ref)
     assert res.hit
     var_x, var_u = _tube(s, COV)
-    k = np.sqrt(chi2.ppf(1 - s.alpha, 6))
+    k = np.sqrt(chi2.ppf(1 - s.alpha, 6)) if tightening == "box" else norm.ppf(1 - s.alpha)
     dx = k * np.sqrt(var_x)
     dx[1] = np.maximum(dx[1], dx[0])
     du = k * np.sqrt(var_u)
@@ -375,3 +378,7 @@ def test_anchored_tube_default(meas):
                                        s.input_constraints.G, gu_t, res.mu0, u_star, ref,
                                        np.zeros(3))
     assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "anchored tube")
+    # The QP actually solved this cycle has exactly these limits (row by row, not only where
+    # a row happens to be active).
+    np.testing.assert_allclose(ctrl.last_qp[1], g, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ctrl.last_qp[0], h, rtol=1e-9, atol=1e-9)
