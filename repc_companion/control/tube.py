@@ -128,24 +128,32 @@ class BeliefPropagator:
 
     so Sigma_1..Sigma_N = X_k Y_k^-1 with [X_k; Y_k] = Pi_k [Sigma_0; I]. The products Pi_k are
     cached per measurement noise V; a cycle costs one batched product and one batched solve.
-    Falls back to the direct recursion when A_k is (nearly) singular, when the products grow
-    beyond ``growth_max`` (precision: eps * max|Pi| relative), or the result is not a valid
-    covariance.
+    Falls back to the direct recursion when A_k is (nearly) singular, when prod ||A_k^-1||
+    exceeds ``growth_max`` (precision: about eps times that, relative), or the result is not a
+    valid covariance.
 
     Parameters
     ----------
     a : (n, n), b : (n, m), gains : (N, m, n), w : (n, n), c : (p, n)
     """
 
-    def __init__(self, a, b, gains, w, c, cond_max: float = 1e8, growth_max: float = 1e5):
-        self.growth_max = growth_max
+    def __init__(self, a, b, gains, w, c, cond_max: float = 1e8, growth_max: float = 1e5,
+                 pi_max: float = 1e9):
+        self.pi_max = pi_max
         self.a, self.b, self.gains, self.w, self.c = a, b, gains, w, c
         N, n = gains.shape[0], a.shape[0]
         self.N, self.n = N, n
         acl = a[None] - np.einsum("ij,kjl->kil", b, gains)
         self.ok = bool(np.all(np.linalg.cond(acl) < cond_max))
         if self.ok:
-            ainv_t = np.transpose(np.linalg.inv(acl), (0, 2, 1))
+            ainv = np.linalg.inv(acl)
+            # X Y^-1 loses about log10(prod_k ||A_k^-1||) digits (a strongly contracting loop
+            # makes A_k^-T, hence Y, grow while X does not); beyond growth_max the direct
+            # recursion is used. Growth through the measurement term S does not cost precision.
+            growth = float(np.prod(np.linalg.norm(ainv, ord=2, axis=(1, 2))))
+            self.ok = growth <= growth_max
+        if self.ok:
+            ainv_t = np.transpose(ainv, (0, 2, 1))
             self._top = np.concatenate([acl, np.einsum("ij,kjl->kil", w, ainv_t)], axis=2)
             self._ainv_t = ainv_t
         self._v_key = None
@@ -165,10 +173,10 @@ class BeliefPropagator:
         for k in range(N):
             acc = m[k] @ acc
             pi[k] = acc
-        # X Y^-1 loses about log10(max|Pi|) digits: beyond growth_max the direct recursion is
-        # used instead (a strongly contracting closed loop makes A_k^-T, hence Pi, grow).
-        if not np.abs(pi).max() <= self.growth_max:
-            self.ok = False
+        # Growth through the measurement term costs digits too (less than through A_k^-T): the
+        # fast path is kept while max|Pi| <= pi_max (checked per V; the quadrotor at 100 Hz
+        # reaches ~1e8 with V = 1e-6 and keeps full precision).
+        if not np.abs(pi).max() <= self.pi_max:
             return None
         return pi
 
