@@ -71,6 +71,7 @@ class CompanionApp:
         self._cmd_ids: dict[int, set] = {}   # MAV_CMD id -> supervisor commands sent with it
         self._events_out = 0
         self._degraded_reported = False
+        self._flavour_reported = False
         self._db_rev = -1
         self._last_save = time.monotonic()
         self._t_offset = None
@@ -145,6 +146,16 @@ class CompanionApp:
         odom_slot = conn.latest(codec.Odometry)
         hb_slot = conn.latest(codec.Heartbeat)
         now = self._now(odom_slot)
+        if hb_slot is not None and hb_slot.value.flavour != self.s.supervisor.autopilot:
+            # Mode numbers differ per flavour (PX4's OFFBOARD request is ArduCopter's RTL):
+            # an autopilot of the other flavour is never commanded (treated as absent).
+            if not self._flavour_reported:
+                self._flavour_reported = True
+                self._event(self._t_ap, "autopilot_mismatch",
+                            f"autopilot reports {hb_slot.value.flavour!r}, configured "
+                            f"supervisor.autopilot is {self.s.supervisor.autopilot!r}: "
+                            "not commanding it", "error")
+            hb_slot = None
         inp = CycleInputs(
             odometry=odom_slot.value if odom_slot else None,
             odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,

@@ -212,3 +212,26 @@ def test_corrupt_database_is_moved_aside_and_the_flight_still_flies(tmp_path):
     assert str(aside[0]) in start["message"] and "started empty" in start["message"]
     assert db.exists() and db.read_text() != aside[0].read_text()   # a fresh save
     assert os.path.getsize(db) > 0
+
+
+def test_autopilot_of_the_other_flavour_is_never_commanded(tmp_path):
+    """Configured for ArduPilot, talking to PX4: PX4's mode numbers are not ArduCopter's (the
+    OFFBOARD request, DO_SET_MODE 6, is ArduCopter RTL), so the daemon must not command it."""
+    d = Daemon(tmp_path, {"supervisor": {"autopilot": "ardupilot", "prestream_s": 0.5}})
+    ap = FakePX4(d.port).start()
+    try:
+        d.start()
+        assert ap.wait(lambda: ap.of_type("HEARTBEAT"), 10.0), d.output()[-2000:]
+        time.sleep(3.0)                       # > prestream_s + arming: it would have started
+        assert d.alive()
+        assert ap.of_type("COMMAND_LONG") == [] or all(
+            m.command == 511 for _t, m in ap.of_type("COMMAND_LONG"))   # message interval only
+        assert ap.setpoints() == []
+        assert not ap.armed
+        rc = d.stop()
+    finally:
+        d.stop()
+        ap.close()
+    assert rc == 0
+    ev = [e for e in d.events() if e["kind"] == "autopilot_mismatch"]
+    assert len(ev) == 1 and "'px4'" in ev[0]["message"], kinds(d.events())
