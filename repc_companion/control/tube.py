@@ -162,7 +162,12 @@ class BeliefPropagator:
     def _products(self, v):
         n, N = self.n, self.N
         if self.c.shape[0]:
-            s = self.c.T @ np.linalg.solve(v, self.c)
+            try:
+                s = self.c.T @ np.linalg.solve(v, self.c)
+            except np.linalg.LinAlgError:
+                return None  # a singular V (exact measurements): the direct recursion copes
+            if not np.isfinite(s).all():
+                return None
         else:
             s = np.zeros((n, n))
         bottom = np.einsum("ij,kjl->kil", s, self._top)
