@@ -346,8 +346,7 @@ def test_monotone_tube_is_the_running_maximum(tightening, meas):
         assert np.any(dx > k * np.sqrt(var_x) * (1 + 1e-6))
 
 
-@pytest.mark.parametrize("tightening", ["box", pytest.param(
-    "marginal", marks=pytest.mark.xfail(strict=True, reason="BUGS.md #15"))])
+@pytest.mark.parametrize("tightening", ["box", "marginal"])
 @pytest.mark.parametrize("meas", ["full", "position"])
 def test_anchored_tube_default(meas, tightening):
     """tube='anchored' (the default since the BUGS.md #10 fix): only the stage-1 state bound

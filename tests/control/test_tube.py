@@ -238,6 +238,7 @@ def test_belief_propagation_matches_monte_carlo(case):
         assert stat < thresh, f"stage {k + 1}: LR {stat:.1f} >= {thresh:.1f}"
     # Power: the open-loop recursion (no ancillary feedback) is rejected at the last stage.
     wrong = _lr_statistic(e - e_hat, sig_open[N])[0]
+    print(f"{case}: worst Wishart LR {worst:.1f} < {thresh:.1f}; open-loop recursion {wrong:.0f}")
     assert wrong > thresh, (worst, wrong, thresh)
 
 
