@@ -203,11 +203,14 @@ class RobustEPC:
             gx_t = tighten_marginal(self._gx, self._gx_lim, sigma[1:], self.level)
             ucov = input_covariances(self._gains, sigma)
             gu_t = tighten_marginal(self._gu, self._gu_lim, ucov, self.level)
+            if s.tube != "paper":
+                g0 = tighten_marginal(self._gx, self._gx_lim, sigma[:1], self.level)[0]
             if s.tube == "monotone":
-                g0 = tighten_marginal(self._gx, self._gx_lim, sigma[:1], self.level)
                 gx_t = self._gx_lim - np.maximum.accumulate(
-                    self._gx_lim - np.vstack([g0, gx_t]), axis=0)[1:]
+                    self._gx_lim - np.vstack([g0[None], gx_t]), axis=0)[1:]
                 gu_t = self._gu_lim - np.maximum.accumulate(self._gu_lim - gu_t, axis=0)
+            elif s.tube == "anchored":
+                gx_t[0] = np.minimum(gx_t[0], g0)
         return gx_t, gu_t, dx, du
 
     # ------------------------------------------------------------ eq. 19
