@@ -50,19 +50,28 @@ def kinds(events) -> list[str]:
     return [e["kind"] for e in events]
 
 
-def test_state_loss_hands_back_within_the_configured_bound(tmp_path):
-    sup = {"state_timeout_s": 0.2, "stale_hold_s": 0.5, "handback_mode": "land"}
+def _handback_requests(ap, mode, since):
+    if mode == "land":
+        return ap.commands(MAV_CMD_NAV_LAND, since=since)
+    # PX4 AUTO.LOITER: DO_SET_MODE(custom, main 4, sub 3)
+    return [(t, m) for t, m in ap.commands(MAV_CMD_DO_SET_MODE, since=since)
+            if (m.param2, m.param3) == (4.0, 3.0)]
+
+
+@pytest.mark.parametrize("handback", ["land", "hold"])
+def test_state_loss_hands_back_within_the_configured_bound(tmp_path, handback):
+    sup = {"state_timeout_s": 0.2, "stale_hold_s": 0.5, "handback_mode": handback}
     bound = sup["state_timeout_s"] + sup["stale_hold_s"]
     hover = build_settings(merge(BASE, {"supervisor": sup})).vehicle_params.hover_throttle
     with airborne(tmp_path, {"supervisor": sup}) as (ap, d):
         ap.stream_odometry = False
         time.sleep(0.02)
         t_last = ap.odometry_sent[-1]
-        land = ap.wait(lambda: ap.commands(MAV_CMD_NAV_LAND, since=t_last), 3.0)
-        assert land, "no hand-back (NAV_LAND) after the state stopped"
+        land = ap.wait(lambda: _handback_requests(ap, handback, t_last), 3.0)
+        assert land, f"no hand-back ({handback}) after the state stopped"
         t_land = land[0][0]
         delay = t_land - t_last
-        print(f"\nlast ODOMETRY -> NAV_LAND: {delay * 1e3:.1f} ms (bound "
+        print(f"\nlast ODOMETRY -> {handback} request: {delay * 1e3:.1f} ms (bound "
               f"state_timeout_s + stale_hold_s = {bound * 1e3:.0f} ms)")
         # Not before the bound (no premature hand-back), and within it plus scheduling slack.
         assert bound - 0.02 <= delay <= bound + 0.15
@@ -72,7 +81,7 @@ def test_state_loss_hands_back_within_the_configured_bound(tmp_path):
         for m in hold:
             assert m.q[0] == pytest.approx(1.0, abs=1e-6)          # level, yaw 0
             assert m.thrust == pytest.approx(hover, abs=1e-6)
-        # The autopilot acknowledged LAND and switched mode: commanding stops.
+        # The autopilot acknowledged the request and switched mode: commanding stops.
         time.sleep(0.3)
         late = ap.setpoints(since=t_land + 0.05)
         assert late == [], f"{len(late)} setpoints after the hand-back was acknowledged"
