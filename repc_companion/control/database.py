@@ -27,7 +27,8 @@ import scipy.linalg
 
 from repc_companion.control.condensed import CondensedProblem
 
-_BUCKET_SIZES = (0, 4, 8, 16, 24, 32, 48, 64, 96, 128)
+# Few, coarse size classes: one batched product per class costs less than the padding.
+_BUCKET_SIZES = (0, 12, 32, 64, 128)
 
 
 @dataclass
@@ -79,15 +80,16 @@ class _Bucket:
         self.dirty = False          # True: factors invalid (model version changed)
 
     def _alloc(self, cap: int):
-        old = (self.idx[: self.count], self.minv[: self.count], self.lens[: self.count]) \
-            if self.count else None
+        n = self.count
+        old = (self.idx[:n], self.minv[:n], self.lens[:n], self.imp[:n]) if n else None
         self.idx = np.full((cap, self.size), self.pad, dtype=np.int64)
         self.minv = np.zeros((cap, self.size, self.size))
         self.lens = np.zeros(cap, dtype=np.int64)
+        self.imp = np.zeros(cap)           # importance, mirrored for the vectorized scan
         if old is not None:
-            self.idx[: self.count], self.minv[: self.count], self.lens[: self.count] = old
+            self.idx[:n], self.minv[:n], self.lens[:n], self.imp[:n] = old
 
-    def add(self, eid: int, active: tuple[int, ...], minv_block):
+    def add(self, eid: int, active: tuple[int, ...], minv_block, importance: float = 0.0):
         if self.count == self.idx.shape[0]:
             self._alloc(2 * self.idx.shape[0])
         i = self.count
@@ -95,6 +97,7 @@ class _Bucket:
         self.idx[i] = self.pad
         self.idx[i, :k] = active
         self.lens[i] = k
+        self.imp[i] = importance
         self.minv[i] = np.eye(self.size)
         if minv_block is not None:
             self.minv[i, :k, :k] = minv_block
@@ -109,6 +112,7 @@ class _Bucket:
             moved = self.ids[last]
             self.idx[i], self.minv[i], self.lens[i] = self.idx[last], self.minv[last], \
                 self.lens[last]
+            self.imp[i] = self.imp[last]
             self.ids[i] = moved
             self.pos[moved] = i
         self.ids.pop()
@@ -218,7 +222,8 @@ class ExperienceDatabase:
         if b is None:
             b = self._buckets[s] = _Bucket(s, pad)
             b.dirty = self._prob is None
-        b.add(entry.id, entry.active, None if b.dirty else self._block_inverse(entry.active))
+        b.add(entry.id, entry.active, None if b.dirty else self._block_inverse(entry.active),
+              entry.importance)
 
     def _rebuild(self, b: _Bucket) -> None:
         """Recompute every factor of a bucket (after a model change), batched."""
@@ -360,10 +365,7 @@ class ExperienceDatabase:
         r_ext[:-1] = r
         violated = r_ext > self.eps_primal
         n_viol = int(violated.sum())
-        cand_ids: list[int] = []
-        cand_lam: list[np.ndarray] = []
-        cand_idx: list[np.ndarray] = []
-        cand_unc: list[np.ndarray] = []
+        parts = []          # (bucket, positions, lam rows, uncovered, importance)
         for b in self._buckets.values():
             E = b.count
             if not E:
@@ -373,28 +375,30 @@ class ExperienceDatabase:
             if b.size:
                 idx = b.idx[:E]
                 lam_all = np.matmul(b.minv[:E], r_ext[idx][:, :, None])[:, :, 0]
-                ok = lam_all.min(axis=1) >= -self.eps_dual
-                uncovered = n_viol - violated[idx].sum(axis=1)
+                sel = np.flatnonzero(lam_all.min(axis=1) >= -self.eps_dual)
+                if sel.size:
+                    unc = n_viol - violated[idx[sel]].sum(axis=1)
+                    parts.append((b, sel, lam_all[sel], unc, b.imp[sel]))
             else:
-                lam_all = np.zeros((E, 0))
-                ok = np.ones(E, dtype=bool)
-                uncovered = np.full(E, n_viol)
-            for pos in np.flatnonzero(ok):
-                k = int(b.lens[pos])
-                cand_ids.append(b.ids[pos])
-                cand_lam.append(lam_all[pos, :k])
-                cand_idx.append(b.idx[pos, :k])
-                cand_unc.append(uncovered[pos])
+                sel = np.arange(E)
+                parts.append((b, sel, np.zeros((E, 0)), np.full(E, n_viol), b.imp[:E]))
         dual_checks = len(self._entries)
-        if cand_ids:
-            imp = np.array([self._entries[i].importance for i in cand_ids])
-            order = np.lexsort((-imp, np.array(cand_unc)))[: self.max_primal_checks]
+        n_cand = sum(p[1].size for p in parts)
+        if n_cand:
+            unc = np.concatenate([p[3] for p in parts])
+            imp = np.concatenate([p[4] for p in parts])
+            which = np.concatenate([np.full(p[1].size, i) for i, p in enumerate(parts)])
+            row = np.concatenate([np.arange(p[1].size) for p in parts])
+            order = np.lexsort((-imp, unc))[: self.max_primal_checks]
             for j, c in enumerate(order):
-                eid = cand_ids[c]
+                b, sel, lam_rows, _u, _i = parts[which[c]]
+                pos = sel[row[c]]
+                eid = b.ids[pos]
+                lam = lam_rows[row[c], : b.lens[pos]]
                 idx, _minv, cols, wcols = self._factor(eid)
-                if self._primal_ok(r, idx, cols, cand_lam[c]):
-                    u = u_unc - wcols @ cand_lam[c] if idx.size else u_unc.copy()
-                    return self._hit(self._entries[eid], u, cand_lam[c], now,
+                if self._primal_ok(r, idx, cols, lam):
+                    u = u_unc - wcols @ lam if idx.size else u_unc.copy()
+                    return self._hit(self._entries[eid], u, lam, now,
                                      checks + dual_checks, j + 1)
         # 3. Repair: a few active-set steps from the last hit's set (bounded).
         if last is not None and self.repair_iterations > 0:
@@ -403,16 +407,18 @@ class ExperienceDatabase:
                 new_id, _ = self.add(fixed[0], now)
                 if new_id >= 0:
                     res = self._hit(self._entries[new_id], fixed[1], fixed[2], now,
-                                    checks + dual_checks, len(cand_ids))
+                                    checks + dual_checks, n_cand)
                     res.derived = True
                     return res
-        if cand_ids:
+        if n_cand:
             return QueryResult(False, dual_checks=checks + dual_checks,
-                               primal_checks=min(len(cand_ids), self.max_primal_checks))
+                               primal_checks=min(n_cand, self.max_primal_checks))
         return QueryResult(False, dual_checks=checks + dual_checks)
 
     def _hit(self, e: Entry, u, lam, now, dual_checks, primal_checks) -> QueryResult:
         e.importance = float(now)  # Alg. 1 line 11
+        b = self._buckets[_bucket_size(len(e.active))]
+        b.imp[b.pos[e.id]] = e.importance
         e.hits += 1
         self.last_hit = e.id
         return QueryResult(True, e.id, u, lam, dual_checks=dual_checks,
@@ -437,7 +443,20 @@ class ExperienceDatabase:
         return tuple(sorted(int(i) for i in idx[piv[:rank]]))
 
     def is_independent(self, active) -> bool:
-        return len(self.independent_subset(active)) == len(active)
+        """Rows of Gamma_a linearly independent <=> G_aa = Gamma_a H^-1 Gamma_a^T positive
+        definite: a Cholesky factorization with a relative pivot floor (k x k, cheap)."""
+        idx = np.asarray(active, dtype=np.int64)
+        if idx.size == 0:
+            return True
+        block = self._prob.Gram[np.ix_(idx, idx)]
+        try:
+            chol = np.linalg.cholesky(block)
+        except np.linalg.LinAlgError:
+            return False
+        # Forming G squares the conditioning, so the floor is 1e-12 relative on the pivots
+        # (rows with cond(Gamma_a L^-T) > 1e6 count as dependent).
+        d = np.diagonal(chol) ** 2
+        return bool(d.min() > 1e-12 * max(float(np.diagonal(block).max()), 1e-300))
 
     def add(self, active, now: float) -> tuple[int, str]:
         """Store an active set (Alg. 1 lines 20-23). Returns (entry id or -1, reason)."""
