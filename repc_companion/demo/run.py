@@ -77,7 +77,8 @@ def demo_config(scenario: str, controller: str, port: int, zenoh_port: int, work
     return merge(cfg, extra)
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """SIGTERM, wait; SIGKILL if it does not exit in ``timeout_s``."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -117,8 +118,8 @@ def fly(args, workdir: Path) -> dict:
             except subprocess.TimeoutExpired:
                 rc = None
         finally:
-            _stop(daemon)
-            _stop(sim)
+            stop_process(daemon)
+            stop_process(sim)
     wall_s = time.monotonic() - t0
     if rc != 0 or not summary_path.exists():
         tail = (workdir / "daemon.log").read_text(errors="replace").splitlines()[-15:]

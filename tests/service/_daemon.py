@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from pathlib import Path
 import yaml
 
 from repc_companion.config import build_settings, merge
+from repc_companion.demo.run import stop_process
 from repc_companion.telemetry.mcap_log import read_channels
 
 REPO = Path(__file__).resolve().parents[2]
@@ -85,13 +85,7 @@ class Daemon:
         p = self.proc
         if p is None:
             return None
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout_s)
+        stop_process(p, timeout_s)
         if self._out is not None:
             self._out.close()
             self._out = None
