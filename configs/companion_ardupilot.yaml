@@ -72,5 +72,6 @@ log:
 loop:
   rate_hz: 100
   trigger: deadline
+  start: on_arm                # nothing is commanded until the pilot arms (safe at boot)
   deadline_miss_ms: 5.0
   exit_when_done: true

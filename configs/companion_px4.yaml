@@ -62,5 +62,6 @@ log:
 loop:
   rate_hz: 100
   trigger: deadline            # monotonic-clock deadlines (not the lockstep SITL trigger)
+  start: on_arm                # nothing is commanded until the pilot arms (safe at boot)
   deadline_miss_ms: 5.0
   exit_when_done: true         # the unit's Restart=on-failure does not restart a clean exit

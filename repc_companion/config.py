@@ -144,6 +144,10 @@ class LoopSection(_Section):
     deadline_miss_ms: float = Field(5.0, gt=0)
     duration_s: float | None = Field(None, gt=0)
     exit_when_done: bool = True
+    # The operator's go. "auto": fly as soon as the autopilot and a state are there (SITL).
+    # "on_arm": nothing is commanded until the pilot arms the vehicle (on the ground, in a
+    # manual mode); then the daemon streams setpoints, requests the offboard mode and flies.
+    start: Literal["auto", "on_arm"] = "auto"
 
 
 class _Root(_Section):

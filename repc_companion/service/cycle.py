@@ -79,6 +79,7 @@ class ControlCycle:
         self._u_prev = None
         self._pos_prev = None
         self._ground_z = None
+        self._started = False
         self._a_filt = np.array([0.0, 0.0, -GRAVITY_M_S2])
         self.last_result = None
         self.cycles = 0
@@ -191,7 +192,10 @@ class ControlCycle:
         if res is not None:
             ctrl_status = (ControllerStatus.NOT_OK if res.status in _BAD else
                            ControllerStatus.INTERMEDIATE if not res.hit else ControllerStatus.OK)
+        if not self._started and (self.s.loop.start == "auto" or armed):
+            self._started = True          # latched: the go is given once
         sin = SupervisorInputs(
+            start_requested=self._started,
             heartbeat_age_s=inp.heartbeat_age_s, in_offboard_mode=in_offboard, armed=armed,
             landed=bool(landed), state_age_s=inp.odometry_age_s, state_finite=finite,
             covariance_valid=bool(cov_ok), reset_counter=None if odom is None else

@@ -1,0 +1,44 @@
+"""`loop.start: on_arm`: a daemon started at boot commands nothing until the pilot arms."""
+
+from __future__ import annotations
+
+import time
+
+from ._daemon import Daemon
+from ._fake_px4 import FakePX4
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+
+
+def test_on_arm_gate_waits_for_the_pilot(tmp_path):
+    d = Daemon(tmp_path, {"loop": {"start": "on_arm"}})
+    ap = FakePX4(d.port).start()
+    try:
+        d.start()
+        # Autopilot and state present for 2 s: no mode request, no arming, no setpoints.
+        time.sleep(2.0)
+        assert d.alive(), d.output()[-2000:]
+        assert not ap.commands(MAV_CMD_DO_SET_MODE)
+        assert not ap.commands(MAV_CMD_COMPONENT_ARM_DISARM)
+        assert not ap.setpoints()
+        # The pilot arms: the daemon streams setpoints, then requests the offboard mode.
+        t_arm = time.monotonic()
+        ap.armed = True
+        req = ap.wait(lambda: ap.commands(MAV_CMD_DO_SET_MODE, since=t_arm), 10.0)
+        assert req, d.output()[-2000:]
+        assert len(ap.setpoints(since=t_arm)) > 50      # > 1 s of streaming at 100 Hz first
+    finally:
+        d.stop()
+        ap.close()
+
+
+def test_companion_configs_use_the_gate():
+    import pathlib
+
+    import yaml
+
+    root = pathlib.Path(__file__).resolve().parents[2] / "configs"
+    for name in ("companion_px4.yaml", "companion_ardupilot.yaml"):
+        cfg = yaml.safe_load((root / name).read_text())
+        assert cfg["loop"]["start"] == "on_arm", name
