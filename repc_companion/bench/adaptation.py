@@ -35,6 +35,7 @@ from repc_companion.adaptation import (
     make_adaptation,
     make_learner,
 )
+from repc_companion.bench.pacing import Pacer
 from repc_companion.vehicle import QUADROTOR_0_79KG, QuadrotorTranslational
 
 DT_S = 0.01
@@ -128,22 +129,12 @@ def _stream(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return zeta, rho + rng.normal(0, 2e-4, rho.shape)
 
 
-def _pace(deadline: float, period_s: float) -> float:
-    """Sleep until the next deadline (absolute, monotonic); returns the following one."""
-    now = time.perf_counter()
-    if deadline <= now:  # overran: restart the grid
-        deadline = now + period_s
-    time.sleep(max(0.0, deadline - time.perf_counter()))
-    return deadline + period_s
-
-
 def _time_calls(fn, steps: int, start: int, paced: bool, period_s: float) -> np.ndarray:
     """Run fn(i) for i = start..start+steps-1; per-call seconds (steps,)."""
     out = np.empty(steps)
-    deadline = time.perf_counter() + period_s
+    pacer = Pacer(paced, period_s)
     for j in range(steps):
-        if paced:
-            deadline = _pace(deadline, period_s)
+        pacer.wait()
         t0 = time.perf_counter()
         fn(start + j)
         out[j] = time.perf_counter() - t0

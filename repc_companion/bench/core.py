@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from repc_companion.bench.cases import CASES, DT_S, Case
+from repc_companion.bench.pacing import Pacer
 from repc_companion.control.qp import DaqpBackend, OsqpBackend
 from repc_companion.control.robust_epc import Estimate, RobustEPC
 
@@ -42,23 +43,6 @@ def _pct(values) -> dict:
             "p99": round(float(np.percentile(v, 99)), 2)}
 
 
-class _Pacer:
-    """Sleeps until the next 10 ms deadline of a monotonic clock (or does nothing)."""
-
-    def __init__(self, paced: bool, period_s: float = DT_S):
-        self.paced = paced
-        self.period = period_s
-        self.next = time.monotonic() + period_s
-
-    def wait(self):
-        if not self.paced:
-            return
-        delay = self.next - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        self.next = max(self.next + self.period, time.monotonic())
-
-
 def fly(case: Case, seed: int, paced: bool, record: bool):
     """One closed loop. Returns per-step rows (and the QPs when ``record``)."""
     rng = np.random.default_rng(seed)
@@ -66,7 +50,7 @@ def fly(case: Case, seed: int, paced: bool, record: bool):
     x = case.x0.astype(float).copy()
     steps = round(case.duration_s / DT_S)
     rows, qps = [], []
-    pacer = _Pacer(paced)
+    pacer = Pacer(paced, DT_S)
     n = case.model.n
     for k in range(steps):
         t = k * DT_S
@@ -93,7 +77,7 @@ def fly(case: Case, seed: int, paced: bool, record: bool):
 def replay(qps, backend, paced: bool):
     """Solve each recorded QP on one backend instance (hot/warm start across steps)."""
     times, sols = [], []
-    pacer = _Pacer(paced)
+    pacer = Pacer(paced, DT_S)
     for ver, H, G, h, g in qps:
         backend.setup(H, G, key=ver)
         pacer.wait()
