@@ -80,8 +80,6 @@ class CompanionApp:
         self.flog = None
         self.conn = None
         self.healthy = False
-        self.start_messages: list[str] = []
-        self.lap_stats: dict[int, dict] = {}
 
     # ------------------------------------------------------------------ events
     def _event(self, t_s: float, kind: str, message: str, severity: str = "info", data=None):
@@ -220,25 +218,26 @@ class CompanionApp:
         db = self.ctrl.db
         if db.changes != self._db_rev:
             self._db_rev = db.changes
-            msg = self._db_message(now, "db")
-            self.pub.publish_db(msg)
-            self.pub.set_db_snapshot(self._db_message(now, "db_snapshot"))
+            db_msg, snapshot = self._db_messages(now)
+            self.pub.publish_db(db_msg)
+            self.pub.set_db_snapshot(snapshot)
         if time.monotonic() - self._last_save > self.s.persistence.save_period_s:
             self._last_save = time.monotonic()
             self.store.save_async(self.ctrl.db.to_dict())
 
-    def _db_message(self, now: float, kind: str) -> dict:
+    def _db_messages(self, now: float) -> tuple[dict, dict]:
+        """The ``db`` message and the ``db/snapshot`` reply, from one pass over the table."""
         db = self.ctrl.db
         entries = [schema.db_entry(e.id, e.active, e.importance, e.hits, e.created)
                    for e in db.entries()]
-        return schema.db_message(now, revision=db.changes, capacity=db.capacity,
-                                 entries=entries, layout=self.store.signature, kind=kind)
+        return tuple(schema.db_message(now, revision=db.changes, capacity=db.capacity,
+                                       entries=entries, layout=self.store.signature, kind=k)
+                     for k in ("db", "db_snapshot"))
 
     # ------------------------------------------------------------------ run
     async def run(self, stop: asyncio.Event) -> int:
         s = self.s
         _n, msg = self.store.load_into(self.ctrl.db) if s.persistence.load else (0, "not loaded")
-        self.start_messages.append(msg)
         self.pub = TelemetryPublisher(s.telemetry)
         if s.log.path:
             Path(s.log.path).parent.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@ from repc_companion.service.supervisor import (
     Supervisor,
     SupervisorInputs,
 )
-from repc_companion.vehicle import thrust_vector_to_setpoint
+from repc_companion.vehicle import euler_zyx_to_quat, thrust_vector_to_setpoint
 from repc_companion.vehicle.constants import GRAVITY_M_S2
 
 _BAD = {Status.BAD_ESTIMATE, Status.SOLVER_FAILED}
@@ -75,6 +75,7 @@ class ControlCycle:
         self.params = settings.vehicle_params
         self.curve = settings.vehicle_params.thrust_curve
         self.yaw = settings.yaw_rad
+        self._q_level = euler_zyx_to_quat(self.yaw, 0.0, 0.0)   # level attitude at the yaw
         self._x_prev = None
         self._u_prev = None
         self._pos_prev = None
@@ -126,9 +127,7 @@ class ControlCycle:
         self._a_filt = self._a_filt + k * (u - self._a_filt)
 
     def _setpoint_level(self, thrust_norm: float):
-        from repc_companion.vehicle import euler_zyx_to_quat
-
-        return euler_zyx_to_quat(self.yaw, 0.0, 0.0), float(thrust_norm)
+        return self._q_level, float(thrust_norm)
 
     def hover_setpoint(self):
         """Level attitude at hover thrust (the airborne fallback)."""
@@ -280,7 +279,3 @@ class ControlCycle:
     @property
     def finished(self) -> bool:
         return self.state == State.DONE
-
-    @staticmethod
-    def finite_or_none(v):
-        return v if v is not None and math.isfinite(v) else None

@@ -78,21 +78,21 @@ class TruthLogWriter:
         self.close()
 
 
-def read_truth(path: str | pathlib.Path) -> list[dict]:
-    """All truth records of a log, in time order (any vehicle's ``repc/*/truth`` channel)."""
+def _read_channel(path: str | pathlib.Path, suffix: str) -> list[dict]:
+    """JSON records of every channel whose topic ends with ``suffix``, in log-time order."""
     out = []
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            if channel.topic.endswith("/truth"):
+            if channel.topic.endswith(suffix):
                 out.append(json.loads(message.data))
     return out
+
+
+def read_truth(path: str | pathlib.Path) -> list[dict]:
+    """All truth records of a log, in time order (any vehicle's ``repc/*/truth`` channel)."""
+    return _read_channel(path, "/truth")
 
 
 def read_events(path: str | pathlib.Path) -> list[dict]:
     """All event records ({"t_s", "text"}) of a log."""
-    out = []
-    with open(path, "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            if channel.topic.endswith("/events"):
-                out.append(json.loads(message.data))
-    return out
+    return _read_channel(path, "/events")

@@ -19,6 +19,8 @@ import time
 
 from repc_companion.link._mav import mavlink
 
+from ._daemon import wait_until
+
 OFFBOARD = 6 << 16
 AUTO_LOITER = 4 << 16 | 3 << 24
 AUTO_LAND = 4 << 16 | 6 << 24
@@ -108,13 +110,7 @@ class FakePX4:
 
     def wait(self, predicate, timeout_s: float, poll_s: float = 0.005):
         """Poll ``predicate()`` until truthy (returned) or the timeout (None)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            got = predicate()
-            if got:
-                return got
-            time.sleep(poll_s)
-        return None
+        return wait_until(predicate, timeout_s, poll_s)
 
     # -------------------------------------------------------------- wire
     def _send(self, msg) -> None:
