@@ -309,6 +309,24 @@ def test_model_correction_constructors():
     del a
 
 
+def _assert_hit_is_qp_with_bounds(s, ctrl, res, ref, dx, du, label, check_h):
+    """The hit equals quadprog on the QP rebuilt independently with the state bounds
+    ``dx`` (N+1, n) and input bounds ``du`` (N, m) (box rows: g - |G| delta), and the
+    controller's last QP has exactly those limits (and, with ``check_h``, that h)."""
+    a, b, e = _plant(s)
+    u_star = np.array([0, 0, -G_M_S2])
+    gx_t = s.state_constraints.g[None] - dx[1:] @ np.abs(s.state_constraints.G).T
+    gu_t = s.input_constraints.g[None] - du @ np.abs(s.input_constraints.G).T
+    H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0, s.q, s.r,
+                                       s.q, s.horizon, s.state_constraints.G, gx_t,
+                                       s.input_constraints.G, gu_t, res.mu0, u_star, ref,
+                                       np.zeros(3))
+    assert_u_close(res.u_sequence, qp_reference(H, h, G, g), label)
+    np.testing.assert_allclose(ctrl.last_qp[1], g, rtol=1e-9, atol=1e-9)
+    if check_h:
+        np.testing.assert_allclose(ctrl.last_qp[0], h, rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("tightening", ["box", "marginal"])
 @pytest.mark.parametrize("meas", ["full", "position"])
 def test_monotone_tube_is_the_running_maximum(tightening, meas):
@@ -331,16 +349,7 @@ def test_monotone_tube_is_the_running_maximum(tightening, meas):
     np.testing.assert_allclose(res.delta_u, du, rtol=1e-8)
     assert np.all(np.diff(res.delta_x, axis=0) >= 0) and np.all(np.diff(res.delta_u, axis=0) >= 0)
     # The hit is the QP with these limits (box rows: g - |G| delta).
-    a, b, e = _plant(s)
-    u_star = np.array([0, 0, -G_M_S2])
-    gx_t = s.state_constraints.g[None] - dx[1:] @ np.abs(s.state_constraints.G).T
-    gu_t = s.input_constraints.g[None] - du @ np.abs(s.input_constraints.G).T
-    H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0, s.q, s.r,
-                                       s.q, s.horizon, s.state_constraints.G, gx_t,
-                                       s.input_constraints.G, gu_t, res.mu0, u_star, ref,
-                                       np.zeros(3))
-    assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "monotone tube")
-    np.testing.assert_allclose(ctrl.last_qp[1], g, rtol=1e-9, atol=1e-9)
+    _assert_hit_is_qp_with_bounds(s, ctrl, res, ref, dx, du, "monotone tube", check_h=False)
     # The envelope matters here (the paper's tube shrinks somewhere), so this can fail.
     if meas == "full":
         assert np.any(dx > k * np.sqrt(var_x) * (1 + 1e-6))
@@ -368,16 +377,6 @@ def test_anchored_tube_default(meas, tightening):
     du = k * np.sqrt(var_u)
     np.testing.assert_allclose(res.delta_x, dx, rtol=1e-8)
     np.testing.assert_allclose(res.delta_u, du, rtol=1e-8)
-    a, b, e = _plant(s)
-    u_star = np.array([0, 0, -G_M_S2])
-    gx_t = s.state_constraints.g[None] - dx[1:] @ np.abs(s.state_constraints.G).T
-    gu_t = s.input_constraints.g[None] - du @ np.abs(s.input_constraints.G).T
-    H, h, G, g = independent_condensed(a, b, a @ res.mu0 + b @ u_star + e - res.mu0, s.q, s.r,
-                                       s.q, s.horizon, s.state_constraints.G, gx_t,
-                                       s.input_constraints.G, gu_t, res.mu0, u_star, ref,
-                                       np.zeros(3))
-    assert_u_close(res.u_sequence, qp_reference(H, h, G, g), "anchored tube")
     # The QP actually solved this cycle has exactly these limits (row by row, not only where
     # a row happens to be active).
-    np.testing.assert_allclose(ctrl.last_qp[1], g, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(ctrl.last_qp[0], h, rtol=1e-9, atol=1e-9)
+    _assert_hit_is_qp_with_bounds(s, ctrl, res, ref, dx, du, "anchored tube", check_h=True)
