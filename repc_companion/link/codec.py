@@ -144,6 +144,33 @@ class Odometry:
 
 
 @dataclass(frozen=True, slots=True)
+class LocalPositionNed:
+    """LOCAL_POSITION_NED (32): the autopilot's EKF position and velocity in local NED.
+
+    ArduPilot's state message (and the lockstep step marker of the bundled plant's ArduPilot
+    flavour). It carries no covariance, attitude or reset counter: see
+    :mod:`repc_companion.link.state_source`.
+
+    Attributes
+    ----------
+    time_boot_ms : int
+        Sender's time since boot (ms), as sent.
+    time_usec : int
+        The same instant in us (``time_boot_ms * 1000``, boot clock).
+    pos_ned_m : ndarray (3,)
+    vel_ned_m_s : ndarray (3,)
+        NaN fields are kept as NaN (the cycle treats a non-finite state as absent).
+    """
+
+    time_boot_ms: int
+    time_usec: int
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    src_system: int = 0
+    src_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
 class LocalPositionNedCov:
     """LOCAL_POSITION_NED_COV (64).
 
@@ -327,8 +354,8 @@ class CommandLong:
 
 
 Decoded = (
-    Odometry | LocalPositionNedCov | AttitudeQuaternion | EkfStatusReport | Heartbeat
-    | CommandAck | AttitudeTarget | CommandLong
+    Odometry | LocalPositionNed | LocalPositionNedCov | AttitudeQuaternion | EkfStatusReport
+    | Heartbeat | CommandAck | AttitudeTarget | CommandLong
 )
 
 
@@ -394,6 +421,19 @@ def _decode_odometry(msg) -> Odometry:
         estimator_type=int(msg.estimator_type),
         src_system=_src(msg)[0],
         src_component=_src(msg)[1],
+    )
+
+
+def _decode_lpn(msg) -> LocalPositionNed:
+    s, c = _src(msg)
+    t_ms = int(msg.time_boot_ms)
+    return LocalPositionNed(
+        time_boot_ms=t_ms,
+        time_usec=t_ms * 1000,
+        pos_ned_m=_ro([msg.x, msg.y, msg.z]),
+        vel_ned_m_s=_ro([msg.vx, msg.vy, msg.vz]),
+        src_system=s,
+        src_component=c,
     )
 
 
@@ -505,6 +545,7 @@ def _decode_command_long(msg) -> CommandLong:
 
 _DECODERS = {
     "ODOMETRY": _decode_odometry,
+    "LOCAL_POSITION_NED": _decode_lpn,
     "LOCAL_POSITION_NED_COV": _decode_lpn_cov,
     "ATTITUDE_QUATERNION": _decode_att_q,
     "EKF_STATUS_REPORT": _decode_ekf,

@@ -105,6 +105,31 @@ def test_odometry_unsupported_frame_raises_decode_error():
         codec.decode(through_wire(msg))
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(f32, min_size=3, max_size=3),
+       st.lists(f32, min_size=3, max_size=3), st.integers(1, 255))
+def test_local_position_ned_round_trip(t_ms, pos, vel, sysid):
+    msg = mavlink.MAVLink_local_position_ned_message(t_ms, *pos, *vel)
+    d = codec.decode(through_wire(msg, src_system=sysid, src_component=1))
+    assert isinstance(d, codec.LocalPositionNed)
+    assert d.time_boot_ms == t_ms and d.time_usec == t_ms * 1000
+    assert (d.src_system, d.src_component) == (sysid, 1)
+    assert d.pos_ned_m.shape == (3,) and d.vel_ned_m_s.shape == (3,)
+    np.testing.assert_allclose(d.pos_ned_m, _f32(pos))
+    np.testing.assert_allclose(d.vel_ned_m_s, _f32(vel))
+    assert not d.pos_ned_m.flags.writeable and not d.vel_ned_m_s.flags.writeable
+
+
+def test_local_position_ned_keeps_nan_fields():
+    msg = mavlink.MAVLink_local_position_ned_message(1500, 1.0, NAN, -2.0, NAN, 0.5, NAN)
+    d = codec.decode(through_wire(msg))
+    assert d.time_usec == 1_500_000
+    assert d.pos_ned_m[0] == 1.0 and math.isnan(d.pos_ned_m[1]) and d.pos_ned_m[2] == -2.0
+    assert math.isnan(d.vel_ned_m_s[0]) and d.vel_ned_m_s[1] == 0.5
+    assert math.isnan(d.vel_ned_m_s[2])
+    assert "LOCAL_POSITION_NED" in codec.CONSUMED_TYPES
+
+
 def test_local_position_ned_cov_9x9():
     a = np.arange(81, dtype=float).reshape(9, 9) / 100.0
     cov = a @ a.T + np.eye(9)
