@@ -17,6 +17,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "repc_companion.bench.adaptation",
         "time the model learners (update + predict per step)",
     ),
+    "report": ("repc_companion.report.command", "plots and summary.md of one flight log"),
+    "monitor": ("repc_companion.monitor.command", "live terminal view of a daemon over Zenoh"),
 }
 
 
