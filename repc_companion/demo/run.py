@@ -141,7 +141,8 @@ def summarize(cfg, truth_path, daemon_log, summary_path, wall_s, merged_path=Non
     if merged_path is not None:
         plant_events = {k: k.rsplit("/", 1)[0] + "/plant_events" for k in truth_ch
                         if k.endswith("/events")}
-        merge_logs(merged_path, [daemon_log, truth_path], renames=[None, plant_events])
+        merge_logs(merged_path, [daemon_log, truth_path], renames=[None, plant_events],
+                   metadata={"repc.flight": {"config": json.dumps(cfg)}})
     sim_s = (truth[-1]["t_s"] - truth[0]["t_s"]) if truth else 0.0
     return {**m, "db_size": daemon["db_size"], "hits": daemon["hits"],
             "misses": daemon["misses"], "query_us": _pp(daemon["query_us"]),

@@ -199,6 +199,12 @@ def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[d
     return out
 
 
+def read_metadata(path) -> dict[str, dict[str, str]]:
+    """The MCAP metadata records of a file, ``{name: {key: value}}`` (later names win)."""
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+
 def _iter_file(path, topics, rename: Mapping[str, str]):
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -210,15 +216,17 @@ def _iter_file(path, topics, rename: Mapping[str, str]):
 
 def merge_logs(out_path, in_paths: Iterable, topics: Iterable[str] | None = None,
                compression: str = "zstd",
-               renames: Sequence[Mapping[str, str] | None] | None = None) -> dict[str, int]:
+               renames: Sequence[Mapping[str, str] | None] | None = None,
+               metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
     """Merge MCAP files (e.g. the daemon's log and the plant's truth log) into ``out_path``.
 
     Messages of all inputs are interleaved by log time; channels with the same (output)
     topic, encoding and schema are joined. ``topics`` selects input topics (before
     renaming). ``renames`` is one ``{input topic: output topic}`` mapping (or None) per input,
     e.g. ``[None, {"repc/v1/events": "repc/v1/sim_events"}]`` to keep the plant's events
-    apart from the daemon's. ``out_path`` must not be one of the inputs. Returns the message
-    count per output topic.
+    apart from the daemon's. ``metadata`` (``{name: {key: str}}``) is written as MCAP
+    metadata records (e.g. the flight's settings, read back by :func:`read_metadata`).
+    ``out_path`` must not be one of the inputs. Returns the message count per output topic.
     """
     in_paths = [os.fspath(p) for p in in_paths]
     out_path = os.fspath(out_path)
@@ -256,5 +264,7 @@ def merge_logs(out_path, in_paths: Iterable, topics: Iterable[str] | None = None
                           sequence=seq[cid])
             seq[cid] += 1
             counts[topic] = counts.get(topic, 0) + 1
+        for name, data in (metadata or {}).items():
+            w.add_metadata(str(name), {str(k): str(v) for k, v in data.items()})
         w.finish()
     return counts
