@@ -73,9 +73,17 @@ class LinkSection(_Section):
     source_component: int = Field(191, ge=1, le=255)
     target_system: int | None = Field(None, ge=1, le=255)
     signing_key: str | None = None
+    # Requested rate of the state message (ODOMETRY or LOCAL_POSITION_NED, per state_source).
     odometry_rate_hz: float = Field(100.0, gt=0, le=1000)
     max_state_age_s: float = Field(0.05, gt=0)
     noise: dict[str, Any] = Field(default_factory=dict)
+    # Where the controller's state comes from: "odometry" (ODOMETRY, PX4), "local_position"
+    # (LOCAL_POSITION_NED + ATTITUDE_QUATERNION + EKF_STATUS_REPORT [+ LOCAL_POSITION_NED_COV],
+    # ArduPilot), "auto" (by supervisor.autopilot). See link/state_source.py.
+    state_source: Literal["auto", "odometry", "local_position"] = "auto"
+    # The LOCAL_POSITION_NED assembly: EKF normalized variance -> SI mapping, ages, reset
+    # threshold, stream rates (link.state_source.LocalPositionMapping; units in the names).
+    local_position: dict[str, Any] = Field(default_factory=dict)
 
 
 class ControllerSection(_Section):
@@ -186,6 +194,7 @@ class Settings:
     persistence: PersistenceSection
     log: LogSection
     loop: LoopSection
+    local_position: Any = None  # link.state_source.LocalPositionMapping (link.local_position)
 
     @property
     def database_path(self) -> Path:
@@ -301,6 +310,7 @@ def _lag_inputs(adaptation: dict, n: int) -> dict:
 def build_settings(raw: dict) -> Settings:
     """Validate a parsed YAML mapping into ``Settings``."""
     from repc_companion.link.measurement_noise import NoiseMapping
+    from repc_companion.link.state_source import LocalPositionMapping
 
     if raw is None:
         raw = {}
@@ -324,6 +334,8 @@ def build_settings(raw: dict) -> Settings:
     tel_raw.setdefault("vehicle_id", root.vehicle.id)
     tel = dataclass_from_dict(TelemetrySettings, tel_raw, "telemetry")
     noise = dataclass_from_dict(NoiseMapping, root.link.noise, "link.noise")
+    local_position = dataclass_from_dict(LocalPositionMapping, root.link.local_position,
+                                         "link.local_position")
     try:
         mission = mission_from_dict(root.mission, path="mission")
     except ValueError as exc:
@@ -331,7 +343,7 @@ def build_settings(raw: dict) -> Settings:
     return Settings(raw, root.vehicle, params, model, root.link, noise,
                     root.controller.mode, ctrl, adapt, mission, root.takeoff, sup, tel,
                     root.persistence,
-                    root.log, root.loop)
+                    root.log, root.loop, local_position)
 
 
 def load_settings(path, overrides: dict | None = None) -> Settings:

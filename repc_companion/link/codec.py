@@ -91,6 +91,16 @@ def quat_to_rotmat(q_wxyz) -> np.ndarray:
     ])
 
 
+def normalize_quat(q_wxyz) -> np.ndarray:
+    """Unit quaternion (4,) (w, x, y, z) of ``q_wxyz``; NaN (4,) when zero or non-finite."""
+    qw, qx, qy, qz = (float(v) for v in q_wxyz)
+    n2 = qw * qw + qx * qx + qy * qy + qz * qz
+    if math.isfinite(n2) and n2 > 1e-18:
+        inv = 1.0 / math.sqrt(n2)
+        return np.array([qw * inv, qx * inv, qy * inv, qz * inv])
+    return np.full(4, np.nan)
+
+
 # --------------------------------------------------------------------------- decoded types
 
 
@@ -383,13 +393,7 @@ def decode_heartbeat_mode(autopilot: int, custom_mode: int) -> tuple[str, int, i
 def _decode_odometry(msg) -> Odometry:
     if msg.frame_id not in _POSE_FRAMES:
         raise DecodeError(f"ODOMETRY frame_id {msg.frame_id} not LOCAL_NED/LOCAL_FRD")
-    qw, qx, qy, qz = (float(v) for v in msg.q)
-    n2 = qw * qw + qx * qx + qy * qy + qz * qz
-    if math.isfinite(n2) and n2 > 1e-18:
-        inv = 1.0 / math.sqrt(n2)
-        q = np.array([qw * inv, qx * inv, qy * inv, qz * inv])
-    else:
-        q = np.full(4, np.nan)
+    q = normalize_quat(msg.q)
     vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
     vel_cov, vel_info = unpack_upper_triangle(msg.velocity_covariance, 6)
     if msg.child_frame_id == _BODY_FRD:
