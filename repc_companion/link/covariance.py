@@ -11,6 +11,7 @@ MAVLink sends a symmetric n x n covariance as its upper triangle, row-major
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,8 +84,11 @@ def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, Covariance
         None when ``info.known`` is False.
     info : CovarianceInfo
     """
-    tri = np.array(values, dtype=np.float64)
     rows, cols, dpos = _indices(n)
+    fast = _diagonal_fast_path(values, n, dpos)
+    if fast is not None:
+        return fast
+    tri = np.array(values, dtype=np.float64)
     if tri.shape != rows.shape:
         raise ValueError(f"expected {rows.size} covariance floats, got {tri.shape}")
     if tri[0] != tri[0]:  # NaN
@@ -111,6 +115,35 @@ def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, Covariance
         reason = "" if psd else f"not positive semi-definite (min eigenvalue {min_eig:.3g})"
     cov.setflags(write=False)
     return cov, CovarianceInfo(True, full, psd, reason)
+
+
+_DIAG_POS: dict[int, tuple[tuple[int, ...], tuple[int, ...]]] = {}
+
+
+def _diagonal_fast_path(values, n: int, dpos: np.ndarray):
+    """The common case on the latency path, in plain floats (no array until the result): a
+    finite non-negative diagonal whose off-diagonals are all NaN (PX4) or all zero. Returns
+    what the general path would, or None to take the general path."""
+    pos = _DIAG_POS.get(n)
+    if pos is None:
+        d = tuple(int(k) for k in dpos)
+        pos = _DIAG_POS[n] = (d, tuple(k for k in range(triangle_length(n)) if k not in d))
+    dpos_t, off_t = pos
+    if len(values) != len(dpos_t) + len(off_t):
+        return None
+    diag = [float(values[k]) for k in dpos_t]
+    if not all(math.isfinite(v) and v >= 0.0 for v in diag):
+        return None
+    off = [float(values[k]) for k in off_t]
+    if off and all(v != v for v in off):   # NaN off-diagonals: not reported
+        full = False
+    elif all(v == 0.0 for v in off):
+        full = True
+    else:
+        return None
+    cov = np.diag(diag)
+    cov.setflags(write=False)
+    return cov, CovarianceInfo(True, full, True, "")
 
 
 def pack_upper_triangle(cov: np.ndarray) -> list[float]:

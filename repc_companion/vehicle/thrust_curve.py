@@ -17,6 +17,7 @@ up as a constant z-axis acceleration disturbance that the model learner corrects
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,8 +77,11 @@ class ThrustCurve:
 
         Scalar in -> float out; array in -> array of the same shape.
         """
-        s = np.clip(np.asarray(throttle, dtype=float), 0.0, 1.0)
         a = self.thr_mdl_fac
+        if isinstance(throttle, float | int):      # scalar fast path (the control loop)
+            s = min(max(float(throttle), 0.0), 1.0) if throttle == throttle else math.nan
+            return self.t_max_n * (a * s + (1.0 - a) * s * s)
+        s = np.clip(np.asarray(throttle, dtype=float), 0.0, 1.0)
         t = self.t_max_n * (a * s + (1.0 - a) * s * s)
         return float(t) if t.ndim == 0 else t
 
@@ -87,8 +91,14 @@ class ThrustCurve:
         Inverts the quadratic with the cancellation-free root
         ``s = 2 r / (a + sqrt(a^2 + 4 (1 - a) r))``, ``r = T / T_max`` (exact for a = 0 and 1).
         """
-        r = np.clip(np.asarray(thrust_n, dtype=float) / self.t_max_n, 0.0, 1.0)
         a = self.thr_mdl_fac
+        if isinstance(thrust_n, float | int) and thrust_n == thrust_n:   # scalar fast path
+            r = min(max(float(thrust_n) / self.t_max_n, 0.0), 1.0)
+            if not r > 0.0:
+                return 0.0
+            den = a + math.sqrt(a * a + 4.0 * (1.0 - a) * r)
+            return min(max(2.0 * r / (den if den > 0.0 else 1.0), 0.0), 1.0)
+        r = np.clip(np.asarray(thrust_n, dtype=float) / self.t_max_n, 0.0, 1.0)
         den = a + np.sqrt(a * a + 4.0 * (1.0 - a) * r)
         with np.errstate(divide="ignore", invalid="ignore"):
             s = np.where(r > 0.0, 2.0 * r / np.where(den > 0.0, den, 1.0), 0.0)
