@@ -1,0 +1,94 @@
+"""summary.md of one flight: the demo metrics (``demo.metrics.flight_metrics``, from the
+plant's truth when the log has it, from the daemon's estimate otherwise), the daemon's own
+statistics (its closing ``summary`` event) and the list of events."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from repc_companion.demo.metrics import flight_metrics
+
+_VIOLATION_KEYS = ("violations", "violating_steps", "max_violation")
+
+
+def report_metrics(fl) -> dict:
+    """``flight_metrics`` over the truth (or the estimate), plus where they came from.
+
+    Without known limits the violation metrics are None (not zero)."""
+    source = fl.truth if fl.has_truth else fl.state
+    vmax = fl.vel_max_m_s if fl.vel_max_m_s is not None else np.full(3, np.inf)
+    m = flight_metrics(source, fl.control, vmax)
+    if fl.vel_max_m_s is None:
+        m.update(dict.fromkeys(_VIOLATION_KEYS))
+    return m
+
+
+def _cell(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (list, dict)):
+        return json.dumps(v)
+    return str(v)
+
+
+def _esc(s: str) -> str:
+    return str(s).replace("|", "\\|").replace("\n", " ")
+
+
+def write_summary(fl, metrics: dict, plots: list[str], path) -> str:
+    """Write summary.md; returns its text."""
+    cfg = fl.config or {}
+    lines = [f"# Flight report: {fl.path}", ""]
+    lines.append(f"- vehicle: {fl.vehicle_id}" + (f" (truth channel `{fl.truth_topic}`)"
+                                                  if fl.truth_topic else ""))
+    if cfg:
+        lines.append(f"- controller: {cfg.get('controller', {}).get('mode', '?')}, mission: "
+                     f"{cfg.get('mission', {}).get('type', '?')}")
+    vmax = (f"{[float(x) for x in fl.vel_max_m_s]} m/s (from {fl.vel_max_source})"
+            if fl.vel_max_m_s is not None
+            else "unknown (not in the log; pass --vel-max-m-s): violation metrics n/a")
+    lines.append(f"- velocity limits |v_i| <= {vmax}")
+    tc = [m["t_s"] for m in fl.control if m.get("t_s") is not None]
+    if tc:
+        lines.append(f"- controlled from t = {tc[0]:.2f} s to {tc[-1]:.2f} s "
+                     f"({len(fl.control)} control cycles, {len(fl.tube)} tube messages)")
+    if fl.has_truth:
+        lines.append("- **metrics from the plant's ground truth** (`truth` channel), never "
+                     "from the controller's estimate")
+    else:
+        lines.append("- **metrics from the estimate**: this log has no truth channel (a real "
+                     "flight's daemon log), so they are the controller's own view")
+    lines += ["", "## Metrics", "", "| metric | value |", "|---|---|"]
+    for k, v in metrics.items():
+        lines.append(f"| {k} | {_cell(v)} |")
+    daemon = fl.summary_event
+    if daemon:
+        lines += ["", "## Daemon statistics (its closing summary event)", "",
+                  "| statistic | value |", "|---|---|"]
+        for k in ("db_size", "hits", "misses", "added", "derived", "deadline_misses", "state"):
+            if k in daemon:
+                lines.append(f"| {k} | {_cell(daemon[k])} |")
+        for k in ("query_us", "cycle_us"):
+            d = daemon.get(k)
+            if isinstance(d, dict):
+                lines.append(f"| {k} p50 / p99 / max | {_cell(d.get('p50'))} / "
+                             f"{_cell(d.get('p99'))} / {_cell(d.get('max'))} |")
+    lines += ["", "## Plots", ""]
+    lines += [f"- [{p}]({p})" for p in plots]
+    lines += ["", "## Events", "", "| t (s) | source | severity | kind | message |",
+              "|---|---|---|---|---|"]
+    rows = [(e.get("t_s"), "daemon", e.get("severity", ""), e.get("kind", ""),
+             e.get("message", "")) for e in fl.events]
+    rows += [(e.get("t_s"), "plant", "", "", e.get("text", "")) for e in fl.plant_events]
+    rows.sort(key=lambda r: r[0] if r[0] is not None else -1.0)
+    for t, src, sev, kind, msg in rows:
+        ts = f"{t:.2f}" if isinstance(t, (int, float)) else "?"
+        lines.append(f"| {ts} | {src} | {sev} | {_esc(kind)} | {_esc(msg)} |")
+    text = "\n".join(lines) + "\n"
+    with open(path, "w") as f:
+        f.write(text)
+    return text
