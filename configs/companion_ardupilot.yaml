@@ -12,11 +12,16 @@
 #   SERIALn_PROTOCOL = 2 (MAVLink 2), SERIALn_BAUD = 921 (921600) on the companion's port.
 #   MOT_THST_HOVER / MOT_THST_EXPO: use them for vehicle.hover_throttle / thr_mdl_fac.
 #
-# KNOWN LIMITATION (see the issue-5 report): ArduPilot streams LOCAL_POSITION_NED,
-# ATTITUDE_QUATERNION and EKF_STATUS_REPORT, not ODOMETRY; the daemon's control cycle reads the
-# state from ODOMETRY only, so against ArduPilot it stays in IDLE (waiting for a state) and never
-# requests GUIDED_NOGPS. This file is the configuration to fly with once the link layer maps
-# LOCAL_POSITION_NED + EKF_STATUS_REPORT to the controller's state.
+#   Stream rates: the daemon asks with SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED at
+#     link.odometry_rate_hz, ATTITUDE_QUATERNION and EKF_STATUS_REPORT at the rates below.
+#   EK3_SRC1_POSXY / VELXY / POSZ / YAW = 6 (ExternalNAV) for a VO source (VISION_POSITION_ESTIMATE
+#     or ODOMETRY into the autopilot); VISO_TYPE set; VISO_POS_M_NSE / VISO_VEL_M_NSE match the
+#     floors below.
+#
+# State: ArduPilot streams no ODOMETRY. With link.state_source auto (ardupilot) the daemon
+# assembles the controller's state from LOCAL_POSITION_NED (the state message), the newest
+# ATTITUDE_QUATERNION and EKF_STATUS_REPORT (+ LOCAL_POSITION_NED_COV when requested and fresh);
+# see repc_companion/link/state_source.py for the mapping and README "Flying ArduPilot".
 vehicle:
   id: copter1
   params: quadrotor_0_79kg
@@ -27,8 +32,25 @@ link:
   url: /dev/ttyTHS1,921600     # pymavlink "DEVICE,BAUD"; needs pyserial and the dialout group
   source_system: 1
   source_component: 191
-  odometry_rate_hz: 100
+  odometry_rate_hz: 100        # LOCAL_POSITION_NED rate (the state message of this source)
   max_state_age_s: 0.05
+  state_source: auto           # auto -> local_position for ardupilot (odometry for px4)
+  local_position:
+    # EKF_STATUS_REPORT normalized value (sqrt of the innovation test ratio, 1.0 = at the gate)
+    # -> sigma = max(floor, value * gate sigma). Conservative: a value at the gate means 0.5 m.
+    ekf_vel_gate_sigma_m_s: 0.5
+    ekf_pos_horiz_gate_sigma_m: 0.5
+    ekf_pos_vert_gate_sigma_m: 0.5
+    ekf_vel_sigma_floor_m_s: 0.05  # >= the VO velocity noise (VISO_VEL_M_NSE)
+    ekf_pos_sigma_floor_m: 0.03    # >= the VO position noise (VISO_POS_M_NSE)
+    ekf_max_normalized: 1.0        # above: the EKF rejects that measurement -> covariance unusable
+    ekf_max_age_s: 1.0             # EKF_STATUS_REPORT older than this (receive time) -> unusable
+    attitude_max_age_s: 0.1        # ATTITUDE_QUATERNION older than this (time_boot_ms) -> q NaN
+    reset_jump_m: 0.5              # jump off the constant-velocity prediction -> synthetic reset
+    attitude_rate_hz: 50
+    ekf_status_rate_hz: 10
+    cov_rate_hz: 0                 # LOCAL_POSITION_NED_COV: not streamed by ArduPilot (0 = not asked)
+    cov_max_age_s: 0.1
 controller:
   mode: robust-epc
   horizon: 25
