@@ -8,6 +8,11 @@ Two interchangeable representations with O(s^2) work per added feature vector (s
 ``InverseGram``
     Keeps ``P = G^-1`` and updates it by Sherman-Morrison (BLAS ``dsymv``/``dsyr``).
 
+``PackedInverseGram``
+    ``P`` in packed upper-triangle storage with one pending rank-1 term, ``P = P_stored -
+    c v v^T``; updated only by the compiled ISSGPR kernel (``_kernels.c``), which folds the
+    pending term into the triangle in the same sweep that computes ``P phi``.
+
 Both give the gain ``k = G_new^-1 phi`` that turns ridge regression into an exact recursion:
 ``w_new = w + k (y - phi^T w)``.
 """
@@ -90,3 +95,49 @@ class InverseGram:
     def reset(self) -> None:
         self._p[:] = 0.0
         self._p[np.diag_indices(self.size)] = 1.0 / self.reg
+
+
+class PackedInverseGram:
+    """``P = G^-1`` as the compiled ISSGPR kernel keeps it (the kernel updates it in place).
+
+    Attributes
+    ----------
+    packed : ndarray, shape (s (s + 1) / 2,)
+        Stored upper triangle, column after column (column j: ``P[0..j, j]``).
+    pending_v : ndarray, shape (s,)
+    pending_c : ndarray, shape (1,)
+        The rank-1 term not yet folded in: ``P = P_stored - c v v^T`` (c = 0: none).
+    """
+
+    def __init__(self, size: int, reg: float) -> None:
+        self.size = size
+        self.reg = float(reg)
+        self.packed = np.zeros(size * (size + 1) // 2)
+        self.pending_v = np.zeros(size)
+        self.pending_c = np.zeros(1)
+        self._diag = np.arange(size) * (np.arange(size) + 3) // 2  # offsets of P[j, j]
+        self.reset()
+
+    def inverse(self) -> np.ndarray:
+        """``P`` itself (s, s), pending term included (diagnostics and tests only)."""
+        rows, cols = np.triu_indices(self.size)
+        order = np.lexsort((rows, cols))  # column-major order of the packed storage
+        p = np.zeros((self.size, self.size))
+        p[rows[order], cols[order]] = self.packed
+        p = p + np.triu(p, 1).T
+        return p - self.pending_c[0] * np.outer(self.pending_v, self.pending_v)
+
+    def solve(self, v: np.ndarray) -> np.ndarray:
+        return self.inverse() @ v
+
+    def quad(self, phi: np.ndarray) -> float:
+        return float(phi @ self.solve(phi))
+
+    def matrix(self) -> np.ndarray:
+        return np.linalg.inv(self.inverse())
+
+    def reset(self) -> None:
+        self.packed[:] = 0.0
+        self.packed[self._diag] = 1.0 / self.reg
+        self.pending_v[:] = 0.0
+        self.pending_c[:] = 0.0

@@ -13,13 +13,18 @@ regression in this feature space, solved recursively, gives the GP predictive me
 predictive mean above, which is what the recursion computes.) Outputs are element-wise: the
 features and the Gram factor are shared, one weight column per output. Memory and time per
 sample are O(D^2), independent of the number of samples seen.
+
+With the compiled kernel (``kernels``; ``gram_update = "inverse"``) ``update`` and ``predict``
+are each one C call on the same state: features, the Sherman-Morrison update of P (packed
+upper triangle, ``PackedInverseGram``), the weight update, the prediction.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from repc_companion.adaptation.gram import CholeskyGram, InverseGram
+from repc_companion.adaptation import kernels
+from repc_companion.adaptation.gram import CholeskyGram, InverseGram, PackedInverseGram
 from repc_companion.adaptation.settings import ISSGPRSettings
 from repc_companion.adaptation.status import SampleStatus
 
@@ -38,9 +43,18 @@ class ISSGPR:
         ``len(settings.length_scales)`` must equal ``n_inputs``.
     n_inputs, n_outputs : int
         d and p.
+    impl : {"auto", "c", "numpy"}
+        Implementation of ``update`` / ``predict`` (see ``kernels.resolve``); the compiled one
+        covers ``gram_update = "inverse"``.
+
+    Attributes
+    ----------
+    impl : {"c", "numpy"}
+        The implementation that runs.
     """
 
-    def __init__(self, settings: ISSGPRSettings, n_inputs: int, n_outputs: int) -> None:
+    def __init__(self, settings: ISSGPRSettings, n_inputs: int, n_outputs: int,
+                 impl: str = "auto") -> None:
         if len(settings.length_scales) != n_inputs:
             raise ValueError(
                 f"issgpr.length_scales has {len(settings.length_scales)} entries, the learner "
@@ -56,10 +70,33 @@ class ISSGPR:
         )
         self._scale = settings.signal_std / np.sqrt(n_freq)
         self.noise_var = settings.noise_std**2
-        gram_cls = CholeskyGram if settings.gram_update == "cholesky" else InverseGram
-        self.gram = gram_cls(2 * n_freq, self.noise_var)
+        supported = settings.gram_update == "inverse"
+        self.impl = kernels.resolve(impl, supported)
+        kernels.announce("issgpr", self.impl, kernels.why_not_compiled(supported))
         self.weights = np.zeros((2 * n_freq, n_outputs))  # (2D, p)
-        self.n_samples = 0
+        self._counts = np.zeros(1, dtype=np.int64)  # samples accepted
+        if self.impl == "c":
+            self.gram = PackedInverseGram(2 * n_freq, self.noise_var)
+            kernel = kernels.compiled.IssgprKernel(
+                frequencies=self.frequencies, weights=self.weights, packed=self.gram.packed,
+                pending_v=self.gram.pending_v, pending_c=self.gram.pending_c,
+                counts=self._counts, n_frequencies=n_freq, n_inputs=n_inputs,
+                n_outputs=n_outputs, scale=float(self._scale), statuses=kernels.STATUSES,
+                empty=np.empty, asarray=kernels.asarray_f64)
+            # one C call per update / prediction: the kernel's methods replace the numpy ones
+            self.update, self.predict = kernel.update, kernel.predict
+        else:
+            gram_cls = CholeskyGram if settings.gram_update == "cholesky" else InverseGram
+            self.gram = gram_cls(2 * n_freq, self.noise_var)
+
+    @property
+    def n_samples(self) -> int:
+        """Samples accepted since construction or the last ``reset(clear=True)``."""
+        return int(self._counts[0])
+
+    @n_samples.setter
+    def n_samples(self, value: int) -> None:
+        self._counts[0] = value
 
     def features(self, zeta: np.ndarray) -> np.ndarray:
         """phi(zeta), shape (2D,) (a new array)."""

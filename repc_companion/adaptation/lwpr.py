@@ -18,6 +18,10 @@ Each field j keeps, per output i, an incremental partial-least-squares model wit
 uses the local linear models ``yhat_ji`` (the PLS form of alpha_j + beta_j^T (zeta - m_j)).
 Bounded cost: one batched activation over at most ``max_fields`` centres, then the
 ``max_updates_per_step`` / ``max_predict_fields`` most activated fields only.
+
+With the compiled kernel (``kernels``) ``update`` and ``predict`` are each one C call on the
+same preallocated arrays (activations, field creation, the PLS updates, the prediction); the
+numpy code below is the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import math
 
 import numpy as np
 
+from repc_companion.adaptation import kernels
 from repc_companion.adaptation.issgpr import inverse_length_scales
 from repc_companion.adaptation.settings import LWPRSettings
 from repc_companion.adaptation.status import SampleStatus
@@ -83,9 +88,13 @@ class LWPR:
         ``len(settings.length_scales)`` must equal ``n_inputs``.
     n_inputs, n_outputs : int
         d and p.
+    impl : {"auto", "c", "numpy"}
+        Implementation of ``update`` / ``predict`` (see ``kernels.resolve``).
 
     Attributes
     ----------
+    impl : {"c", "numpy"}
+        The implementation that runs.
     n_fields : int
         Receptive fields created so far (<= ``settings.max_fields``).
     centres : ndarray, shape (n_fields, d)
@@ -96,7 +105,8 @@ class LWPR:
         Fields re-used for a new centre at the cap (``when_full=replace_least_recent``).
     """
 
-    def __init__(self, settings: LWPRSettings, n_inputs: int, n_outputs: int) -> None:
+    def __init__(self, settings: LWPRSettings, n_inputs: int, n_outputs: int,
+                 impl: str = "auto") -> None:
         if len(settings.length_scales) != n_inputs:
             raise ValueError(
                 f"lwpr.length_scales has {len(settings.length_scales)} entries, the learner "
@@ -116,10 +126,39 @@ class LWPR:
         self._offset = np.zeros((cap, n_outputs))
         self._slope = np.zeros((cap, n_outputs, n_inputs))
         self._last_used = np.zeros(cap, dtype=np.int64)  # sample count of the last update
-        self.n_samples = 0
-        self.n_fields = 0
-        self.n_refused_fields = 0
-        self.n_replaced_fields = 0
+        # n_fields, n_samples, n_refused_fields, n_replaced_fields (shared with the kernel)
+        self._counts = np.zeros(4, dtype=np.int64)
+        self.impl = kernels.resolve(impl)
+        kernels.announce("lwpr", self.impl, kernels.why_not_compiled())
+        if self.impl == "c":
+            kernel = kernels.compiled.LwprKernel(
+                inv_scale=self._inv_scale, centres=self._c, centres_sq=self._c_sq,
+                stats=self._stats, offset=self._offset, slope=self._slope,
+                last_used=self._last_used, counts=self._counts, n_inputs=n_inputs,
+                n_outputs=n_outputs, n_projections=settings.n_projections, max_fields=cap,
+                max_updates_per_step=settings.max_updates_per_step,
+                max_predict_fields=settings.max_predict_fields, forgetting=float(self._lam),
+                pls_ridge=float(self._ridge), w_gen=settings.w_gen,
+                w_prune_min=settings.w_prune_min,
+                replace=settings.when_full == "replace_least_recent",
+                statuses=kernels.STATUSES, empty=np.empty, asarray=kernels.asarray_f64)
+            # one C call per update / prediction: the kernel's methods replace the numpy ones
+            self.update, self.predict = kernel.update, kernel.predict
+
+    def _counter(i: int, doc: str):  # a property factory, used in the class body only
+        def get(self) -> int:
+            return int(self._counts[i])
+
+        def set_(self, value: int) -> None:
+            self._counts[i] = value
+
+        return property(get, set_, doc=doc)
+
+    n_fields = _counter(0, "Receptive fields created so far (<= max_fields).")
+    n_samples = _counter(1, "Samples learned (accepted) since construction or a clear.")
+    n_refused_fields = _counter(2, "New fields refused at the cap (when_full = refuse).")
+    n_replaced_fields = _counter(3, "Fields re-used at the cap (replace_least_recent).")
+    del _counter
 
     # -- activations ---------------------------------------------------------------------
     def _activations(self, s: np.ndarray) -> np.ndarray:

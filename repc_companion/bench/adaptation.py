@@ -13,6 +13,10 @@ prediction, gate, learner, filter, mapping):
 * predict only: the part that must precede the controller when the update is deferred until
   after the command is sent (the update does not need to be on the control path).
 
+The stream's rows are split into lists of (d,) / (p,) arrays beforehand, so that a timed call
+is the learner work and not the indexing of the stream. Each learner line names the
+implementation that ran (``impl c``: the compiled kernel, ``impl numpy``: the reference).
+
 OpenBLAS runs level-2 calls (the ISSGPR Gram update) on several threads; on a loaded 2-core
 machine that was measured 10x slower. ``--blas-threads 1`` (default) limits the loaded OpenBLAS
 libraries to one thread for the run; 0 leaves them as they are.
@@ -32,6 +36,7 @@ import numpy as np
 from repc_companion.adaptation import (
     AdaptationSettings,
     ISSGPRSettings,
+    kernels,
     make_adaptation,
     make_learner,
 )
@@ -151,27 +156,29 @@ def _bench_one(name: str, args, zeta: np.ndarray, rho: np.ndarray, model) -> Non
     learner = make_learner(settings, 9, DT_S)
     period_s = args.period_ms / 1e3
     n_total = zeta.shape[0]
+    zeta_rows, rho_rows = list(zeta), list(rho)  # no numpy indexing inside the timed calls
 
     def learner_step(i: int) -> None:
         k = i % (n_total - 1)
-        learner.update(zeta[k], rho[k])
-        learner.predict(zeta[k + 1])
+        learner.update(zeta_rows[k], rho_rows[k])
+        learner.predict(zeta_rows[k + 1])
 
     warm = min(args.warmup_samples, n_total - 1)
     for i in range(warm):
-        learner.update(zeta[i], rho[i])
+        learner.update(zeta_rows[i], rho_rows[i])
     pos = warm
     tight = _time_calls(learner_step, args.tight_steps, pos, False, period_s)
     pos += args.tight_steps
     paced = _time_calls(learner_step, args.paced_steps, pos, True, period_s)
     pos += args.paced_steps
-    predict_tight = _time_calls(lambda i: learner.predict(zeta[i % n_total]), args.tight_steps,
-                                pos, False, period_s)
-    predict_paced = _time_calls(lambda i: learner.predict(zeta[i % n_total]), args.paced_steps,
-                                pos, True, period_s)
-    extra = ""
+    predict_tight = _time_calls(lambda i: learner.predict(zeta_rows[i % n_total]),
+                                args.tight_steps, pos, False, period_s)
+    predict_paced = _time_calls(lambda i: learner.predict(zeta_rows[i % n_total]),
+                                args.paced_steps, pos, True, period_s)
+    extra = f"  (impl {getattr(learner, 'impl', 'numpy')}"
     if hasattr(learner, "n_fields"):
-        extra = f"  (fields {learner.n_fields}/{learner.settings.max_fields})"
+        extra += f", fields {learner.n_fields}/{learner.settings.max_fields}"
+    extra += ")"
     print(f"{name:16s} learner update+predict  tight {_fmt(tight)} | paced {_fmt(paced)}{extra}")
     print(f"{'':16s} learner predict only     tight {_fmt(predict_tight)} | paced "
           f"{_fmt(predict_paced)}")
@@ -179,9 +186,11 @@ def _bench_one(name: str, args, zeta: np.ndarray, rho: np.ndarray, model) -> Non
     adapt = make_adaptation(settings, model, DT_S)
     adapt.learner = learner  # the warmed-up learner
 
+    x_rows, u_rows = list(zeta[:, :6]), list(zeta[:, 6:])
+
     def cycle(i: int) -> None:
         k = i % (n_total - 1)
-        x_prev, u_prev, x_k = zeta[k, :6], zeta[k, 6:], zeta[k + 1, :6]
+        x_prev, u_prev, x_k = x_rows[k], u_rows[k], x_rows[k + 1]
         adapt.observe(x_k, u_prev, x_prev)
         adapt.correction(x_k, u_prev)
 
@@ -198,8 +207,8 @@ def _bench_one(name: str, args, zeta: np.ndarray, rho: np.ndarray, model) -> Non
 
             def step(i: int, lr=fresh) -> None:
                 k = i % (n_total - 1)
-                lr.update(zeta[k], rho[k])
-                lr.predict(zeta[k + 1])
+                lr.update(zeta_rows[k], rho_rows[k])
+                lr.predict(zeta_rows[k + 1])
 
             t = _time_calls(step, block, b * block, False, period_s)
             cells.append(f"{np.percentile(t, 50) * 1e6:.0f}")
@@ -247,6 +256,10 @@ def _run(args, names: list[str]) -> int:
                     args.growth_samples) + 2
     zeta, rho = _stream(n_samples, args.seed)
     model = QuadrotorTranslational(QUADROTOR_0_79KG)
+    print("learner kernels: " + ("compiled C (repc_companion.adaptation._kernels) for lwpr and "
+                                 "issgpr (gram inverse); numpy otherwise"
+                                 if not kernels.why_not_compiled()
+                                 else f"numpy only ({kernels.why_not_compiled()})"))
     print(f"learner input d = 9 (x, u), outputs p = 3 (velocity residual), period "
           f"{args.period_ms:g} ms, warm-up {args.warmup_samples} samples, ISSGPR D = "
           f"{args.n_frequencies}")

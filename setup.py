@@ -1,0 +1,23 @@
+"""Build of the optional compiled learner kernels (metadata lives in pyproject.toml).
+
+``repc_companion.adaptation._kernels`` is a plain CPython C extension (no numpy C API). It is
+optional: without a C compiler the package still installs and the numpy learners run.
+"""
+
+import sys
+
+from setuptools import Extension, setup
+
+_FLAGS = [] if sys.platform == "win32" else ["-O3", "-fopenmp-simd", "-fno-math-errno",
+                                             "-std=c11"]
+
+setup(
+    ext_modules=[
+        Extension(
+            "repc_companion.adaptation._kernels",
+            sources=["repc_companion/adaptation/_kernels.c"],
+            extra_compile_args=_FLAGS,
+            optional=True,
+        )
+    ]
+)
