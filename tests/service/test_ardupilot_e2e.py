@@ -1,0 +1,115 @@
+"""ArduPilot (GUIDED_NOGPS) end to end: the bundled plant with ``--flavour ardupilot`` and the
+daemon as separate processes on real loopback UDP MAVLink, lockstep, seeded.
+
+The plant then streams LOCAL_POSITION_NED (the step marker), ATTITUDE_QUATERNION and
+EKF_STATUS_REPORT and no ODOMETRY: the daemon's state comes from
+``link.state_source: auto`` -> ``local_position`` (``link/state_source.py``). The plant runs
+the bundled scenario with ``autopilot.guid_options: 8`` (GUID_OPTIONS bit 3: ``thrust`` is
+thrust, as the README requires on a real ArduCopter). Outcomes come from the plant's truth log.
+
+Default: ``linear_noise`` with Robust EPC (take-off, 5 laps, land, disarm; <= 1 violation of
+<= 0.1 m/s; ~30 s wall on 2 cores). ``slow``: ``hover``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from repc_companion.config import build_settings
+from repc_companion.demo.run import demo_config, free_port, stop_process, summarize
+from repc_companion.telemetry.mcap_log import read_channels
+
+REPO = Path(__file__).resolve().parents[2]
+VEHICLE = "sitl1"
+
+pytestmark = pytest.mark.skipif(
+    "StateSource" not in (REPO / "repc_companion/service/app.py").read_text(),
+    reason="service/app.py does not take its state from link.state_source yet "
+           "(the integration is /tmp/ardupilot_app.patch)")
+
+
+def fly_ardupilot(workdir: Path, scenario: str, seed: int = 0, timeout_s: float = 240.0):
+    """One lockstep flight against the ArduPilot-flavoured plant; the demo summary plus the
+    daemon's events, its state messages' cov_source values and the plant's events."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    zport = free_port(socket.SOCK_STREAM)
+    cfg = demo_config(scenario, "robust-epc", port, zport, workdir, False, "ardupilot", {})
+    build_settings(cfg)
+    cfg_path = workdir / "daemon.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    plant = yaml.safe_load((REPO / "sim/repc_sim/scenarios" / f"{scenario}.yaml").read_text())
+    plant.setdefault("autopilot", {})["guid_options"] = 8
+    plant_path = workdir / f"{scenario}_ardupilot.yaml"
+    plant_path.write_text(yaml.safe_dump(plant, sort_keys=False))
+    truth, summary = workdir / "truth.mcap", workdir / "daemon_summary.json"
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    sim_cmd = [sys.executable, "-m", "repc_sim", "--scenario", str(plant_path), "--flavour",
+               "ardupilot", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", str(seed),
+               "--truth-log", str(truth), "--duration", "600", "--lockstep"]
+    daemon_cmd = [sys.executable, "-m", "repc_companion", "run", "--config", str(cfg_path),
+                  "--summary", str(summary)]
+    t0 = time.monotonic()
+    with open(workdir / "daemon.log", "wb") as dlog, open(workdir / "sim.log", "wb") as slog:
+        daemon = subprocess.Popen(daemon_cmd, stdout=dlog, stderr=subprocess.STDOUT, env=env)
+        sim = subprocess.Popen(sim_cmd, stdout=slog, stderr=subprocess.STDOUT, env=env)
+        try:
+            try:
+                rc = daemon.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                rc = None
+        finally:
+            stop_process(daemon)
+            stop_process(sim)
+    log_tail = (workdir / "daemon.log").read_text(errors="replace")[-3000:]
+    assert rc == 0 and summary.exists(), f"daemon exit {rc}:\n{log_tail}"
+    out = summarize(cfg, truth, workdir / "daemon.mcap", summary, time.monotonic() - t0)
+    dch = read_channels(workdir / "daemon.mcap")
+    out["event_kinds"] = [e["kind"] for e in dch.get(f"repc/{VEHICLE}/events", [])]
+    out["cov_sources"] = sorted({m.get("cov_source") for m in
+                                 dch.get(f"repc/{VEHICLE}/state", [])})
+    tch = read_channels(truth)
+    out["plant_events"] = [e["text"] for k, v in tch.items() if k.endswith("/events")
+                           for e in v]
+    out["daemon"] = json.loads(summary.read_text())
+    print(f"\nardupilot {scenario} seed {seed}: " + json.dumps(
+        {k: out[k] for k in ("violations", "violating_steps", "max_violation",
+                             "tracking_rms_m", "controlled_s", "intermediate_steps_per_lap",
+                             "db_size", "hits", "misses", "final_state", "sim_s", "wall_s",
+                             "cycle_us", "cov_sources")}))
+    return out
+
+
+def _assert_flew_guided_nogps(s: dict) -> None:
+    assert s["final_state"] == "done", s["final_state"]       # took off, flew, landed, disarmed
+    assert any("GUIDED_NOGPS" in t for t in s["plant_events"]), s["plant_events"]
+    assert any("LAND" in t for t in s["plant_events"]), s["plant_events"]
+    assert s["cov_sources"] == ["ekf_status_report"], s["cov_sources"]
+    link = s["daemon"]["link"]
+    assert link["decode_errors"] == 0 and link["send_errors"] == 0, link
+
+
+def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path):
+    s = fly_ardupilot(tmp_path / "linear", "linear_noise")
+    _assert_flew_guided_nogps(s)
+    assert len(s["intermediate_steps_per_lap"]) == 5
+    assert s["controlled_s"] > 25.0
+    assert s["violations"] <= 1 and s["max_violation"] <= 0.1
+
+
+@pytest.mark.slow
+def test_ardupilot_hover_takes_off_hovers_and_lands(tmp_path):
+    s = fly_ardupilot(tmp_path / "hover", "hover")
+    _assert_flew_guided_nogps(s)
+    assert s["controlled_s"] > 10.0
+    assert s["violations"] == 0
+    assert s["tracking_rms_m"] < 0.1
