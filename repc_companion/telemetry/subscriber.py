@@ -31,6 +31,12 @@ from .settings import TelemetrySettings
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
+def _first_line(exc: Exception) -> str:
+    """The gist of a zenoh error (its first line, without the Rust source location)."""
+    text = str(exc).strip().strip("'\"") or repr(exc)
+    return text.splitlines()[0].split("  at /")[0].strip().strip("'\"")
+
+
 class SubscriberError(RuntimeError):
     """The session could not be opened (one line: why)."""
 
@@ -74,7 +80,7 @@ class TelemetrySubscriber:
         except Exception as exc:
             raise SubscriberError(f"cannot open a Zenoh session ({self.settings.mode} mode, "
                                   f"connect {list(self.settings.connect_endpoints)}): "
-                                  f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+                                  f"{_first_line(exc)}") from None
         try:
             s = self._session
             self._entities.append(s.declare_subscriber(self.keys.all_publications,
