@@ -13,6 +13,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("repc_companion.demo.run", "fly a bundled SITL scenario (plant + daemon)"),
     "check-config": ("repc_companion.service.check_config_command", "validate a settings file"),
     "bench": ("repc_companion.bench.core", "time the Robust EPC decision against daqp and OSQP"),
+    "evaluate": ("repc_companion.evaluate.command", "fly the paper's comparisons (R1-R6) in SITL"),
     "bench-adaptation": (
         "repc_companion.bench.adaptation",
         "time the model learners (update + predict per step)",
