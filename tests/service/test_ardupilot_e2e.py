@@ -13,19 +13,15 @@ Default: ``linear_noise`` with Robust EPC (take-off, 5 laps, land, disarm; <= 1 
 
 from __future__ import annotations
 
+import argparse
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from repc_companion.config import build_settings
-from repc_companion.demo.run import demo_config, free_port, stop_process, summarize
+from repc_companion.demo.run import fly
+from repc_companion.demo.scenarios import SCENARIOS
 from repc_companion.telemetry.mcap_log import read_channels
 
 REPO = Path(__file__).resolve().parents[2]
@@ -37,42 +33,22 @@ pytestmark = pytest.mark.skipif(
            "(the integration is /tmp/ardupilot_app.patch)")
 
 
-def fly_ardupilot(workdir: Path, scenario: str, seed: int = 0, timeout_s: float = 240.0):
-    """One lockstep flight against the ArduPilot-flavoured plant; the demo summary plus the
-    daemon's events, its state messages' cov_source values and the plant's events."""
+def fly_ardupilot(workdir: Path, scenario: str, monkeypatch, seed: int = 0) -> dict:
+    """One lockstep ``demo.run.fly`` flight against the ArduPilot-flavoured plant (the
+    bundled ``scenario`` with GUID_OPTIONS 8); the demo summary plus the daemon's events, its
+    state messages' cov_source values, the plant's events and the daemon's statistics."""
     workdir.mkdir(parents=True, exist_ok=True)
-    port = free_port()
-    zport = free_port(socket.SOCK_STREAM)
-    cfg = demo_config(scenario, "robust-epc", port, zport, workdir, False, "ardupilot", {})
-    build_settings(cfg)
-    cfg_path = workdir / "daemon.yaml"
-    cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     plant = yaml.safe_load((REPO / "sim/repc_sim/scenarios" / f"{scenario}.yaml").read_text())
     plant.setdefault("autopilot", {})["guid_options"] = 8
     plant_path = workdir / f"{scenario}_ardupilot.yaml"
     plant_path.write_text(yaml.safe_dump(plant, sort_keys=False))
-    truth, summary = workdir / "truth.mcap", workdir / "daemon_summary.json"
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    sim_cmd = [sys.executable, "-m", "repc_sim", "--scenario", str(plant_path), "--flavour",
-               "ardupilot", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", str(seed),
-               "--truth-log", str(truth), "--duration", "600", "--lockstep"]
-    daemon_cmd = [sys.executable, "-m", "repc_companion", "run", "--config", str(cfg_path),
-                  "--summary", str(summary)]
-    t0 = time.monotonic()
-    with open(workdir / "daemon.log", "wb") as dlog, open(workdir / "sim.log", "wb") as slog:
-        daemon = subprocess.Popen(daemon_cmd, stdout=dlog, stderr=subprocess.STDOUT, env=env)
-        sim = subprocess.Popen(sim_cmd, stdout=slog, stderr=subprocess.STDOUT, env=env)
-        try:
-            try:
-                rc = daemon.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                rc = None
-        finally:
-            stop_process(daemon)
-            stop_process(sim)
-    log_tail = (workdir / "daemon.log").read_text(errors="replace")[-3000:]
-    assert rc == 0 and summary.exists(), f"daemon exit {rc}:\n{log_tail}"
-    out = summarize(cfg, truth, workdir / "daemon.mcap", summary, time.monotonic() - t0)
+    # fly() hands --scenario to the plant and takes the daemon's side from SCENARIOS
+    monkeypatch.setitem(SCENARIOS, str(plant_path), SCENARIOS[scenario])
+    args = argparse.Namespace(scenario=str(plant_path), controller="robust-epc", seed=seed,
+                              log=None, state_dir=None, realtime=False, flavour="ardupilot",
+                              timeout=240.0, json=True, set=[])
+    out = fly(args, workdir)
+    truth = workdir / "truth.mcap"
     dch = read_channels(workdir / "daemon.mcap")
     out["event_kinds"] = [e["kind"] for e in dch.get(f"repc/{VEHICLE}/events", [])]
     out["cov_sources"] = sorted({m.get("cov_source") for m in
@@ -80,7 +56,7 @@ def fly_ardupilot(workdir: Path, scenario: str, seed: int = 0, timeout_s: float 
     tch = read_channels(truth)
     out["plant_events"] = [e["text"] for k, v in tch.items() if k.endswith("/events")
                            for e in v]
-    out["daemon"] = json.loads(summary.read_text())
+    out["daemon"] = json.loads((workdir / "daemon_summary.json").read_text())
     print(f"\nardupilot {scenario} seed {seed}: " + json.dumps(
         {k: out[k] for k in ("violations", "violating_steps", "max_violation",
                              "tracking_rms_m", "controlled_s", "intermediate_steps_per_lap",
@@ -98,8 +74,8 @@ def _assert_flew_guided_nogps(s: dict) -> None:
     assert link["decode_errors"] == 0 and link["send_errors"] == 0, link
 
 
-def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path):
-    s = fly_ardupilot(tmp_path / "linear", "linear_noise")
+def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path, monkeypatch):
+    s = fly_ardupilot(tmp_path / "linear", "linear_noise", monkeypatch)
     _assert_flew_guided_nogps(s)
     assert len(s["intermediate_steps_per_lap"]) == 5
     assert s["controlled_s"] > 25.0
@@ -107,8 +83,8 @@ def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path):
 
 
 @pytest.mark.slow
-def test_ardupilot_hover_takes_off_hovers_and_lands(tmp_path):
-    s = fly_ardupilot(tmp_path / "hover", "hover")
+def test_ardupilot_hover_takes_off_hovers_and_lands(tmp_path, monkeypatch):
+    s = fly_ardupilot(tmp_path / "hover", "hover", monkeypatch)
     _assert_flew_guided_nogps(s)
     assert s["controlled_s"] > 10.0
     assert s["violations"] == 0
