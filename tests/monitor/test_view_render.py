@@ -1,0 +1,148 @@
+"""The monitor's view model and rendering on synthetic repc.v1 messages (pure, no Zenoh)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from repc_companion.monitor.render import render
+from repc_companion.monitor.view import MonitorState, fold, percentile
+from repc_companion.telemetry import schema
+
+VID = "quad7"
+
+
+def b(payload) -> bytes:
+    return schema.to_json_bytes(payload)
+
+
+def state(t):
+    return schema.state_message(t, pos_ned_m=[1.0, -2.0, -1.5], vel_ned_m_s=[0.1, 1.9, 0.0],
+                                cov_diag=[1e-4] * 3 + [np.nan] * 3, vo_quality_pct=73,
+                                cov_source="odometry", age_s=0.002)
+
+
+def control(t, i, hit=True, cycle_us=1000.0, mode="mission"):
+    m = schema.control_message(t, u_ned_m_s2=[0, 0.5, -9.8], controller_index=i if hit else -1,
+                               hit=hit, query_us=50.0 + i, cycle_us=cycle_us, mode=mode,
+                               thrust_norm=0.61, status="" if hit else "intermediate")
+    m["lap"] = 1
+    return m
+
+
+def tube(t):
+    dx = np.tile([0.01, 0.01, 0.02, 0.1, 0.1, 0.2], (26, 1)) * np.linspace(1, 3, 26)[:, None]
+    return schema.tube_message(t, delta_x=dx, delta_u=np.full((25, 3), 0.3), alpha=0.05)
+
+
+def db(t, size, rev):
+    entries = [schema.db_entry(k, [1, 2], 1.0, 3, 0.0) for k in range(size)]
+    return schema.db_message(t, revision=rev, capacity=300, entries=entries)
+
+
+def flown(n=100) -> MonitorState:
+    st = MonitorState(VID, endpoint="peer tcp/127.0.0.1:7447")
+    fold(st, ("alive", True, 0.0))
+    for k in range(n):
+        t = 1.0 + 0.01 * k
+        fold(st, ("sample", "state", b(state(t)), t))
+        fold(st, ("sample", "control", b(control(t, k % 7, hit=k % 10 != 0,
+                                                 cycle_us=1000.0 + k)), t))
+        if k % 10 == 0:
+            fold(st, ("sample", "tube", b(tube(t)), t))
+    fold(st, ("sample", "db", b(db(2.0, 12, 40)), 2.0))
+    fold(st, ("sample", "events", b(schema.event_message(
+        1.5, kind="takeoff_complete", message="TAKEOFF -> MISSION: mission started")), 1.5))
+    return st
+
+
+def test_fold_collects_the_picture():
+    st = flown()
+    assert st.alive is True and st.found and st.malformed == 0
+    assert st.counts["state"] == 100 and st.counts["control"] == 100
+    assert st.control["mode"] == "mission" and st.db["size"] == 12
+    assert st.hit_rate() == 0.9 and st.misses_total == 10
+    p50, p99 = st.times_us("cycle")
+    assert p50 == percentile([1000.0 + k for k in range(100)], 50) == 1049.0
+    assert p99 == 1098.0
+    assert st.tube["k0"][3] == 0.1 and abs(st.tube["max"][5] - 0.6) < 1e-12
+    assert st.state["cov"][3] != st.state["cov"][3]        # null -> NaN
+
+
+def test_render_shows_mode_estimate_bounds_db_times_events():
+    st = flown()
+    lines = render(st, now_s=2.1, width=80)
+    assert all(len(x) == 80 for x in lines)
+    text = "\n".join(lines)
+    assert "ALIVE" in text and "malformed 0" in text
+    assert "mode      mission" in text and "lap 2" in text
+    assert "pos NED +1.000 -2.000 -1.500 m" in text
+    assert "1.0e-04 1.0e-04 1.0e-04 m^2" in text and "VO quality 73 %" in text
+    assert "tube k=0  pos 0.010 0.010 0.020 m   vel 0.100 0.100 0.200 m/s" in text
+    assert "alpha 0.05" in text and "N 25" in text
+    assert "database  size 12 / 300  rev 40" in text
+    assert "hit rate  90.0 %" in text
+    assert "cycle us  p50 1049  p99 1098" in text
+    assert "takeoff_complete" in text
+    assert "last rx   state 110 ms  control 110 ms" in text      # ages of the last messages
+    assert "state 2.0 s!" in "\n".join(render(st, now_s=4.0))     # stale: marked
+    wide = render(st, now_s=2.1, width=120)
+    assert all(len(x) == 120 for x in wide)
+
+
+def test_intermediate_controller_and_miss_are_shown():
+    st = MonitorState(VID)
+    fold(st, ("sample", "control", b(control(1.0, 0, hit=False)), 1.0))
+    text = "\n".join(render(st, 1.0))
+    assert "index intermediate (-1)   MISS" in text and "status intermediate" in text
+
+
+def test_malformed_payloads_are_counted_never_raised():
+    st = MonitorState(VID)
+    bad = [
+        ("sample", "state", b"\xff\xfe not json", 0.0),
+        ("sample", "state", b"[1, 2, 3]", 0.0),
+        ("sample", "state", b'{"schema": "repc.v0", "type": "state"}', 0.0),
+        ("sample", "control", b(state(0.0)), 0.0),                  # wrong type for the key
+        ("sample", "control", b'{"schema":"repc.v1","type":"control","controller_index":"x"}',
+         0.0),
+        ("sample", "state", b'{"schema":"repc.v1","type":"state","pos_ned_m":[1,2]}', 0.0),
+        ("sample", "tube", b'{"schema":"repc.v1","type":"tube","delta_x":7}', 0.0),
+        ("sample", "db", b'{"schema":"repc.v1","type":"db","size":"many"}', 0.0),
+        ("snapshot", b"{broken", None, 0.0),
+        ("what", 1),
+        None,
+    ]
+    for item in bad:
+        fold(st, item)
+    assert st.malformed == len(bad)
+    assert st.malformed_by["state"] == 4 and st.control is None and st.state is None
+    lines = render(st, 1.0)
+    assert f"malformed {len(bad)}" in "\n".join(lines)
+    # Unknown keys under the vehicle are ignored, not malformed.
+    fold(st, ("sample", "debug/x", b(state(0.0)), 0.0))
+    assert st.malformed == len(bad)
+
+
+def test_daemon_lost_when_the_token_is_dropped_and_searching_before():
+    st = MonitorState(VID)
+    assert "SEARCHING" in render(st, 0.0)[1]
+    fold(st, ("alive", True, 1.0))
+    assert "ALIVE for 500 ms" in render(st, 1.5)[1]
+    fold(st, ("alive", False, 2.0))
+    lines = render(st, 3.0)
+    assert "LOST for 1.0 s" in lines[1]
+    assert any("daemon LOST" in x for x in lines)
+    fold(st, ("alive", True, 4.0))
+    assert "ALIVE" in render(st, 4.0)[1]
+
+
+def test_snapshot_answer_and_error():
+    st = MonitorState(VID)
+    fold(st, ("snapshot", None, '{"error":"no snapshot yet"}', 1.0))
+    assert "no snapshot yet" in "\n".join(render(st, 1.0))
+    snap = schema.db_message(1.0, revision=5, capacity=300, entries=[
+        schema.db_entry(0, [1], 1.0, 0, 0.0)], kind="db_snapshot")
+    fold(st, ("snapshot", b(snap), None, 2.0))
+    text = "\n".join(render(st, 2.0))
+    assert "snapshot 1 entries rev 5" in text
+    assert "database  size 1 / 300  rev 5" in text    # db is on change only: snapshot until then
