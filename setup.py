@@ -9,7 +9,7 @@ import sys
 from setuptools import Extension, setup
 
 _FLAGS = [] if sys.platform == "win32" else ["-O3", "-fopenmp-simd", "-fno-math-errno",
-                                             "-std=c11"]
+                                             "-std=gnu11"]
 
 setup(
     ext_modules=[

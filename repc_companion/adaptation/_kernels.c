@@ -15,6 +15,7 @@
  *               creation, the bounded incremental-PLS updates and the bounded prediction.
  */
 #define PY_SSIZE_T_CLEAN
+#define _GNU_SOURCE /* sincos */
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
@@ -248,8 +249,10 @@ static void issgpr_features(const IssgprKernel *k, const double *z, double *phi)
         double a = 0.0;
         for (Py_ssize_t q = 0; q < d; q++)
             a += fj[q] * z[q];
-        phi[j] = k->scale * cos(a);
-        phi[n_freq + j] = k->scale * sin(a);
+        double sn, cs;
+        sincos(a, &sn, &cs);
+        phi[j] = k->scale * cs;
+        phi[n_freq + j] = k->scale * sn;
     }
 }
 
@@ -293,6 +296,7 @@ static void issgpr_sweep(Py_ssize_t s, double *restrict ap, const double *restri
             LD4(yy, y + i);
             for (int t = 0; t < 4; t++) {
                 v4d x;
+                __builtin_prefetch(cl[t] + i + 64, 1);
                 LD4(x, cl[t] + i);
                 x -= cv[t] * vv;
                 ST4(cl[t] + i, x);

@@ -109,10 +109,10 @@ class PackedInverseGram:
         The rank-1 term not yet folded in: ``P = P_stored - c v v^T`` (c = 0: none).
     """
 
-    def __init__(self, size: int, reg: float) -> None:
+    def __init__(self, size: int, reg: float, packed: np.ndarray | None = None) -> None:
         self.size = size
         self.reg = float(reg)
-        self.packed = np.zeros(size * (size + 1) // 2)
+        self.packed = np.zeros(size * (size + 1) // 2) if packed is None else packed
         self.pending_v = np.zeros(size)
         self.pending_c = np.zeros(1)
         self._diag = np.arange(size) * (np.arange(size) + 3) // 2  # offsets of P[j, j]

@@ -76,7 +76,9 @@ class ISSGPR:
         self.weights = np.zeros((2 * n_freq, n_outputs))  # (2D, p)
         self._counts = np.zeros(1, dtype=np.int64)  # samples accepted
         if self.impl == "c":
-            self.gram = PackedInverseGram(2 * n_freq, self.noise_var)
+            s = 2 * n_freq
+            self.gram = PackedInverseGram(s, self.noise_var,
+                                          kernels.huge_page_zeros(s * (s + 1) // 2))
             kernel = kernels.compiled.IssgprKernel(
                 frequencies=self.frequencies, weights=self.weights, packed=self.gram.packed,
                 pending_v=self.gram.pending_v, pending_c=self.gram.pending_c,

@@ -148,10 +148,12 @@ class Adaptation:
         """Plain-data snapshot for telemetry: kind, sample counts, filtered output, learner size.
 
         ``filtered`` is the learned residual after the low-pass filter (p,), as a list;
-        ``fields`` (LWPR) and ``samples`` (ISSGPR) are present when the learner has them.
+        ``fields`` (LWPR) and ``samples`` (ISSGPR) are present when the learner has them;
+        ``impl`` is the implementation of the learner step (``c``, ``numpy``, or ``none``).
         """
         out = {
             "kind": self.settings.kind,
+            "impl": getattr(self.learner, "impl", "numpy") if self.learner else "none",
             "counts": {str(k): v for k, v in self.counts.items()},
             "filtered": self.filter.y.tolist(),
             "last_residual": np.asarray(self.last_residual).tolist(),

@@ -11,6 +11,8 @@ from repc_companion.adaptation import ISSGPR, ISSGPRSettings, SampleStatus
 
 GRAMS = ("cholesky", "inverse")
 
+pytestmark = pytest.mark.usefixtures("learner_impl")  # every test: C and numpy
+
 
 def _learner(gram: str, n_freq: int = 50, d: int = 9, p: int = 3, seed: int = 0) -> ISSGPR:
     return ISSGPR(

@@ -12,6 +12,8 @@ from hypothesis.extra.numpy import arrays
 
 from repc_companion.adaptation import LWPR, LWPRSettings, SampleStatus
 
+pytestmark = pytest.mark.usefixtures("learner_impl")  # every test: C and numpy
+
 
 class ReferencePLSField:
     """One receptive field, one output: the incremental PLS of Vijayakumar et al. (2005), loops.

@@ -174,6 +174,7 @@ def test_diagnostics_are_plain_data(model):
     adapt.correction(x, u)
     diag = json.loads(json.dumps(adapt.diagnostics()))
     assert diag["kind"] == "lwpr" and diag["fields"] == 1
+    assert diag["impl"] == adapt.learner.impl in ("c", "numpy")
     assert diag["counts"] == {"accepted": 1, "rejected_nonfinite": 1}
     assert len(diag["filtered"]) == 3
 
