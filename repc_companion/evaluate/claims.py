@@ -1,0 +1,237 @@
+"""The issue's acceptance points and the paper's claims R1-R6, checked against the pooled
+records. Each check returns {"id", "title", "paper", "measured", "outcome", "criterion"};
+outcome is "reproduces", "does not reproduce" or "not run". The criteria are fixed here,
+before the numbers (never tuned to make a claim pass)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+YES, NO, NOT_RUN = "reproduces", "does not reproduce", "not run"
+#: The issue's bounds: Robust EPC's largest true violation, and "5x fewer violating steps".
+MAX_VIOLATION_M_S = 0.1
+FEWER_FACTOR = 5
+#: A fixed-bound flight "tracks" when it completes and its mean tracking error stays below
+#: half the circle's radius (1 m in vertical_circle_noise_low).
+TRACK_MEAN_ERROR_M = 0.5
+#: "near zero-mean": |mean| of the signed cross-track error at most half its spread.
+ZERO_MEAN_RATIO = 0.5
+
+
+def _g(groups, scenario, variant):
+    g = groups.get((scenario, variant))
+    return g if g and g["runs"] else None
+
+
+def _claim(id_, title, paper, measured, ok, criterion):
+    outcome = NOT_RUN if ok is None else (YES if ok else NO)
+    return {"id": id_, "title": title, "paper": paper, "measured": measured,
+            "outcome": outcome, "criterion": criterion}
+
+
+def ordering(groups, scenario="linear_noise", min_seeds=10) -> dict:
+    """Robust EPC max violation <= 0.1 m/s; violating steps >= 5x fewer than EPC's and R-MPC's
+    (pooled over seeds, both baselines must violate)."""
+    r, e, m = (_g(groups, scenario, v) for v in ("robust-epc", "epc", "rmpc"))
+    crit = (f"Robust EPC max true violation <= {MAX_VIOLATION_M_S} m/s and {FEWER_FACTOR} x "
+            "its violating steps (all seeds) <= EPC's and <= R-MPC's, both > 0; "
+            f">= {min_seeds} seeds each")
+    if not (r and e and m):
+        return _claim("A1", f"{scenario}: Robust EPC vs EPC vs R-MPC (N = 10)", "Fig. 12",
+                      "missing flights", None, crit)
+    rs, es, ms = (sum(x["violating_steps"]) for x in (r, e, m))
+    rmax = max(r["max_violation"])
+    n = min(r["runs"], e["runs"], m["runs"])
+    ok = (rmax <= MAX_VIOLATION_M_S and es > 0 and ms > 0 and FEWER_FACTOR * rs <= es
+          and FEWER_FACTOR * rs <= ms)
+    measured = (f"{n} seeds: violating steps Robust EPC {rs}, EPC {es}, R-MPC {ms}; max "
+                f"violation {rmax:.3f} / {max(e['max_violation']):.3f} / "
+                f"{max(m['max_violation']):.3f} m/s; flights with a violation "
+                f"{sum(v > 0 for v in r['violations'])} / {sum(v > 0 for v in e['violations'])}"
+                f" / {sum(v > 0 for v in m['violations'])} of {n}")
+    return _claim("A1", f"{scenario}: Robust EPC vs EPC vs R-MPC (N = 10)",
+                  "only Robust EPC satisfies the velocity constraints over 5 trials (Fig. 12)",
+                  measured, ok and n >= min_seeds, crit) | {
+        "seeds": n, "enough_seeds": n >= min_seeds, "robust_steps": rs, "epc_steps": es,
+        "rmpc_steps": ms, "robust_max_violation": rmax}
+
+
+def tracks(g: dict) -> bool:
+    """Every flight of the group completed with mean tracking error below the limit."""
+    means = [float(np.linalg.norm(m)) if m and None not in m else np.inf
+             for m in g["tracking_abs_mean_m"]]
+    return g["completed"] == g["runs"] and max(means) <= TRACK_MEAN_ERROR_M
+
+
+def fixed_bound(groups, scenario="vertical_circle_noise_low") -> dict:
+    crit = ("Robust EPC's mean |y| error < the largest fixed-bound variant that tracks "
+            f"(completes, mean error norm <= {TRACK_MEAN_ERROR_M} m); the x1.00 variant (the "
+            "largest bound Robust EPC applied) does not track or is infeasible")
+    r = _g(groups, scenario, "robust-epc")
+    fixed = sorted(((k[1], g) for k, g in groups.items()
+                    if k[0] == scenario and k[1].startswith("fixed-bound-x") and g["runs"]),
+                   key=lambda kv: -float(kv[0].rsplit("x", 1)[1]))
+    if not r or not fixed:
+        return _claim("A2", f"{scenario}: belief propagation vs fixed bounds", "Fig. 14",
+                      "missing flights", None, crit)
+    ry = _mean_axis(r["tracking_abs_mean_m"], 1)
+    parts = [f"Robust EPC mean/max |y| error {ry:.3f} / "
+             f"{_max_axis(r['tracking_abs_max_m'], 1):.3f} m"]
+    best = None
+    for name, g in fixed:
+        dv = g["fixed_delta_x"][3] if g["fixed_delta_x"] else float("nan")
+        infeasible = sum(v for k, v in g["status_steps"].items() if k != "ok")
+        t = tracks(g)
+        parts.append(f"{name} (velocity bound {dv:.3f} m/s): "
+                     f"{'tracks' if t else 'does not track'}, mean/max |y| "
+                     f"{_mean_axis(g['tracking_abs_mean_m'], 1):.3f} / "
+                     f"{_max_axis(g['tracking_abs_max_m'], 1):.3f} m, "
+                     f"{infeasible} non-ok controller steps")
+        if t and best is None:
+            best = (name, g)
+    top = dict(fixed).get("fixed-bound-x1.00")
+    top_fails = top is not None and (not tracks(top) or any(
+        k != "ok" and v > 0 for k, v in top["status_steps"].items()))
+    beats = best is not None and ry < _mean_axis(best[1]["tracking_abs_mean_m"], 1)
+    return _claim("A2", f"{scenario}: belief propagation vs fixed bounds",
+                  "true upper bound (0.53 m/s) fails to track; Robust EPC mean/max y error "
+                  "0.22 / 0.41 m vs 0.24 / 0.51 m for the fixed 0.40 m/s bound (Fig. 14)",
+                  "; ".join(parts), bool(top_fails and beats), crit) | {
+        "best_tracking_fixed": best[0] if best else None, "top_fails": top_fails}
+
+
+def _mean_axis(vals, i):
+    xs = [v[i] for v in vals if v and v[i] is not None]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def _max_axis(vals, i):
+    xs = [v[i] for v in vals if v and v[i] is not None]
+    return float(np.max(xs)) if xs else float("nan")
+
+
+def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
+    crit = (f"for EPC+LWPR and EPC+ISSGPR: signed cross-track error along the wind (north) "
+            f"in the last lap has |mean| < the first lap's and |mean| <= {ZERO_MEAN_RATIO} x "
+            "its standard deviation")
+    parts, oks = [], []
+    for v in ("epc-observer", "epc-lwpr", "epc-issgpr", "reactive"):
+        g = _g(groups, scenario, v)
+        if not g:
+            continue
+        m, s = g["cross_track_mean_per_lap"][axis], g["cross_track_std_per_lap"][axis]
+        parts.append(f"{v}: mean per lap " + ", ".join(f"{x * 100:+.1f}" for x in m)
+                     + " cm (std last lap " + f"{s[-1] * 100:.1f} cm)")
+        if v in ("epc-lwpr", "epc-issgpr"):
+            oks.append(abs(m[-1]) < abs(m[0]) and abs(m[-1]) <= ZERO_MEAN_RATIO * s[-1])
+    ok = all(oks) if len(oks) == 2 else None
+    return _claim("A3", f"{scenario}: cross-track error per adaptation strategy",
+                  "all three low; LWPR and ISSGPR zero-mean as they accumulate experience "
+                  "(Fig. 8)", "; ".join(parts) or "missing flights", ok, crit)
+
+
+def fan(groups, scenario="fan_wind_circle") -> dict:
+    crit = ("Robust EPC (ISSGPR): lap-3 cross-track RMS < lap 1 (mean over seeds); every flight "
+            f"<= 1 violation event, max <= {MAX_VIOLATION_M_S} m/s")
+    g = _g(groups, scenario, "robust-epc")
+    if not g:
+        return _claim("A4", f"{scenario}: tracking over laps, violations", "Table 2, Fig. 19",
+                      "missing flights", None, crit)
+    xr = g["cross_track_rms_per_lap"]
+    means = g["cross_track_mean_per_lap"]
+    stds = g["cross_track_std_per_lap"]
+    laps = "; ".join(f"lap {k + 1}: RMS {xr[k]:.3f} m, mean/std x {means[0][k]:+.3f}/"
+                     f"{stds[0][k]:.3f}, y {means[1][k]:+.3f}/{stds[1][k]:.3f}, z "
+                     f"{means[2][k]:+.3f}/{stds[2][k]:.3f}" for k in range(len(xr)))
+    ok_v = max(g["violations"]) <= 1 and max(g["max_violation"]) <= MAX_VIOLATION_M_S
+    ok = len(xr) >= 3 and xr[2] < xr[0] and ok_v
+    return _claim("A4", f"{scenario}: tracking over laps, violations",
+                  "cross-track error improves by lap 3 on all axes (Table 2: x mean/std 0.029/"
+                  "0.089 -> 0.011/0.079 m); one violation of 0.09 m/s (Fig. 19)",
+                  f"{g['runs']} seeds; {laps}; violation events per flight {g['violations']}, "
+                  f"max {max(g['max_violation']):.3f} m/s", ok, crit)
+
+
+def bound_vs_speed_altitude(records, scenario="hexarotor_vo") -> dict:
+    """Least-squares slope of Robust EPC's stage-1 north-velocity bound on |v_north| and
+    altitude (joined at the logged tube samples), and Spearman correlations."""
+    from scipy import stats
+
+    xs = []
+    for r in records:
+        if (r["scenario"], r["variant"]["name"], r["status"]) != (scenario, "robust-epc", "ok"):
+            continue
+        tube, ser = r["series"]["tube"], r["series"]
+        if not tube.get("t_s"):
+            continue
+        tt = np.asarray(ser["t_s"], dtype=float)
+        tq = np.asarray(tube["t_s"], dtype=float)
+        idx = np.clip(np.searchsorted(tt, tq), 0, len(tt) - 1)
+        inside = (tq >= tt[0]) & (tq <= tt[-1])
+        v = np.asarray(ser["vel_ned_m_s"], dtype=float)[idx]
+        p = np.asarray(ser["pos_ned_m"], dtype=float)[idx]
+        d = np.asarray(tube["dvel_stage1"], dtype=float)
+        xs.append(np.c_[d[:, 0], np.abs(v[:, 0]), -p[:, 2]][inside])
+    return fit_bound(np.vstack(xs) if xs else np.zeros((0, 3)), stats)
+
+
+def fit_bound(data: np.ndarray, stats) -> dict:
+    """data (K, 3): bound, speed, altitude -> slopes and rank correlations."""
+    if len(data) < 10:
+        return {"n": len(data)}
+    a = np.c_[np.ones(len(data)), data[:, 1], data[:, 2]]
+    coef, *_ = np.linalg.lstsq(a, data[:, 0], rcond=None)
+    return {"n": len(data), "slope_per_speed_s": float(coef[1]),
+            "slope_per_altitude_1_s": float(coef[2]),
+            "spearman_speed": float(stats.spearmanr(data[:, 0], data[:, 1])[0]),
+            "spearman_altitude": float(stats.spearmanr(data[:, 0], data[:, 2])[0]),
+            "bound_min": float(data[:, 0].min()), "bound_max": float(data[:, 0].max())}
+
+
+def hexarotor(groups, records, scenario="hexarotor_vo") -> dict:
+    crit = ("stage-1 north-velocity bound regressed on |v_north| and altitude: both slopes "
+            f"> 0; Robust EPC max violation <= {MAX_VIOLATION_M_S} m/s and {FEWER_FACTOR} x its "
+            "violating steps <= EPC's (> 0)")
+    r, e = _g(groups, scenario, "robust-epc"), _g(groups, scenario, "epc")
+    fit = bound_vs_speed_altitude(records, scenario)
+    if not (r and e) or fit["n"] < 10:
+        return _claim("A5", f"{scenario}: VO-dependent bounds", "Figs. 28-30",
+                      "missing flights", None, crit)
+    rs, es = sum(r["violating_steps"]), sum(e["violating_steps"])
+    ok = (fit["slope_per_speed_s"] > 0 and fit["slope_per_altitude_1_s"] > 0
+          and max(r["max_violation"]) <= MAX_VIOLATION_M_S and es > 0
+          and FEWER_FACTOR * rs <= es)
+    return _claim("A5", f"{scenario}: VO-dependent bounds",
+                  "bounds grow with speed and altitude (Fig. 28); EPC repeatedly violates "
+                  "(Fig. 29), Robust EPC satisfies (Fig. 30)",
+                  f"bound {fit['bound_min']:.3f}..{fit['bound_max']:.3f} m/s; slope "
+                  f"{fit['slope_per_speed_s']:+.4f} per m/s of speed (Spearman "
+                  f"{fit['spearman_speed']:+.2f}), {fit['slope_per_altitude_1_s']:+.4f} per m "
+                  f"of altitude (Spearman {fit['spearman_altitude']:+.2f}); violating steps "
+                  f"Robust EPC {rs}, EPC {es} ({r['runs']} / {e['runs']} seeds); max violation "
+                  f"{max(r['max_violation']):.3f} / {max(e['max_violation']):.3f} m/s",
+                  ok, crit) | {"fit": fit}
+
+
+def frequency(groups) -> dict:
+    crit = ("per half-plane row and chance-constrained controller: the 95% Clopper-Pearson "
+            "interval of the per-step true violation frequency has its lower end <= alpha")
+    rows = [(k, row) for k, g in sorted(groups.items()) if g["runs"] for row in g["rows"]
+            if row["alpha"] is not None]
+    if not rows:
+        return _claim("A6", "per-constraint violation frequency vs alpha", "alpha = 0.001",
+                      "no chance-constrained flights", None, crit)
+    bad = [f"{k[0]}/{k[1]} {row['row']}" for k, row in rows if not row["consistent"]]
+    robust = [(k, row) for k, row in rows if k[1] == "robust-epc"]
+    bad_robust = [f"{k[0]} {row['row']}" for k, row in robust if not row["consistent"]]
+    return _claim("A6", "per-constraint violation frequency vs alpha",
+                  "P(violation) <= alpha per constraint (0.001; 0.01 on the hexarotor)",
+                  f"Robust EPC: {len(robust)} rows, above alpha with 95% confidence: "
+                  + (", ".join(bad_robust) or "none") + "; every chance-constrained variant: "
+                  + (", ".join(bad) or "none"), not bad_robust if robust else None,
+                  crit + " (decided on Robust EPC's rows; the others are reported)")
+
+
+def all_claims(groups, records) -> list[dict]:
+    return [ordering(groups), fixed_bound(groups), zero_mean(groups), fan(groups),
+            hexarotor(groups, records), frequency(groups)]

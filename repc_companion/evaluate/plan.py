@@ -1,0 +1,137 @@
+"""The campaign plan: scenario x controller variant x seed.
+
+A variant is a directory name under ``runs/<scenario>/`` plus the demo options that fly it
+(``--controller`` and ``--set`` overrides). Fixed-bound variants depend on the scenario's
+Robust EPC flights: their bound is a fraction of the largest bound Robust EPC applied, read
+from those flights' tube channel when they are finished.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+#: R-MPC's online QP horizon (``--controller rmpc`` uses controller.intermediate_horizon).
+RMPC_HORIZON = 10
+#: Robust EPC's (and EPC's) horizon.
+EPC_HORIZON = 25
+#: The supervisor's heartbeat timeout is wall-clock while a lockstep plant's 1 Hz heartbeat
+#: follows simulated time: on a loaded 2-core machine a slow cycle (R-MPC's online QP) stretches
+#: one simulated second past the 3 s default and the daemon stops commanding. Raised for the
+#: campaign only; it changes nothing while the heartbeat is alive.
+LOCKSTEP_SETS = ("supervisor.heartbeat_timeout_s=30",)
+#: Fixed-bound variants: fractions of the largest bound Robust EPC applied in the scenario.
+FIXED_SCALES = (1.0, 0.75, 0.5)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One compared controller: ``name`` (directory), demo ``controller`` mode, overrides."""
+
+    name: str
+    controller: str
+    adaptation: str = "lwpr"
+    sets: tuple[str, ...] = ()
+    fixed_scale: float | None = None       # fixed-bound: fraction of Robust EPC's max bound
+
+    def overrides(self) -> list[str]:
+        horizon = {"rmpc": f"controller.intermediate_horizon={RMPC_HORIZON}"}.get(
+            self.controller, f"controller.horizon={EPC_HORIZON}")
+        return [horizon, f"adaptation.kind={self.adaptation}", *LOCKSTEP_SETS, *self.sets]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    scenario: str
+    variant: Variant
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.scenario}/{self.variant.name}/{self.seed}"
+
+    def record_path(self, out: Path) -> Path:
+        return Path(out) / "runs" / self.scenario / self.variant.name / f"{self.seed}.json"
+
+    @property
+    def depends_on(self) -> str | None:
+        """Variant whose finished flights this one needs (its bound), or None."""
+        return "robust-epc" if self.variant.fixed_scale is not None else None
+
+
+def _v(name, controller, adaptation="lwpr", **kw) -> Variant:
+    return Variant(name, controller, adaptation, **kw)
+
+
+ROBUST = _v("robust-epc", "robust-epc")
+EPC = _v("epc", "epc")
+RMPC = _v("rmpc", "rmpc")
+REACTIVE = _v("reactive", "reactive")
+FIXED = tuple(_v(f"fixed-bound-x{s:.2f}", "fixed-bound", fixed_scale=s) for s in FIXED_SCALES)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """Variants flown in a scenario with ``min(seeds, cap)`` seeds (cap None: all seeds)."""
+
+    variants: tuple[Variant, ...]
+    cap: int | None = None
+    why: str = ""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    entries: tuple[Entry, ...] = field(default_factory=tuple)
+
+
+#: The full campaign (R1-R6 and the issue's acceptance). Seed caps keep it inside the
+#: issue's 20-minute budget on a 2-core machine; linear_noise's three-way ordering gets them all.
+CAMPAIGN: tuple[Scenario, ...] = (
+    Scenario("linear_noise", (
+        Entry((ROBUST, EPC, RMPC), None, "Fig. 12, acceptance: >= 10 seeds"),
+        Entry((REACTIVE,), 2, "Fig. 12a (L1 reactive baseline)"),
+        Entry((_v("epc-observer", "epc", "observer"), _v("epc-issgpr", "epc", "issgpr")), 1,
+              "Fig. 9 (EPC violates with every adaptation strategy)"),
+    )),
+    Scenario("vertical_circle_noise_low", (
+        Entry((ROBUST,), 2, "Fig. 14 belief propagation"),
+        Entry(FIXED, 1, "Fig. 14 fixed bounds (max bound and smaller)"),
+    )),
+    Scenario("crosswind_linear", (
+        Entry((_v("epc-observer", "epc", "observer"), _v("epc-lwpr", "epc", "lwpr"),
+               _v("epc-issgpr", "epc", "issgpr")), 2, "Fig. 8 adaptation strategies"),
+        Entry((REACTIVE,), 1, "Fig. 8 L1 reference"),
+    )),
+    Scenario("fan_wind_circle", (
+        Entry((_v("robust-epc", "robust-epc", "issgpr"),), 2, "Table 2, Fig. 19"),
+        Entry((_v("epc", "epc", "issgpr"),), 1, "non-robust reference"),
+    )),
+    Scenario("hexarotor_vo", (
+        Entry((ROBUST, EPC), 2, "Figs. 28-30"),
+    )),
+    Scenario("aggressive_linear", (
+        Entry((ROBUST,), 1, "Fig. 16"),
+    )),
+)
+
+#: ``--quick``: the acceptance ordering on linear_noise only.
+QUICK = (Scenario("linear_noise", (Entry((ROBUST, EPC, RMPC), None, "quick ordering"),)),)
+QUICK_SEEDS = 2
+
+
+def scenario_names(campaign=CAMPAIGN) -> list[str]:
+    return [s.name for s in campaign]
+
+
+def build(seeds: int, scenarios: list[str] | None = None, campaign=CAMPAIGN) -> list[RunSpec]:
+    """Every flight of the plan, dependencies after what they depend on, seeds 0..N-1."""
+    out: list[RunSpec] = []
+    for sc in campaign:
+        if scenarios is not None and sc.name not in scenarios:
+            continue
+        for entry in sc.entries:
+            n = seeds if entry.cap is None else min(seeds, entry.cap)
+            for seed in range(n):
+                out += [RunSpec(sc.name, v, seed) for v in entry.variants]
+    return sorted(out, key=lambda r: (r.depends_on is not None, r.seed))
