@@ -61,7 +61,8 @@ log:
   path: /var/log/repc-companion/flight.mcap   # systemd LogsDirectory; null disables
 loop:
   rate_hz: 100
-  trigger: deadline            # monotonic-clock deadlines (not the lockstep SITL trigger)
+  trigger: state               # a cycle per ODOMETRY sample (requested at rate_hz): least latency
+  state_timeout_s: 0.015       # no sample for 1.5 periods: the cycle runs anyway (fallback)
   start: on_arm                # nothing is commanded until the pilot arms (safe at boot)
   deadline_miss_ms: 5.0
   exit_when_done: true         # the unit's Restart=on-failure does not restart a clean exit

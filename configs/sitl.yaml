@@ -47,4 +47,5 @@ log:
   path: null
 loop:
   rate_hz: 100
-  trigger: deadline
+  trigger: state
+  state_timeout_s: 0.015

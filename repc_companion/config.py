@@ -149,6 +149,10 @@ class LogSection(_Section):
 class LoopSection(_Section):
     rate_hz: float = Field(100.0, gt=0, le=1000)
     trigger: Literal["deadline", "state"] = "deadline"
+    # trigger "state": a cycle runs when a state sample arrives, and at the latest this long
+    # after the previous one (supervision and fallback setpoints when samples stop). In
+    # lockstep SITL keep it long: every setpoint advances the plant by one step.
+    state_timeout_s: float = Field(0.25, gt=0, le=1.0)
     deadline_miss_ms: float = Field(5.0, gt=0)
     duration_s: float | None = Field(None, gt=0)
     exit_when_done: bool = True

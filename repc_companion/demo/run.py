@@ -70,7 +70,9 @@ def demo_config(scenario: str, controller: str, port: int, zenoh_port: int, work
         "telemetry": {"listen_endpoints": [f"tcp/127.0.0.1:{zenoh_port}"]},
         "persistence": {"state_dir": str(workdir / "state")},
         "log": {"path": str(workdir / "daemon.mcap")},
-        "loop": {"trigger": "deadline" if realtime else "state"},
+        # One cycle per state sample. Real time: a fallback cycle 1.5 periods after the last
+        # when samples stop; lockstep: every setpoint advances the plant, so only after 0.25 s.
+        "loop": {"trigger": "state", "state_timeout_s": 0.015 if realtime else 0.25},
     })
     if controller == "fixed-bound":
         cfg = merge({"controller": {"fixed_delta_x": [0.1, 0.1, 0.1, 0.25, 0.25, 0.25]}}, cfg)

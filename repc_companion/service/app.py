@@ -76,6 +76,8 @@ class CompanionApp:
         self._last_save = time.monotonic()
         self._t_offset = None
         self._t_ap = 0.0     # autopilot clock (its time_usec + time since the sample arrived)
+        self._state_new = False   # a state sample arrived since the last cycle
+        self._wake = None         # the future the loop waits on (trigger: state)
         self.pub = None
         self.flog = None
         self.conn = None
@@ -119,31 +121,39 @@ class CompanionApp:
         target.update(cmds)
 
     # ------------------------------------------------------------------ clock
-    def _now(self, odom_slot) -> float:
-        """Supervisor/mission clock. Deadline mode: monotonic. State (lockstep) mode: the
-        autopilot clock (the sample's own time plus the wall time since it arrived), so
-        simulated time rules. Telemetry and the flight log always carry the autopilot clock,
-        which lines up with the autopilot's (and the plant's truth) logs."""
+    def _now(self, odom_slot, arrival: bool) -> float:
+        """Supervisor/mission clock. Deadline mode: monotonic. State mode: the autopilot
+        clock, so that simulated time rules in lockstep: on a cycle triggered by a sample, the
+        sample's own time (the reference is evaluated where the estimate is); on a fallback
+        cycle, the sample's time plus the wall time since it arrived. Telemetry and the
+        flight log always carry the autopilot clock, which lines up with the autopilot's (and
+        the plant's truth) logs."""
         mono = time.monotonic()
         if odom_slot is not None:
-            t_ap = odom_slot.value.time_usec * 1e-6 + (mono - odom_slot.t_rx_s)
+            t_ap = odom_slot.value.time_usec * 1e-6
+            if not arrival:
+                t_ap += mono - odom_slot.t_rx_s
             self._t_ap = max(self._t_ap, t_ap)
         if self.s.loop.trigger != "state":
             return mono
         return self._t_ap
 
     # ------------------------------------------------------------------ one cycle
-    def _one_cycle(self, deadline: float | None) -> None:
+    def _one_cycle(self, deadline: float | None, arrival: bool = False) -> None:
+        """One cycle. ``deadline``: when it should have started (monotonic s; a state-
+        triggered cycle's is the arrival of its sample), for the lateness statistics."""
         t_start = time.monotonic()
+        conn = self.conn
+        odom_slot = conn.latest(codec.Odometry)
+        if arrival and odom_slot is not None:
+            deadline = odom_slot.t_rx_s
         if deadline is not None:
             late = (t_start - deadline) * 1e3
             self.late_ms.add(late)
             if late > self.s.loop.deadline_miss_ms:
                 self.deadline_misses += 1
-        conn = self.conn
-        odom_slot = conn.latest(codec.Odometry)
         hb_slot = conn.latest(codec.Heartbeat)
-        now = self._now(odom_slot)
+        now = self._now(odom_slot, arrival)
         if hb_slot is not None and hb_slot.value.flavour != self.s.supervisor.autopilot:
             # Mode numbers differ per flavour (PX4's OFFBOARD request is ArduCopter's RTL):
             # an autopilot of the other flavour is never commanded (treated as absent).
@@ -171,6 +181,7 @@ class CompanionApp:
             conn.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=_TICK_MASK)
         t_sent = time.monotonic()
         self.cycle.learn()
+        self.cycle.prepare_next()
         if out.command is not None:
             self._send_command(out.command)
         for ev in out.events:
@@ -234,6 +245,30 @@ class CompanionApp:
                                        entries=entries, layout=self.store.signature, kind=k)
                      for k in ("db", "db_snapshot"))
 
+    # ------------------------------------------------------------------ state trigger
+    def _on_state(self, *_):
+        """A new state sample (link listener): wake the loop now."""
+        self._state_new = True
+        fut = self._wake
+        if fut is not None and not fut.done():
+            fut.set_result(None)
+
+    async def _wait_state(self, fallback_s: float) -> bool:
+        """Until a new sample arrives (True) or the monotonic time ``fallback_s`` (False).
+        One future and one timer handle: no task per cycle, nothing left behind."""
+        if not self._state_new:
+            loop = asyncio.get_running_loop()
+            fut = loop.create_future()
+            self._wake = fut
+            timer = loop.call_later(max(0.0, fallback_s - time.monotonic()), _release, fut)
+            try:
+                await fut
+            finally:
+                timer.cancel()
+                self._wake = None
+        arrived, self._state_new = self._state_new, False
+        return arrived
+
     # ------------------------------------------------------------------ run
     async def run(self, stop: asyncio.Event) -> int:
         s = self.s
@@ -258,8 +293,7 @@ class CompanionApp:
             self.notifier.close()
             raise
         self.conn.subscribe(codec.CommandAck, self._on_ack)
-        wake = asyncio.Event()
-        self.conn.subscribe(codec.Odometry, lambda *_: wake.set())
+        self.conn.subscribe(codec.Odometry, self._on_state)
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         wd_period = Notifier.watchdog_interval_s()
         last_wd = time.monotonic()
@@ -270,12 +304,9 @@ class CompanionApp:
         try:
             while not stop.is_set():
                 if s.loop.trigger == "state":
-                    try:
-                        await asyncio.wait_for(wake.wait(), timeout=0.25)
-                    except TimeoutError:
-                        pass
-                    wake.clear()
-                    self._one_cycle(None)
+                    fallback = time.monotonic() + s.loop.state_timeout_s
+                    arrived = await self._wait_state(fallback)
+                    self._one_cycle(None if arrived else fallback, arrival=arrived)
                 else:
                     delay = deadline - time.monotonic()
                     if delay > 0:
@@ -349,6 +380,11 @@ class CompanionApp:
                 "link": self.conn.counters.as_dict() if self.conn is not None else {},
                 "telemetry": self.pub.status() if self.pub is not None else {},
                 "cpu_s": time.process_time()}
+
+
+def _release(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 def run_daemon(settings: Settings, summary_path: str | None = None) -> int:

@@ -145,11 +145,41 @@ class ControlCycle:
         if self.mission is None or mission_t_s is None:
             ref[:, :3] = x[:3]
         else:
-            ref[:, :6] = self.mission.horizon(mission_t_s, self.dt_s, N)
+            ref[:, :6] = self._mission_horizon(mission_t_s)
             ref[:, :3] += self.offset_ned_m
         if n > 6:
             ref[:, 8] = -GRAVITY_M_S2
         return ref
+
+    # A cycle triggered by a sample evaluates the mission at the sample's time, one period
+    # after the previous one: ``prepare_next`` computes that horizon after the setpoint is
+    # out, and the next cycle takes it when its mission time matches (to 1 us).
+    _HORIZON_MATCH_S = 1e-6
+
+    def _mission_horizon(self, mission_t_s: float) -> np.ndarray:
+        """``mission.horizon(mission_t_s, dt, N)`` (N, 6), precomputed when it was foreseen."""
+        pre = self._next_horizon
+        self._last_mission_t = mission_t_s
+        if pre is not None and pre[0] is self.mission and \
+                abs(pre[1] - mission_t_s) < self._HORIZON_MATCH_S:
+            self.horizon_hits += 1
+            return pre[2]
+        return self.mission.horizon(mission_t_s, self.dt_s, self.ctrl.s.horizon)
+
+    def prepare_next(self) -> None:
+        """Off the latency path (after the setpoint is sent): the next cycle's mission
+        horizon, one period ahead of this cycle's."""
+        t = self._last_mission_t
+        self._last_mission_t = None
+        if t is None or self.mission is None:
+            return
+        t_next = t + self.dt_s
+        self._next_horizon = (self.mission, t_next,
+                              self.mission.horizon(t_next, self.dt_s, self.ctrl.s.horizon))
+
+    _next_horizon = None
+    _last_mission_t = None
+    horizon_hits = 0
 
     def _start_mission(self, x):
         """Takeoff from the current position to the mission start, then the mission."""

@@ -54,7 +54,9 @@ def test_flight_configs_pass_check_config_and_match_the_unit(name, capsys):
     s = load_settings(path)
     # The unit's StateDirectory=repc-companion is where the database must live.
     assert s.persistence.state_dir == "/var/lib/repc-companion"
-    assert s.loop.trigger == "deadline"
+    # Real time: deadlines, or one cycle per sample with a fallback cycle within two periods
+    # when samples stop (the lockstep timeout of 0.25 s would drop setpoints to 4 Hz).
+    assert s.loop.trigger == "deadline" or s.loop.state_timeout_s <= 2.0 / s.loop.rate_hz
     assert s.link.url.startswith("/dev/ttyTHS1")
     assert s.supervisor.autopilot == name.removeprefix("companion_").removesuffix(".yaml")
 
