@@ -177,8 +177,12 @@ class Progress:
 
 
 def run_plan(specs: list[RunSpec], out: Path, jobs: int, progress: bool = True,
-             timeout_s: float = FLIGHT_TIMEOUT_S) -> dict:
-    """Fly every spec that has no finished record; returns {"flown", "failed", "wall_s"}."""
+             timeout_s: float = FLIGHT_TIMEOUT_S, execute_fn=execute) -> dict:
+    """Fly every spec that has no finished record; returns {"flown", "failed", "wall_s"}.
+
+    ``execute_fn(spec, out, fixed_delta_x, timeout_s) -> record`` runs in a worker process
+    (spawned: it must be importable); it writes the record itself.
+    """
     out = Path(out)
     settled = {s.key for s in specs if is_done(s, out)}
     pending = [s for s in specs if s.key not in settled]
@@ -211,7 +215,7 @@ def run_plan(specs: list[RunSpec], out: Path, jobs: int, progress: bool = True,
                         if prog:
                             prog.finished(rec, len(running))
                         continue
-                    running[ex.submit(execute, s, out, bound, timeout_s)] = s
+                    running[ex.submit(execute_fn, s, out, bound, timeout_s)] = s
                 if not running:
                     break
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
