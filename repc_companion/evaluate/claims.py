@@ -235,3 +235,89 @@ def frequency(groups) -> dict:
 def all_claims(groups, records) -> list[dict]:
     return [ordering(groups), fixed_bound(groups), zero_mean(groups), fan(groups),
             hexarotor(groups, records), frequency(groups)]
+
+
+#: The control period (100 Hz): R2's real-time bound for a cycle.
+PERIOD_US = 10_000.0
+
+
+def _combine(*outcomes) -> str:
+    if any(o == NOT_RUN for o in outcomes):
+        return NOT_RUN if all(o == NOT_RUN for o in outcomes) else "partly (some not run)"
+    return YES if all(o == YES for o in outcomes) else (
+        NO if all(o == NO for o in outcomes) else "partly")
+
+
+def paper_claims(groups, acceptance: list[dict]) -> list[dict]:
+    """R1-R6 of the paper, each from the flights that bear on it."""
+    acc = {c["id"]: c for c in acceptance}
+    robust = {k[0]: g for k, g in groups.items() if k[1] == "robust-epc" and g["runs"]}
+    out = []
+    done = sum(g["completed"] for g in robust.values())
+    runs = sum(g["runs"] for g in robust.values())
+    out.append(_claim("R1", "stable control", "every trajectory tracked (Figs. 10, 14, 18, 26)",
+                      f"{done} of {runs} Robust EPC flights completed; tracking RMS "
+                      + ", ".join(f"{sc} {np.mean(g['tracking_rms_m']):.2f} m"
+                                  for sc, g in robust.items()),
+                      None if not runs else done == runs,
+                      "every Robust EPC flight completes its mission (daemon ends 'done')"))
+    ln = robust.get("linear_noise")
+    epc = _g(groups, "linear_noise", "epc")
+    if ln:
+        q, c = ln["query_us"]["hit"], ln["cycle_us"]["all"]
+        qe = epc["query_us"]["hit"] if epc else {}
+        meas = (f"linear_noise query (hits) mean {q['mean']:.0f} ± {q['std']:.0f} us, p99 "
+                f"{q['p99']:.0f} us" + (f" (EPC {qe['mean']:.0f} ± {qe['std']:.0f} us)"
+                                         if qe.get("n") else "")
+                + f"; whole cycle p50 {c['p50']:.0f} us, p99 {c['p99']:.0f} us, max "
+                f"{c['max']:.0f} us (lockstep, loaded machine)")
+        ok = q["mean"] < 1089.0 and c["p99"] < PERIOD_US
+    else:
+        meas, ok = "missing flights", None
+    out.append(_claim("R2", "real-time computation",
+                      "query 1.089 ± 1.463 ms on the ODROID (Table 1); EPC 0.13 vs Robust EPC "
+                      "0.18 ms (ground robot sim)", meas, ok,
+                      "Robust EPC's mean query (hits) below the paper's 1.089 ms and the "
+                      "cycle p99 (median over flights) below the 10 ms period"))
+    if ln:
+        hit_rate = sum(ln["hits"]) / max(1, sum(ln["hits"]) + sum(ln["misses"]))
+        meas = (f"linear_noise Robust EPC: {np.mean(ln['controllers_used']):.0f} controllers "
+                f"used, db {np.mean(ln['db_size']):.0f} entries (EPC "
+                + (f"{np.mean(epc['db_size']):.0f}" if epc else "-") + f"), hit rate "
+                f"{hit_rate:.3f}, intermediate steps per lap "
+                + ", ".join(f"{x:.1f}" for x in ln["intermediate_per_lap"]))
+        ok = (hit_rate >= 0.95 and np.mean(ln["controllers_used"]) >= 2
+              and (epc is None or np.mean(ln["db_size"]) > np.mean(epc["db_size"])))
+    else:
+        meas, ok = "missing flights", None
+    out.append(_claim("R3", "experience reuse",
+                      "controllers learned and reused; intermediate controller unused past lap "
+                      "3 (Fig. 11); Robust EPC 17 entries vs EPC 4 (Fig. 4)", meas, ok,
+                      "hit rate >= 0.95, >= 2 controllers reused, Robust EPC's database "
+                      "larger than EPC's"))
+    out.append(_claim("R4", "robust constraint satisfaction (time-varying uncertainty)",
+                      "Figs. 12, 29-30", f"A1: {acc['A1']['outcome']}; A5: "
+                      f"{acc['A5']['outcome']}; A6: {acc['A6']['outcome']}", None,
+                      "A1, A5 and A6") | {"outcome": _combine(acc["A1"]["outcome"],
+                                                                acc["A5"]["outcome"],
+                                                                acc["A6"]["outcome"])})
+    out.append(_claim("R5", "better tracking than conservative bounds", "Fig. 14, Table 2",
+                      f"A2: {acc['A2']['outcome']}; A4: {acc['A4']['outcome']}", None,
+                      "A2 and A4") | {"outcome": _combine(acc["A2"]["outcome"],
+                                                          acc["A4"]["outcome"])})
+    ag = robust.get("aggressive_linear")
+    fan = robust.get("fan_wind_circle")
+    parts, oks = [], []
+    for name, g in (("aggressive_linear", ag), ("fan_wind_circle", fan)):
+        if g:
+            parts.append(f"{name}: violation events per flight {g['violations']}, max "
+                         f"{max(g['max_violation']):.3f} m/s")
+            oks.append(max(g["violations"]) <= 1 and max(g["max_violation"]) <=
+                       MAX_VIOLATION_M_S)
+    out.append(_claim("R6", "constraints held in aggressive flight and strong wind",
+                      "3.6 m/s: one 0.03 m/s violation (Fig. 16); fan field: one 0.09 m/s "
+                      "(Fig. 19)", "; ".join(parts) or "missing flights",
+                      all(oks) if oks else None,
+                      f"Robust EPC: <= 1 violation event per flight, max <= "
+                      f"{MAX_VIOLATION_M_S} m/s, in both scenarios"))
+    return out

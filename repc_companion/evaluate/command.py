@@ -77,7 +77,7 @@ def run(args) -> int:
     keys = {s.key for s in specs}
     records = [r for r in load_records(out) if r["key"] in keys]
     from repc_companion.evaluate.aggregate import summarize_all
-    from repc_companion.evaluate.claims import all_claims, ordering
+    from repc_companion.evaluate.claims import all_claims, ordering, paper_claims
     from repc_companion.evaluate.results_md import write_results
 
     groups = summarize_all(records)
@@ -87,13 +87,14 @@ def run(args) -> int:
         from repc_companion.evaluate.figures import write_figures
 
         figures = write_figures(records, groups, out)
+    paper = paper_claims(groups, claims)
     write_results(out / "RESULTS.md", groups, claims, history, figures, quick=args.quick,
-                  specs=specs)
+                  specs=specs, paper=paper)
     failed = [r["key"] for r in records if r["status"] != "ok"]
     print(f"repc-companion evaluate: {len(records) - len(failed)} of {len(specs)} flights "
           f"finished ({res['flown']} flown now in {res['wall_s']:.0f} s, jobs {jobs}); "
           f"{out / 'RESULTS.md'}")
-    for c in claims:
+    for c in [*paper, *claims]:
         print(f"  {c['id']} {c['title']}: {c['outcome']}")
     if failed:
         print(f"  failed (retried by the next invocation): {', '.join(failed)}",
