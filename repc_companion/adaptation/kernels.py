@@ -9,6 +9,7 @@ is built by ``pip install`` when a C compiler is there; without it every learner
 
 from __future__ import annotations
 
+import importlib
 import logging
 import mmap
 import os
@@ -18,7 +19,7 @@ import numpy as np
 from repc_companion.adaptation.status import SampleStatus
 
 try:
-    from repc_companion.adaptation import _kernels as compiled
+    compiled = importlib.import_module("repc_companion.adaptation._kernels")
 except ImportError as exc:  # no compiler at install time: the numpy implementation runs
     compiled = None
     UNAVAILABLE_REASON = f"compiled kernels not built ({exc})"
