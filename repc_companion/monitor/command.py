@@ -22,7 +22,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"   # = telemetry.subscriber.DEFAULT_ENDPO
 _LOCATOR = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 REFRESH_S = 0.2          # terminal redraw period (~5 Hz)
 PLAIN_PERIOD_S = 1.0     # a plain block per second when stdout is not a terminal
-SETTLE_S = 1.5           # --once: after the daemon is found, wait this long for a full picture
+SETTLE_S = 3.0           # --once: after the daemon is found, wait this long for a full picture
 
 
 def add_arguments(p) -> None:
@@ -84,7 +84,7 @@ def parse_options(args) -> dict:
 
 def _complete(st: MonitorState) -> bool:
     return st.state is not None and st.control is not None and (
-        st.snapshot is not None or st.snapshot_error is not None)
+        st.snapshot is not None or st.db is not None)
 
 
 def run(args) -> int:
@@ -111,10 +111,10 @@ def run(args) -> int:
             stop.wait(0.5)
     out = sys.stdout
     found_at = None
-    asked_again = False
     last_plain = -math.inf
     try:
-        sub.query_snapshot_async(timeout_s=min(2.0, o["timeout_s"]))
+        query = sub.query_snapshot_async(timeout_s=min(2.0, o["timeout_s"]))
+        asked_s = time.monotonic()
         if tty:
             out.write("\x1b[?25l")                       # hide the cursor while redrawing
         while not stop.is_set():
@@ -123,9 +123,11 @@ def run(args) -> int:
                 fold(st, item)
             if st.found and found_at is None:
                 found_at = now
-                if st.snapshot is None and not asked_again:   # daemon came up after us
-                    asked_again = True
-                    sub.query_snapshot_async(timeout_s=2.0)
+            # The daemon came up after us, or had no snapshot yet: ask again (1 Hz) until
+            # there is a snapshot or a db message.
+            if (found_at is not None and st.snapshot is None and st.db is None
+                    and not query.is_alive() and now - asked_s > 1.0):
+                query, asked_s = sub.query_snapshot_async(timeout_s=2.0), now
             if found_at is None and now - t0 > o["timeout_s"]:
                 if tty:
                     out.write("\x1b[?25h\n")
