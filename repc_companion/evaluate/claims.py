@@ -248,6 +248,33 @@ def _combine(*outcomes) -> str:
         NO if all(o == NO for o in outcomes) else "partly")
 
 
+def _r2(ln, epc):
+    if not ln:
+        return "missing flights", None
+    q, c = ln["query_us"]["hit"], ln["cycle_us"]["all"]
+    qe = epc["query_us"]["hit"] if epc else {}
+    meas = (f"linear_noise query (hits) mean {q['mean']:.0f} ± {q['std']:.0f} us, p99 "
+            f"{q['p99']:.0f} us" + (f" (EPC {qe['mean']:.0f} ± {qe['std']:.0f} us)"
+                                     if qe.get("n") else "")
+            + f"; whole cycle p50 {c['p50']:.0f} us, p99 {c['p99']:.0f} us, max "
+            f"{c['max']:.0f} us (lockstep, loaded machine)")
+    return meas, q["mean"] < 1089.0 and c["p99"] < PERIOD_US
+
+
+def _r3(ln, epc):
+    if not ln:
+        return "missing flights", None
+    hit_rate = sum(ln["hits"]) / max(1, sum(ln["hits"]) + sum(ln["misses"]))
+    meas = (f"linear_noise Robust EPC: {np.mean(ln['controllers_used']):.0f} controllers "
+            f"used, db {np.mean(ln['db_size']):.0f} entries (EPC "
+            + (f"{np.mean(epc['db_size']):.0f}" if epc else "-") + f"), hit rate "
+            f"{hit_rate:.3f}, intermediate steps per lap "
+            + ", ".join(f"{x:.1f}" for x in ln["intermediate_per_lap"]))
+    ok = (hit_rate >= 0.95 and np.mean(ln["controllers_used"]) >= 2
+          and (epc is None or np.mean(ln["db_size"]) > np.mean(epc["db_size"])))
+    return meas, bool(ok)
+
+
 def paper_claims(groups, acceptance: list[dict]) -> list[dict]:
     """R1-R6 of the paper, each from the flights that bear on it."""
     acc = {c["id"]: c for c in acceptance}
@@ -263,48 +290,25 @@ def paper_claims(groups, acceptance: list[dict]) -> list[dict]:
                       "every Robust EPC flight completes its mission (daemon ends 'done')"))
     ln = robust.get("linear_noise")
     epc = _g(groups, "linear_noise", "epc")
-    if ln:
-        q, c = ln["query_us"]["hit"], ln["cycle_us"]["all"]
-        qe = epc["query_us"]["hit"] if epc else {}
-        meas = (f"linear_noise query (hits) mean {q['mean']:.0f} ± {q['std']:.0f} us, p99 "
-                f"{q['p99']:.0f} us" + (f" (EPC {qe['mean']:.0f} ± {qe['std']:.0f} us)"
-                                         if qe.get("n") else "")
-                + f"; whole cycle p50 {c['p50']:.0f} us, p99 {c['p99']:.0f} us, max "
-                f"{c['max']:.0f} us (lockstep, loaded machine)")
-        ok = q["mean"] < 1089.0 and c["p99"] < PERIOD_US
-    else:
-        meas, ok = "missing flights", None
-    out.append(_claim("R2", "real-time computation",
-                      "query 1.089 ± 1.463 ms on the ODROID (Table 1); EPC 0.13 vs Robust EPC "
-                      "0.18 ms (ground robot sim)", meas, ok,
-                      "Robust EPC's mean query (hits) below the paper's 1.089 ms and the "
-                      "cycle p99 (median over flights) below the 10 ms period"))
-    if ln:
-        hit_rate = sum(ln["hits"]) / max(1, sum(ln["hits"]) + sum(ln["misses"]))
-        meas = (f"linear_noise Robust EPC: {np.mean(ln['controllers_used']):.0f} controllers "
-                f"used, db {np.mean(ln['db_size']):.0f} entries (EPC "
-                + (f"{np.mean(epc['db_size']):.0f}" if epc else "-") + f"), hit rate "
-                f"{hit_rate:.3f}, intermediate steps per lap "
-                + ", ".join(f"{x:.1f}" for x in ln["intermediate_per_lap"]))
-        ok = (hit_rate >= 0.95 and np.mean(ln["controllers_used"]) >= 2
-              and (epc is None or np.mean(ln["db_size"]) > np.mean(epc["db_size"])))
-    else:
-        meas, ok = "missing flights", None
-    out.append(_claim("R3", "experience reuse",
-                      "controllers learned and reused; intermediate controller unused past lap "
-                      "3 (Fig. 11); Robust EPC 17 entries vs EPC 4 (Fig. 4)", meas, ok,
-                      "hit rate >= 0.95, >= 2 controllers reused, Robust EPC's database "
-                      "larger than EPC's"))
-    out.append(_claim("R4", "robust constraint satisfaction (time-varying uncertainty)",
-                      "Figs. 12, 29-30", f"A1: {acc['A1']['outcome']}; A5: "
-                      f"{acc['A5']['outcome']}; A6: {acc['A6']['outcome']}", None,
-                      "A1, A5 and A6") | {"outcome": _combine(acc["A1"]["outcome"],
-                                                                acc["A5"]["outcome"],
-                                                                acc["A6"]["outcome"])})
-    out.append(_claim("R5", "better tracking than conservative bounds", "Fig. 14, Table 2",
-                      f"A2: {acc['A2']['outcome']}; A4: {acc['A4']['outcome']}", None,
-                      "A2 and A4") | {"outcome": _combine(acc["A2"]["outcome"],
-                                                          acc["A4"]["outcome"])})
+    rows = [
+        ("R2", "real-time computation", "query 1.089 ± 1.463 ms on the ODROID (Table 1); EPC "
+         "0.13 vs Robust EPC 0.18 ms (ground robot sim)", _r2(ln, epc),
+         "Robust EPC's mean query (hits) below the paper's 1.089 ms and the cycle p99 (median "
+         "over flights) below the 10 ms period"),
+        ("R3", "experience reuse", "controllers learned and reused; intermediate controller "
+         "unused past lap 3 (Fig. 11); Robust EPC 17 entries vs EPC 4 (Fig. 4)", _r3(ln, epc),
+         "hit rate >= 0.95, >= 2 controllers reused, Robust EPC's database larger than EPC's"),
+    ]
+    out += [_claim(i, t, p, meas, ok, c) for i, t, p, (meas, ok), c in rows]
+    for id_, title, paper, parts in (
+            ("R4", "robust constraint satisfaction (time-varying uncertainty)",
+             "Figs. 12, 29-30", ("A1", "A5", "A6")),
+            ("R5", "better tracking than conservative bounds", "Fig. 14, Table 2",
+             ("A2", "A4"))):
+        outcomes = [acc[a]["outcome"] for a in parts]
+        out.append(_claim(id_, title, paper, "; ".join(f"{a}: {o}" for a, o in
+                                                       zip(parts, outcomes)), None,
+                          " and ".join(parts)) | {"outcome": _combine(*outcomes)})
     ag = robust.get("aggressive_linear")
     fan = robust.get("fan_wind_circle")
     parts, oks = [], []

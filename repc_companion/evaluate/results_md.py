@@ -1,4 +1,5 @@
-"""DIR/RESULTS.md: the acceptance checks, then the pooled tables behind them."""
+"""DIR/RESULTS.md: the paper's claims and the acceptance checks, then the pooled tables
+behind them (one function per section)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,8 @@ import time
 from pathlib import Path
 
 
-def _f(x, digits=3, unit=""):
-    if x is None:
-        return "-"
-    return f"{x:.{digits}f}{unit}"
+def _f(x, digits=3):
+    return "-" if x is None else f"{x:.{digits}f}"
 
 
 def _mean(xs):
@@ -19,8 +18,11 @@ def _mean(xs):
 
 def _table(head: list[str], rows: list[list]) -> list[str]:
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return [*out, ""]
+    return [*out, *("| " + " | ".join(str(c) for c in r) + " |" for r in rows), ""]
+
+
+def _section(title: str, intro: str, head: list[str], rows: list[list]) -> list[str]:
+    return [f"## {title}", "", *([intro, ""] if intro else []), *_table(head, rows)]
 
 
 def campaign_time(history: list[dict]) -> dict:
@@ -31,6 +33,93 @@ def campaign_time(history: list[dict]) -> dict:
             "jobs": sorted({h["jobs"] for h in flown}),
             "load": [h.get("load_avg_start") for h in flown] + [flown[-1].get("load_avg_end")]
             if flown else []}
+
+
+def _claims(title: str, claims: list[dict]) -> list[str]:
+    out = _section(title, "", ["", "claim", "paper", "measured here", "outcome"],
+                   [[c["id"], c["title"], c["paper"], c["measured"], f"**{c['outcome']}**"]
+                    for c in claims])
+    return out + [f"- {c['id']}: {c['criterion']}" for c in claims] + [""]
+
+
+def _flights(groups: dict) -> list[str]:
+    out = ["## Flights per scenario and controller", "",
+           "Violating steps: truth samples (100 Hz) outside the nominal velocity box over the "
+           "controlled span (take-off to landing), per seed. Tracking RMS: |p_true - p_ref| at "
+           "the control samples. Intermediate: intermediate-controller steps per lap (mean "
+           "over seeds; R-MPC's online QP counts as intermediate).", ""]
+    head = ["variant", "flights", "violating steps (total: per seed)", "events",
+            "max violation m/s", "tracking RMS m", "db size", "controllers used",
+            "intermediate steps per lap"]
+    by_scenario: dict = {}
+    for (sc, var), g in groups.items():
+        by_scenario.setdefault(sc, []).append((var, g))
+    for sc, items in by_scenario.items():
+        rows = []
+        for var, g in items:
+            fl = f"{g['runs']}" + (f" (failed {g['failed']})" if g["failed"] else "")
+            if not g["runs"]:
+                rows.append([var, fl] + ["-"] * 7)
+                continue
+            rows.append([var, fl, f"{sum(g['violating_steps'])}: {g['violating_steps']}",
+                         sum(g["violations"]), _f(max(g["max_violation"])),
+                         _f(_mean(g["tracking_rms_m"])), _f(_mean(g["db_size"]), 0),
+                         _f(_mean(g["controllers_used"]), 0),
+                         ", ".join(_f(x, 1) for x in g["intermediate_per_lap"])])
+        out += [f"### {sc}", "", *_table(head, rows)]
+    return out
+
+
+def _frequency(groups: dict) -> list[str]:
+    rows = [[sc, var, r["row"], f"{r['k']} / {r['n']}", f"{r['freq']:.2e}",
+             f"[{r['cp_low']:.1e}, {r['cp_high']:.1e}]",
+             f"[{r['wilson_low']:.1e}, {r['wilson_high']:.1e}]", r["alpha"],
+             "yes" if r["consistent"] else "**no**"]
+            for (sc, var), g in groups.items() for r in g.get("rows", [])
+            if r["alpha"] is not None]
+    return _section(
+        "Per-constraint violation frequency against alpha",
+        "k violating truth samples of n (pooled over seeds, controlled span), with 95% "
+        "Clopper-Pearson and Wilson intervals. Samples 10 ms apart are correlated (a violation "
+        "lasts several consecutive samples), so these intervals are narrower than the effective "
+        "sample size warrants.",
+        ["scenario", "variant", "row", "k / n", "freq", "CP 95%", "Wilson 95%", "alpha",
+         "consistent (CP low <= alpha)"], rows)
+
+
+def _timing_cell(t: dict) -> str:
+    if not t.get("n"):
+        return "-"
+    return (f"{t['n']}: {t['mean']:.0f} ± {t['std']:.0f}, {t['p50']:.0f} / {t['p99']:.0f}, "
+            f"{t['max']:.0f}")
+
+
+def _compute(groups: dict) -> list[str]:
+    rows = [[sc, var, _timing_cell(g["query_us"]["hit"]),
+             _timing_cell(g["query_us"]["intermediate"]), _timing_cell(g["cycle_us"]["all"])]
+            for (sc, var), g in groups.items() if g["runs"]]
+    return _section(
+        "Compute time (Table 1)",
+        "Microseconds per control cycle on this machine (lockstep, two flights in parallel "
+        "with other engineers' test suites): database query on hits, the intermediate "
+        "controller on misses (query + online solve), and the whole cycle (state in -> "
+        "setpoint out). n: mean ± std, p50 / p99 (median over seeds), max.",
+        ["scenario", "variant", "query (hit)", "intermediate", "cycle"], rows)
+
+
+def _cross_track(groups: dict) -> list[str]:
+    rows = []
+    for (sc, var), g in groups.items():
+        if not g["runs"] or sc not in ("fan_wind_circle", "crosswind_linear"):
+            continue
+        m, s = g["cross_track_mean_per_lap"], g["cross_track_std_per_lap"]
+        rows += [[sc, var, k + 1, *(f"{_f(m[i][k], 4)} / {_f(s[i][k], 4)}" for i in range(3)),
+                  _f(g["cross_track_rms_per_lap"][k], 4)] for k in range(len(m[0]))]
+    return _section(
+        "Cross-track error per lap (Table 2, Fig. 8)",
+        "Signed error of the true position from its nearest point on the reference path, "
+        "mean / std per axis (north, east, down) in m, averaged over seeds.",
+        ["scenario", "variant", "lap", "north", "east", "down", "RMS |e|"], rows)
 
 
 def write_results(path: Path, groups: dict, claims: list[dict], history: list[dict],
@@ -45,91 +134,13 @@ def write_results(path: Path, groups: dict, claims: list[dict], history: list[di
              f"{ct['invocations']} invocation(s), jobs {ct['jobs']}, load average "
              f"(1/5/15 min) at start/end {ct['load']}.", ""]
     if paper:
-        lines += ["## The paper's claims", ""]
-        lines += _table(["", "claim", "paper", "measured here", "outcome"],
-                        [[c["id"], c["title"], c["paper"], c["measured"], f"**{c['outcome']}**"]
-                         for c in paper])
-        lines += [f"- {c['id']}: {c['criterion']}" for c in paper] + [""]
-    lines += ["## Acceptance (issue 6)", ""]
-    lines += _table(["", "check", "paper", "measured", "outcome"],
-                    [[c["id"], c["title"], c["paper"], c["measured"], f"**{c['outcome']}**"]
-                     for c in claims])
-    lines += ["Criteria (fixed in `repc_companion/evaluate/claims.py`):", ""]
-    lines += [f"- {c['id']}: {c['criterion']}" for c in claims] + [""]
-    by_scenario: dict = {}
-    for (sc, var), g in groups.items():
-        by_scenario.setdefault(sc, []).append((var, g))
-    lines += ["## Flights per scenario and controller", "",
-              "Violating steps: truth samples (100 Hz) outside the nominal velocity box over the "
-              "controlled span (take-off to landing), per seed. Tracking RMS: |p_true - "
-              "p_ref| at the control samples. Intermediate: intermediate-controller steps per "
-              "lap (mean over seeds).", ""]
-    for sc, items in by_scenario.items():
-        lines += [f"### {sc}", ""]
-        rows = []
-        for var, g in items:
-            if not g["runs"]:
-                rows.append([var, f"0 (failed {g['failed']})"] + ["-"] * 7)
-                continue
-            rows.append([
-                var, f"{g['runs']}" + (f" (failed {g['failed']})" if g["failed"] else ""),
-                f"{sum(g['violating_steps'])}: {g['violating_steps']}",
-                sum(g["violations"]), _f(max(g["max_violation"])),
-                _f(_mean(g["tracking_rms_m"])), _f(_mean(g["db_size"]), 0),
-                _f(_mean(g["controllers_used"]), 0),
-                ", ".join(_f(x, 1) for x in g["intermediate_per_lap"])])
-        lines += _table(["variant", "flights", "violating steps (total: per seed)", "events",
-                         "max violation m/s", "tracking RMS m", "db size", "controllers used",
-                         "intermediate steps per lap"], rows)
-    lines += ["## Per-constraint violation frequency against alpha", "",
-              "k violating truth samples of n (pooled over seeds, controlled span), with 95% "
-              "Clopper-Pearson and Wilson intervals. Samples 10 ms apart are correlated, so "
-              "the intervals are narrower than the effective sample size warrants; a violation "
-              "typically lasts several consecutive samples.", ""]
-    rows = []
-    for (sc, var), g in groups.items():
-        for r in g.get("rows", []):
-            if r["alpha"] is None:
-                continue
-            rows.append([sc, var, r["row"], f"{r['k']} / {r['n']}", f"{r['freq']:.2e}",
-                         f"[{r['cp_low']:.1e}, {r['cp_high']:.1e}]",
-                         f"[{r['wilson_low']:.1e}, {r['wilson_high']:.1e}]", r["alpha"],
-                         "yes" if r["consistent"] else "**no**"])
-    lines += _table(["scenario", "variant", "row", "k / n", "freq", "CP 95%", "Wilson 95%",
-                     "alpha", "consistent (CP low <= alpha)"], rows)
-    lines += ["## Compute time (Table 1)", "",
-              "Microseconds per control cycle on this machine (lockstep, two flights in "
-              "parallel): database query on hits, the intermediate controller on misses "
-              "(query + online solve), and the whole cycle (state in -> setpoint out). "
-              "mean ± std, p50 / p99 (median over seeds), max.", ""]
-    rows = []
-    for (sc, var), g in groups.items():
-        if not g["runs"]:
-            continue
-        row = [sc, var]
-        for ch, part in (("query_us", "hit"), ("query_us", "intermediate"), ("cycle_us", "all")):
-            t = g[ch][part]
-            row.append("-" if not t.get("n") else
-                       f"{t['n']}: {t['mean']:.0f} ± {t['std']:.0f}, {t['p50']:.0f} / "
-                       f"{t['p99']:.0f}, {t['max']:.0f}")
-        rows.append(row)
-    lines += _table(["scenario", "variant", "query (hit) n: mean ± std, p50 / p99, max",
-                     "intermediate", "cycle"], rows)
-    lines += ["## Cross-track error per lap (Table 2, Fig. 8)", "",
-              "Signed error of the true position from its nearest point on the reference path, "
-              "mean / std per axis (north, east, down) in m, averaged over seeds.", ""]
-    rows = []
-    for (sc, var), g in groups.items():
-        if not g["runs"] or sc not in ("fan_wind_circle", "crosswind_linear"):
-            continue
-        m, s = g["cross_track_mean_per_lap"], g["cross_track_std_per_lap"]
-        for k in range(len(m[0])):
-            rows.append([sc, var, k + 1] + [f"{_f(m[i][k], 4)} / {_f(s[i][k], 4)}"
-                                             for i in range(3)]
-                        + [_f(g["cross_track_rms_per_lap"][k], 4)])
-    lines += _table(["scenario", "variant", "lap", "north", "east", "down", "RMS |e|"], rows)
+        lines += _claims("The paper's claims", paper)
+    lines += _claims("Acceptance (issue 6)", claims)
+    lines += ["Criteria: `repc_companion/evaluate/claims.py`.", ""]
+    lines += _flights(groups) + _frequency(groups) + _compute(groups) + _cross_track(groups)
     if figures:
-        lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures] + [""]
+        lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})"
+                                       for p in figures] + [""]
     failed = [(k, g) for k, g in groups.items() if g["failed"]]
     if failed:
         lines += ["## Failed flights", ""] + [
