@@ -108,6 +108,10 @@ def fly(args, workdir: Path) -> dict:
                "--seed", str(args.seed), "--truth-log", str(truth_path), "--duration", "600"]
     if not args.realtime:
         sim_cmd.append("--lockstep")
+    if args.flavour == "ardupilot":
+        # Set up like the README's ArduCopter: SET_ATTITUDE_TARGET.thrust is thrust, not a
+        # climb rate (GUID_OPTIONS bit 3).
+        sim_cmd += ["--param", "GUID_OPTIONS=8"]
     daemon_cmd = [sys.executable, "-m", "repc_companion", "run", "--config", str(cfg_path),
                   "--summary", str(summary_path)]
     t0 = time.monotonic()

@@ -22,6 +22,7 @@ from repc_companion.config import Settings
 from repc_companion.control.persistence import problem_signature
 from repc_companion.link import codec
 from repc_companion.link.connection import MavlinkConnection
+from repc_companion.link.state_source import StateSource
 from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.dbstore import DatabaseStore
 from repc_companion.service.notify import Notifier
@@ -34,7 +35,6 @@ from repc_companion.telemetry.publisher import TelemetryPublisher
 
 log = logging.getLogger("repc_companion")
 
-_ODOMETRY_ID = 331
 _TICK_MASK = 1 | 2 | 4 | 64 | 128   # ignore body rates, throttle and attitude
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 
@@ -55,6 +55,7 @@ class CompanionApp:
     def __init__(self, settings: Settings, *, summary_path: str | None = None):
         self.s = settings
         self.cycle = ControlCycle(settings)
+        self.source = StateSource.from_settings(settings)  # ODOMETRY or LOCAL_POSITION_NED
         self.ctrl = self.cycle.ctrl
         self.store = DatabaseStore(settings.database_path,
                                    problem_signature(settings.controller))
@@ -144,7 +145,7 @@ class CompanionApp:
         triggered cycle's is the arrival of its sample), for the lateness statistics."""
         t_start = time.monotonic()
         conn = self.conn
-        odom_slot = conn.latest(codec.Odometry)
+        odom_slot = self.source.latest(conn)
         if arrival and odom_slot is not None:
             deadline = odom_slot.t_rx_s
         if deadline is not None:
@@ -211,7 +212,7 @@ class CompanionApp:
             self._event(now, "telemetry_degraded", f"telemetry degraded: {self.pub.error}",
                         "warning", {"mode": self.s.telemetry.mode})
         if out.state is not None:
-            st = schema.state_message(now, cov_source="odometry", **out.state)
+            st = schema.state_message(now, cov_source=self.source.cov_source, **out.state)
             self.pub.publish_state(st)
             if self.flog is not None:
                 self.flog.write("state", st)
@@ -293,7 +294,7 @@ class CompanionApp:
             self.notifier.close()
             raise
         self.conn.subscribe(codec.CommandAck, self._on_ack)
-        self.conn.subscribe(codec.Odometry, self._on_state)
+        self.conn.subscribe(self.source.marker, self._on_state)
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         wd_period = Notifier.watchdog_interval_s()
         last_wd = time.monotonic()
@@ -317,8 +318,9 @@ class CompanionApp:
                         deadline = time.monotonic() + period
                 if not asked_rate and self.conn.autopilot is not None:
                     asked_rate = True
-                    self.conn.send_command_long(*codec.cmd_set_message_interval(
-                        _ODOMETRY_ID, s.link.odometry_rate_hz))
+                    for msg_id, rate_hz in self.source.message_intervals():
+                        self.conn.send_command_long(*codec.cmd_set_message_interval(
+                            msg_id, rate_hz))
                 now = time.monotonic()
                 if wd_period is not None and self.healthy and now - last_wd > wd_period:
                     self.notifier.watchdog()

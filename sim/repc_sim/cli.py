@@ -38,6 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", default="0", help="RNG seed (integer)")
     p.add_argument("--truth-log", default=None, help="MCAP path of the ground-truth log")
     p.add_argument("--duration", default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="an autopilot parameter set before the flight, e.g. GUID_OPTIONS=8 "
+                        "(repeatable)")
     return p
 
 
@@ -71,6 +74,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.flavour is not None and args.flavour not in ("px4", "ardupilot"):
             raise bad_value("--flavour", args.flavour, "expected px4 or ardupilot")
         scenario = load_scenario(args.scenario)
+        params = {}
+        for item in args.param:
+            name, sep, text = item.partition("=")
+            if not sep or not name:
+                raise bad_value("--param", item, "expected NAME=VALUE")
+            params[name.strip().upper()] = _number(f"--param {name}", text, float)
         plant = SimPlant(
             scenario,
             flavour=args.flavour,
@@ -80,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             truth_log=args.truth_log,
             lockstep_timeout_s=timeout,
             log=lambda s: print(s, flush=True),
+            params=params,
         )
     except SimUserError as err:
         sys.stderr.write(f"repc-sim: error: {err}\n")

@@ -6,8 +6,10 @@ Values are SI as in the scenario's ``autopilot`` section. INT32 parameters trave
 
 from __future__ import annotations
 
+import math
 import struct
 
+from repc_sim.errors import bad_value
 from repc_sim.scenario import Autopilot as AutopilotCfg
 
 INT_PARAMS = {"COM_OBL_RC_ACT", "GUID_OPTIONS"}
@@ -26,6 +28,23 @@ def default_params(flavour: str, cfg: AutopilotCfg) -> dict[str, float]:
         "GUID_OPTIONS": float(cfg.guid_options),
         "GUID_TIMEOUT": cfg.guid_timeout_s,
     }
+
+
+def with_overrides(defaults: dict[str, float], overrides: dict[str, float] | None,
+                   flavour: str) -> dict[str, float]:
+    """``defaults`` with ``overrides`` applied (the parameters an operator set before the
+    flight, e.g. ArduPilot's GUID_OPTIONS). Only parameters of this flavour's table exist;
+    any other name is an error naming it and the known ones."""
+    out = dict(defaults)
+    for name, value in (overrides or {}).items():
+        if name not in out:
+            raise bad_value(f"--param {name}", value,
+                            f"not in the plant's {flavour} parameter table (known: "
+                            f"{', '.join(sorted(out))})")
+        if not math.isfinite(value):
+            raise bad_value(f"--param {name}", value, "must be finite")
+        out[name] = float(int(value)) if name in INT_PARAMS else float(value)
+    return out
 
 
 def decode_param_value(flavour: str, name: str, value: float, param_type: int) -> float:

@@ -65,6 +65,7 @@ class SimPlant:
         truth_log: str | None = None,
         lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
         log: Callable[[str], None] = print,
+        params: dict[str, float] | None = None,
     ):
         flavour = flavour or scenario.autopilot.flavour
         if flavour not in ("px4", "ardupilot"):
@@ -79,7 +80,7 @@ class SimPlant:
         self.flavour = flavour
         self.lockstep = lockstep
         self.lockstep_timeout_s = lockstep_timeout_s
-        self.world = World(scenario, flavour, seed)
+        self.world = World(scenario, flavour, seed, params)
         try:
             self.endpoint = MavlinkEndpoint(mavlink_url, self.world, lockstep)
         except (OSError, ValueError, IndexError) as err:

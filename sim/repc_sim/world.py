@@ -14,7 +14,7 @@ from repc_sim.autopilot import Autopilot
 from repc_sim.estimator import NavEstimator
 from repc_sim.flavours import FLAVOURS
 from repc_sim.frames import quat_from_euler
-from repc_sim.params import default_params
+from repc_sim.params import default_params, with_overrides
 from repc_sim.rigid_body import MultirotorBody
 from repc_sim.scenario import Scenario
 from repc_sim.sensors import Imu, Measurement, MocapSource, NoiseRegion, VisualOdometry
@@ -62,9 +62,11 @@ class World:
     Parameters
     ----------
     scenario : validated scenario. flavour : 'px4' or 'ardupilot'. seed : RNG seed.
+    params : autopilot parameters set before the flight (name -> value), over the defaults.
     """
 
-    def __init__(self, scenario: Scenario, flavour: str, seed: int):
+    def __init__(self, scenario: Scenario, flavour: str, seed: int,
+                 params: dict[str, float] | None = None):
         self.scenario = scenario
         self.vehicle = scenario.vehicle
         rng = np.random.default_rng(seed)
@@ -117,7 +119,8 @@ class World:
         hover = (
             ap.hover_throttle if ap.hover_throttle is not None else self.vehicle.hover_throttle()
         )
-        self.autopilot = Autopilot(ap, self.flavour, hover, params=default_params(flavour, ap))
+        params = with_overrides(default_params(flavour, ap), params, flavour)
+        self.autopilot = Autopilot(ap, self.flavour, hover, params=params)
         self.command = AttitudeCommand(None, np.zeros(3), 0.0, motors_off=True)
         self.accel_meas_ned_m_s2 = np.zeros(3)
 

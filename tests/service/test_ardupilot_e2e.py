@@ -3,9 +3,9 @@ daemon as separate processes on real loopback UDP MAVLink, lockstep, seeded.
 
 The plant then streams LOCAL_POSITION_NED (the step marker), ATTITUDE_QUATERNION and
 EKF_STATUS_REPORT and no ODOMETRY: the daemon's state comes from
-``link.state_source: auto`` -> ``local_position`` (``link/state_source.py``). The plant runs
-the bundled scenario with ``autopilot.guid_options: 8`` (GUID_OPTIONS bit 3: ``thrust`` is
-thrust, as the README requires on a real ArduCopter). Outcomes come from the plant's truth log.
+``link.state_source: auto`` -> ``local_position`` (``link/state_source.py``). The demo starts
+the plant with ``--param GUID_OPTIONS=8`` (bit 3: ``thrust`` is thrust, as the README requires
+on a real ArduCopter). Outcomes come from the plant's truth log.
 
 Default: ``linear_noise`` with Robust EPC (take-off, 5 laps, land, disarm; <= 1 violation of
 <= 0.1 m/s; ~30 s wall on 2 cores). ``slow``: ``hover``.
@@ -18,33 +18,20 @@ import json
 from pathlib import Path
 
 import pytest
-import yaml
 
 from repc_companion.demo.run import fly
-from repc_companion.demo.scenarios import SCENARIOS
 from repc_companion.telemetry.mcap_log import read_channels
 
 REPO = Path(__file__).resolve().parents[2]
 VEHICLE = "sitl1"
 
-pytestmark = pytest.mark.skipif(
-    "StateSource" not in (REPO / "repc_companion/service/app.py").read_text(),
-    reason="service/app.py does not take its state from link.state_source yet "
-           "(the integration is /tmp/ardupilot_app.patch)")
 
-
-def fly_ardupilot(workdir: Path, scenario: str, monkeypatch, seed: int = 0) -> dict:
-    """One lockstep ``demo.run.fly`` flight against the ArduPilot-flavoured plant (the
-    bundled ``scenario`` with GUID_OPTIONS 8); the demo summary plus the daemon's events, its
-    state messages' cov_source values, the plant's events and the daemon's statistics."""
+def fly_ardupilot(workdir: Path, scenario: str, seed: int = 0) -> dict:
+    """One lockstep ``demo.run.fly`` flight against the ArduPilot-flavoured plant (the demo
+    sets its GUID_OPTIONS to 8); the demo summary plus the daemon's events, its state
+    messages' cov_source values, the plant's events and the daemon's statistics."""
     workdir.mkdir(parents=True, exist_ok=True)
-    plant = yaml.safe_load((REPO / "sim/repc_sim/scenarios" / f"{scenario}.yaml").read_text())
-    plant.setdefault("autopilot", {})["guid_options"] = 8
-    plant_path = workdir / f"{scenario}_ardupilot.yaml"
-    plant_path.write_text(yaml.safe_dump(plant, sort_keys=False))
-    # fly() hands --scenario to the plant and takes the daemon's side from SCENARIOS
-    monkeypatch.setitem(SCENARIOS, str(plant_path), SCENARIOS[scenario])
-    args = argparse.Namespace(scenario=str(plant_path), controller="robust-epc", seed=seed,
+    args = argparse.Namespace(scenario=scenario, controller="robust-epc", seed=seed,
                               log=None, state_dir=None, realtime=False, flavour="ardupilot",
                               timeout=240.0, json=True, set=[])
     out = fly(args, workdir)
@@ -74,8 +61,8 @@ def _assert_flew_guided_nogps(s: dict) -> None:
     assert link["decode_errors"] == 0 and link["send_errors"] == 0, link
 
 
-def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path, monkeypatch):
-    s = fly_ardupilot(tmp_path / "linear", "linear_noise", monkeypatch)
+def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path):
+    s = fly_ardupilot(tmp_path / "linear", "linear_noise")
     _assert_flew_guided_nogps(s)
     assert len(s["intermediate_steps_per_lap"]) == 5
     assert s["controlled_s"] > 25.0
@@ -83,8 +70,8 @@ def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path, m
 
 
 @pytest.mark.slow
-def test_ardupilot_hover_takes_off_hovers_and_lands(tmp_path, monkeypatch):
-    s = fly_ardupilot(tmp_path / "hover", "hover", monkeypatch)
+def test_ardupilot_hover_takes_off_hovers_and_lands(tmp_path):
+    s = fly_ardupilot(tmp_path / "hover", "hover")
     _assert_flew_guided_nogps(s)
     assert s["controlled_s"] > 10.0
     assert s["violations"] == 0

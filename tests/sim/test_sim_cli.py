@@ -25,6 +25,10 @@ from ._companion import free_udp_port, mavutil, plant_command, start_plant, stop
         (["--scenario", "hover", "--lockstep-timeout", "0"], "--lockstep-timeout = '0'"),
         (["--scenario", "hover", "--mavlink", "udpout:127.0.0.1:abc"], "mavlink = 'udpout:127"),
         (["--scenario", "hover", "--truth-log", "/nonexistent/d/t.mcap"], "truth_log = '/nonex"),
+        (["--scenario", "hover", "--param", "GUID_OPTIONS"], "--param = 'GUID_OPTIONS'"),
+        (["--scenario", "hover", "--param", "GUID_OPTIONS=x"], "--param GUID_OPTIONS = 'x'"),
+        (["--scenario", "hover", "--flavour", "ardupilot", "--param", "COM_OF_LOSS_T=1"],
+         "--param COM_OF_LOSS_T = 1.0: not in the plant's ardupilot parameter table"),
     ],
 )
 def test_bad_cli_values_one_line_exit_2(capsys, argv, needle):
@@ -79,3 +83,12 @@ def test_sigterm_exits_0_and_closes_truth_log_udpin(tmp_path):
     truth = read_truth(log)
     assert len(truth) > 10 and truth[-1]["t_s"] > truth[0]["t_s"]
     assert all(r["pos_ned_m"] == [0.0, 0.0, 0.0] and not r["armed"] for r in truth)
+
+
+def test_param_overrides_reach_the_autopilot_table():
+    from repc_sim.scenario import load_scenario
+    from repc_sim.world import World
+
+    world = World(load_scenario("hover"), "ardupilot", 0, {"GUID_OPTIONS": 8.0})
+    assert world.autopilot.params["GUID_OPTIONS"] == 8.0
+    assert World(load_scenario("hover"), "ardupilot", 0).autopilot.params["GUID_OPTIONS"] == 0.0
