@@ -11,7 +11,8 @@ $(VPY):
 	$(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 
-$(STAMP): $(VPY) pyproject.toml
+# setup.py builds the optional C kernels of adaptation/: a change there reinstalls too.
+$(STAMP): $(VPY) pyproject.toml setup.py repc_companion/adaptation/_kernels.c
 	$(VPY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 

@@ -233,6 +233,8 @@ class CompanionApp:
             db_msg, snapshot = self._db_messages(now)
             self.pub.publish_db(db_msg)
             self.pub.set_db_snapshot(snapshot)
+            if self.flog is not None:
+                self.flog.write("db", db_msg)
         if time.monotonic() - self._last_save > self.s.persistence.save_period_s:
             self._last_save = time.monotonic()
             self.store.save_async(self.ctrl.db.to_dict())
