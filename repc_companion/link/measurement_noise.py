@@ -24,6 +24,7 @@ The result says which rule produced each block (``pos_source``, ``vel_source``:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,15 +66,17 @@ def sigma_from_quality(quality_pct: int, best: float, worst: float, exponent: fl
 
 
 def _block(cov: np.ndarray | None, usable: bool, quality_pct: int, best: float, worst: float,
-           exponent: float) -> tuple[np.ndarray, str]:
+           exponent: float) -> tuple[list[float], str]:
+    """Three variances of one block and their source (plain floats: every cycle)."""
     if cov is not None and usable:
-        d = np.diag(cov)[:3]
-        if np.all(np.isfinite(d)):
-            return np.maximum(d, best * best), "covariance"
+        d = [float(cov[i, i]) for i in range(3)]
+        if all(math.isfinite(v) for v in d):
+            floor = best * best
+            return [v if v > floor else floor for v in d], "covariance"
     if 0 <= quality_pct <= 100:
         s = sigma_from_quality(quality_pct, best, worst, exponent)
-        return np.full(3, s * s), "quality"
-    return np.full(3, worst * worst), "worst"
+        return [s * s] * 3, "quality"
+    return [worst * worst] * 3, "worst"
 
 
 def measurement_noise(
@@ -93,7 +96,7 @@ def measurement_noise(
                           m.sigma_pos_worst_m, m.exponent)
     vel, vel_src = _block(vel_cov, vel_cov_usable, quality_pct, m.sigma_vel_best_m_s,
                           m.sigma_vel_worst_m_s, m.exponent)
-    V = np.diag(np.concatenate([pos, vel]))
+    V = np.diag(pos + vel)
     V.setflags(write=False)
     return MeasurementNoise(V, pos_src, vel_src)
 

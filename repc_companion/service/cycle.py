@@ -113,11 +113,14 @@ class ControlCycle:
         command along the measured body -z axis (the commanded vector if no attitude)."""
         a = self._a_filt
         q = odom.q_wxyz
-        if q is None or not np.isfinite(q).all():
+        if q is None:
             return a.copy()
-        w, x, y, z = q
-        body_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
-        return -float(np.linalg.norm(a)) * body_z
+        w, x, y, z = q.tolist()
+        if not all(math.isfinite(v) for v in (w, x, y, z)):
+            return a.copy()
+        mag = -math.sqrt(float(a @ a))
+        return np.array([mag * 2 * (x * z + w * y), mag * 2 * (y * z - w * x),
+                         mag * (1 - 2 * (x * x + y * y))])
 
     def _filter_command(self, u: np.ndarray) -> None:
         lag = getattr(self.ctrl.model, "lag_s", None)

@@ -115,7 +115,7 @@ def attitude_from_body_z(
     ndarray, shape (3, 3)
         ``[x_b y_b z_b]`` as columns.
     """
-    z_b = [float(v) for v in np.asarray(z_b_ned, dtype=float)]
+    z_b = z_b_ned if isinstance(z_b_ned, tuple) else np.asarray(z_b_ned, dtype=float).tolist()
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     if zyx_yaw_exact:
         x_b = _unit(_cross((-s, c, 0.0), z_b))
@@ -137,19 +137,22 @@ def _unit(a) -> tuple[float, float, float]:
 
 
 def _limit_thrust_vector(
-    u: np.ndarray, params: VehicleParams, a_max: float, a_min: float
-) -> tuple[np.ndarray, bool, bool, bool]:
-    """Apply limits 1-4 of the module docstring. Returns (u_applied, tilt, thrust, inverted)."""
-    u = u.astype(float)
-    big = float(np.max(np.abs(u)))
+    u: tuple[float, float, float], params: VehicleParams, a_max: float, a_min: float
+) -> tuple[tuple[float, float, float], bool, bool, bool]:
+    """Apply limits 1-4 of the module docstring to ``u`` (3 finite floats). Returns
+    (u_applied (3 floats), tilt, thrust, inverted). Plain floats: this runs every cycle."""
+    big = max(abs(u[0]), abs(u[1]), abs(u[2]))
     if big > _MAX_REQUEST_M_S2:
         # Far beyond any limit: shrink (direction kept) so that norms cannot overflow.
-        u *= _MAX_REQUEST_M_S2 / big
+        f = _MAX_REQUEST_M_S2 / big
+        u = (u[0] * f, u[1] * f, u[2] * f)
     tan_tilt = math.tan(params.tilt_max_rad)
-    up = -float(u[2])
-    h_norm = math.hypot(float(u[0]), float(u[1]))
-    h_dir = u[0:2] / h_norm if h_norm > _MIN_HORIZONTAL_M_S2 else np.zeros(2)
-    if not h_norm > _MIN_HORIZONTAL_M_S2:
+    up = -u[2]
+    h_norm = math.hypot(u[0], u[1])
+    if h_norm > _MIN_HORIZONTAL_M_S2:
+        h_dir = (u[0] / h_norm, u[1] / h_norm)
+    else:
+        h_dir = (0.0, 0.0)
         h_norm = 0.0
     inverted = up <= 0.0
     tilt_clamped = False
@@ -171,8 +174,7 @@ def _limit_thrust_vector(
         scale = a_min / mag
         up *= scale
         h_norm *= scale
-    h = h_dir * h_norm
-    return np.array([h[0], h[1], -up]), tilt_clamped, thrust_saturated, inverted
+    return (h_dir[0] * h_norm, h_dir[1] * h_norm, -up), tilt_clamped, thrust_saturated, inverted
 
 
 def thrust_vector_to_setpoint(
@@ -204,18 +206,19 @@ def thrust_vector_to_setpoint(
     """
     curve = params.thrust_curve if curve is None else curve
     mass = params.mass_kg
-    u = np.asarray(u_ned_m_s2, dtype=float).reshape(-1)
-    if u.shape != (3,):
-        raise ValueError(f"u_ned_m_s2 must have shape (3,), got {u.shape}")
-    invalid = not (np.all(np.isfinite(u)) and math.isfinite(yaw_rad))
+    u_arr = np.asarray(u_ned_m_s2, dtype=float).reshape(-1)
+    if u_arr.shape != (3,):
+        raise ValueError(f"u_ned_m_s2 must have shape (3,), got {u_arr.shape}")
+    u = tuple(u_arr.tolist())
+    invalid = not (all(math.isfinite(v) for v in u) and math.isfinite(yaw_rad))
     if invalid:
         yaw_rad = yaw_rad if math.isfinite(yaw_rad) else 0.0
-        u = np.array([0.0, 0.0, -params.gravity_m_s2])
+        u = (0.0, 0.0, -params.gravity_m_s2)
     a_max = params.t_max_n / mass
     a_min = params.t_min_n / mass
     u_app, tilt_clamped, thrust_sat, inverted = _limit_thrust_vector(u, params, a_max, a_min)
-    mag = float(np.linalg.norm(u_app))
-    z_b = -u_app / mag
+    mag = math.sqrt(u_app[0] * u_app[0] + u_app[1] * u_app[1] + u_app[2] * u_app[2])
+    z_b = (-u_app[0] / mag, -u_app[1] / mag, -u_app[2] / mag)
     rot = attitude_from_body_z(z_b, yaw_rad, zyx_yaw_exact)
     q = rotation_matrix_to_quat(rot)
     thrust_n = mass * mag
@@ -224,14 +227,15 @@ def thrust_vector_to_setpoint(
     if not math.isclose(realized_n, thrust_n, rel_tol=1e-9, abs_tol=1e-12):
         # The curve passed in cannot produce this thrust (curve differs from params).
         thrust_sat = True
-        u_app = u_app * (realized_n / thrust_n)
+        f = realized_n / thrust_n
+        u_app = (u_app[0] * f, u_app[1] * f, u_app[2] * f)
         thrust_n = realized_n
-    tilt = math.atan2(math.hypot(float(z_b[0]), float(z_b[1])), float(z_b[2]))
+    tilt = math.atan2(math.hypot(z_b[0], z_b[1]), z_b[2])
     return AttitudeSetpoint(
         q_wxyz=q,
         thrust_norm=float(thrust_norm),
         thrust_n=float(thrust_n),
-        u_applied_ned_m_s2=u_app,
+        u_applied_ned_m_s2=np.array(u_app),
         tilt_rad=tilt,
         tilt_clamped=tilt_clamped and not invalid,
         thrust_saturated=thrust_sat and not invalid,

@@ -94,22 +94,24 @@ def rotation_matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     r = np.asarray(rot, dtype=float)
     if r.shape != (3, 3):
         raise ValueError(f"rot must have shape (3, 3), got {r.shape}")
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    # Pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 as the pivot for numerical stability.
-    pivots = (trace, r[0, 0], r[1, 1], r[2, 2])
-    k = int(np.argmax(pivots))
+    r = r.tolist()                 # plain floats: 3x3 scalar arithmetic, every cycle
+    trace = r[0][0] + r[1][1] + r[2][2]
+    # Pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 as the pivot for numerical stability
+    # (the first of equal ones, as numpy's argmax; NaN input ends in quat_normalize's error).
+    pivots = (trace, r[0][0], r[1][1], r[2][2])
+    k = max(range(4), key=lambda i: (pivots[i], -i)) if trace == trace else 0
     if k == 0:
         s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+        q = [0.25 * s, (r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s]
     elif k == 1:
-        s = 2.0 * math.sqrt(max(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 0.0))
-        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+        s = 2.0 * math.sqrt(max(1.0 + r[0][0] - r[1][1] - r[2][2], 0.0))
+        q = [(r[2][1] - r[1][2]) / s, 0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s]
     elif k == 2:
-        s = 2.0 * math.sqrt(max(1.0 + r[1, 1] - r[0, 0] - r[2, 2], 0.0))
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+        s = 2.0 * math.sqrt(max(1.0 + r[1][1] - r[0][0] - r[2][2], 0.0))
+        q = [(r[0][2] - r[2][0]) / s, (r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s]
     else:
-        s = 2.0 * math.sqrt(max(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 0.0))
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+        s = 2.0 * math.sqrt(max(1.0 + r[2][2] - r[0][0] - r[1][1], 0.0))
+        q = [(r[1][0] - r[0][1]) / s, (r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s]
     return quat_normalize(np.array(q))
 
 
