@@ -334,6 +334,10 @@ def build_settings(raw: dict) -> Settings:
                                 "adaptation", {"observer": ObserverSettings,
                                                "lwpr": LWPRSettings, "issgpr": ISSGPRSettings})
     sup = dataclass_from_dict(SupervisorSettings, root.supervisor, "supervisor")
+    if sup.heartbeat_clock == "autopilot" and root.loop.trigger != "state":
+        # The autopilot clock is the state samples' time: only a state-triggered loop has it.
+        raise ConfigError(f"supervisor.heartbeat_clock: 'autopilot' needs loop.trigger 'state', "
+                          f"got loop.trigger {root.loop.trigger!r}")
     tel_raw = dict(root.telemetry)
     tel_raw.setdefault("vehicle_id", root.vehicle.id)
     tel = dataclass_from_dict(TelemetrySettings, tel_raw, "telemetry")

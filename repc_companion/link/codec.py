@@ -14,6 +14,7 @@ Covariance handling is in :mod:`repc_companion.link.covariance`.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -363,9 +364,107 @@ class CommandLong:
     src_component: int = 0
 
 
+# MAV_PARAM_TYPE: the integer types (UINT8 .. INT32; 64-bit ones do not fit the float field).
+PARAM_INT_TYPES = frozenset(range(1, 7))
+PARAM_TYPE_INT32 = mavlink.MAV_PARAM_TYPE_INT32  # 6
+PARAM_TYPE_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32  # 9
+#: How each flavour carries integer parameters in PARAM_VALUE's float field: PX4 copies the
+#: integer's bytes into the float (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), ArduPilot
+#: casts the integer to a float (PARAM_ENCODE_C_CAST).
+PARAM_ENCODINGS = {"px4": "bytewise", "ardupilot": "c_cast"}
+_PARAM_ID_LEN = 16
+
+
+def _param_encoding(flavour: str) -> str:
+    try:
+        return PARAM_ENCODINGS[flavour]
+    except KeyError:
+        raise ValueError(f"no parameter encoding for autopilot flavour {flavour!r}") from None
+
+
+def param_wire_to_value(wire: float, param_type: int, flavour: str) -> float:
+    """The parameter's value from PARAM_VALUE/PARAM_SET's float field.
+
+    Integer types (UINT8 .. INT32) are bytewise for PX4 (the float's 4 bytes are the integer,
+    little endian; signed for INT8/16/32, unsigned otherwise) and a cast for ArduPilot; REAL32
+    is the float itself. Never raises on a bad number (NaN stays NaN for a cast).
+    """
+    wire = float(wire)
+    if param_type not in PARAM_INT_TYPES or _param_encoding(flavour) == "c_cast":
+        return wire
+    raw = struct.pack("<f", wire)
+    signed = param_type in (mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16,
+                            mavlink.MAV_PARAM_TYPE_INT32)
+    return float(struct.unpack("<i" if signed else "<I", raw)[0])
+
+
+def param_value_to_wire(value: float, param_type: int, flavour: str) -> float:
+    """Inverse of :func:`param_wire_to_value` (for PARAM_SET, tests and peers).
+
+    Raises
+    ------
+    ValueError
+        An integer type with a non-finite or out-of-range value, or an unknown flavour.
+    """
+    encoding = _param_encoding(flavour)
+    if param_type not in PARAM_INT_TYPES:
+        return float(value)
+    if not math.isfinite(value) or value != int(value):
+        raise ValueError(f"integer parameter value must be a whole number, got {value!r}")
+    if encoding == "c_cast":
+        return float(int(value))
+    n = int(value)
+    if not -(2**31) <= n < 2**32:
+        raise ValueError(f"integer parameter value out of 32-bit range, got {value!r}")
+    return struct.unpack("<f", struct.pack("<I", n & 0xFFFFFFFF))[0]
+
+
+def _param_id(raw) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+@dataclass(frozen=True, slots=True)
+class ParamValue:
+    """PARAM_VALUE (22): one parameter as the autopilot reports it.
+
+    ``wire_value`` is the float field as sent; the number it stands for depends on the
+    autopilot's encoding of integer types: :meth:`value` (``flavour`` "px4" or "ardupilot").
+    """
+
+    param_id: str
+    wire_value: float
+    param_type: int
+    param_count: int
+    param_index: int
+    src_system: int = 0
+    src_component: int = 0
+
+    @property
+    def is_integer(self) -> bool:
+        return self.param_type in PARAM_INT_TYPES
+
+    def value(self, flavour: str) -> float:
+        """The parameter's value as a float (integers decoded per ``flavour``)."""
+        return param_wire_to_value(self.wire_value, self.param_type, flavour)
+
+
+@dataclass(frozen=True, slots=True)
+class ParamRequestRead:
+    """PARAM_REQUEST_READ (20) as sent by us (``param_index`` -1: by ``param_id``)."""
+
+    target_system: int
+    target_component: int
+    param_id: str
+    param_index: int
+    src_system: int = 0
+    src_component: int = 0
+
+
 Decoded = (
     Odometry | LocalPositionNed | LocalPositionNedCov | AttitudeQuaternion | EkfStatusReport
-    | Heartbeat | CommandAck | AttitudeTarget | CommandLong
+    | Heartbeat | CommandAck | AttitudeTarget | CommandLong | ParamValue | ParamRequestRead
 )
 
 
@@ -547,6 +646,31 @@ def _decode_command_long(msg) -> CommandLong:
     )
 
 
+def _decode_param_value(msg) -> ParamValue:
+    s, c = _src(msg)
+    return ParamValue(
+        param_id=_param_id(msg.param_id),
+        wire_value=float(msg.param_value),
+        param_type=int(msg.param_type),
+        param_count=int(msg.param_count),
+        param_index=int(msg.param_index),
+        src_system=s,
+        src_component=c,
+    )
+
+
+def _decode_param_request_read(msg) -> ParamRequestRead:
+    s, c = _src(msg)
+    return ParamRequestRead(
+        target_system=int(msg.target_system),
+        target_component=int(msg.target_component),
+        param_id=_param_id(msg.param_id),
+        param_index=int(msg.param_index),
+        src_system=s,
+        src_component=c,
+    )
+
+
 _DECODERS = {
     "ODOMETRY": _decode_odometry,
     "LOCAL_POSITION_NED": _decode_lpn,
@@ -557,6 +681,8 @@ _DECODERS = {
     "COMMAND_ACK": _decode_ack,
     "SET_ATTITUDE_TARGET": _decode_att_target,
     "COMMAND_LONG": _decode_command_long,
+    "PARAM_VALUE": _decode_param_value,
+    "PARAM_REQUEST_READ": _decode_param_request_read,
 }
 
 CONSUMED_TYPES = frozenset(_DECODERS)
@@ -645,6 +771,34 @@ def encode_command_long(
     return mavlink.MAVLink_command_long_message(
         target_system, target_component, command, confirmation & 0xFF, *p
     )
+
+
+def _check_param_id(name: str) -> bytes:
+    raw = str(name).encode("ascii", errors="strict") if isinstance(name, str) else b""
+    if not raw or len(raw) > _PARAM_ID_LEN or b"\x00" in raw:
+        raise ValueError(f"param_id must be 1-{_PARAM_ID_LEN} ASCII characters, got {name!r}")
+    return raw
+
+
+def encode_param_request_read(target_system: int, name: str,
+                              target_component: int = AUTOPILOT_COMPONENT_ID):
+    """PARAM_REQUEST_READ of the parameter ``name`` (by id: ``param_index`` -1).
+
+    Raises
+    ------
+    ValueError
+        ``name`` empty, longer than 16 characters or not ASCII.
+    """
+    return mavlink.MAVLink_param_request_read_message(
+        target_system, target_component, _check_param_id(name), -1)
+
+
+def encode_param_value(name: str, value: float, param_type: int, flavour: str,
+                       param_count: int = 1, param_index: int = 0):
+    """PARAM_VALUE as an autopilot of ``flavour`` sends it (for tests and peers)."""
+    return mavlink.MAVLink_param_value_message(
+        _check_param_id(name), param_value_to_wire(value, param_type, flavour), param_type,
+        param_count, param_index)
 
 
 # Command parameter sets: (command id, params). Pass to encode_command_long or the

@@ -571,6 +571,41 @@ class MavlinkConnection:
         return await self.command_pair(codec.cmd_set_message_interval(msg_id, rate_hz),
                                        timeout_s=timeout_s)
 
+    async def read_param(self, name: str, *, timeout_s: float = 1.0,
+                         retries: int = 2) -> codec.ParamValue | None:
+        """The autopilot's PARAM_VALUE of ``name`` (None when none came).
+
+        PARAM_REQUEST_READ by id is sent up to ``1 + retries`` times, each followed by a wait
+        of ``timeout_s`` for a PARAM_VALUE with that ``param_id`` from the autopilot; at most
+        ``(1 + retries) * timeout_s`` in all. Decode the value with ``ParamValue.value``
+        (the flavour's integer encoding). Never raises on I/O; an invalid name raises
+        ValueError before anything is sent.
+        """
+        codec.encode_param_request_read(0, name)   # an invalid name raises here
+        fut = asyncio.get_running_loop().create_future()
+
+        def cb(value: codec.ParamValue, _t_rx: float) -> None:
+            if value.param_id == name and not fut.done():
+                fut.set_result(value)
+
+        unsub = self.subscribe(codec.ParamValue, cb)
+        try:
+            for _attempt in range(max(0, int(retries)) + 1):
+                if self.target_system is None:
+                    self.counters.send_no_peer += 1
+                else:
+                    self.send(codec.encode_param_request_read(self.target_system, name,
+                                                              self.target_component))
+                try:
+                    return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+                except TimeoutError:
+                    continue
+            return None
+        finally:
+            unsub()
+            if not fut.done():
+                fut.cancel()
+
     async def arm(self, arm: bool = True, force: bool = False, timeout_s: float = 1.0):
         return await self.command_pair(codec.cmd_arm(arm, force), timeout_s=timeout_s)
 

@@ -70,6 +70,9 @@ class CompanionApp:
         self._acked: set = set()
         self._rejected: set = set()
         self._cmd_ids: dict[int, set] = {}   # MAV_CMD id -> supervisor commands sent with it
+        self._cmds_sent: dict[str, int] = {}   # supervisor command -> times sent
+        self._param_task = None               # the preflight parameter check (after discovery)
+        self._hb_t_ap = None   # autopilot-clock time of the last heartbeat (heartbeat_clock)
         self._events_out = 0
         self._degraded_reported = False
         self._flavour_reported = False
@@ -112,6 +115,7 @@ class CompanionApp:
         else:
             return
         self._cmd_ids.setdefault(pair[0], set()).add(cmd)
+        self._cmds_sent[cmd.value] = self._cmds_sent.get(cmd.value, 0) + 1
         log.debug("command %s -> MAV_CMD %d %s", cmd.value, pair[0], pair[1])
         self.conn.send_command_long(pair[0], pair[1])
 
@@ -121,7 +125,36 @@ class CompanionApp:
         target = self._acked if ack.result in (0, 5) else self._rejected
         target.update(cmds)
 
+    # ------------------------------------------------------------------ preflight
+    async def _check_params(self) -> None:
+        """Read the parameters the flight depends on; the supervisor judges and gates."""
+        sup = self.s.supervisor
+        values = {}
+        for name in sup.required_params:
+            pv = await self.conn.read_param(name, timeout_s=sup.param_timeout_s,
+                                            retries=sup.param_retries)
+            values[name] = None if pv is None else pv.value(sup.autopilot)
+        self.cycle.sup.set_param_check(values)
+
     # ------------------------------------------------------------------ clock
+    def _on_heartbeat(self, _hb, t_rx: float) -> None:
+        """Autopilot-clock time of a heartbeat: the newest state sample's time plus the wall
+        time since it arrived (supervisor.heartbeat_clock: autopilot)."""
+        slot = self.conn.latest(self.source.marker)
+        if slot is not None:
+            self._hb_t_ap = slot.value.time_usec * 1e-6 + (t_rx - slot.t_rx_s)
+
+    def _heartbeat_age(self, hb_slot, t_start: float) -> float | None:
+        """Wall age of the heartbeat, or with heartbeat_clock autopilot its age on the state
+        samples' clock (a starved lockstep plant's simulated time stands still)."""
+        if hb_slot is None:
+            return None
+        marker = self.conn.latest(self.source.marker)
+        if self.s.supervisor.heartbeat_clock != "autopilot" or self._hb_t_ap is None \
+                or marker is None:
+            return t_start - hb_slot.t_rx_s
+        return marker.value.time_usec * 1e-6 + (t_start - marker.t_rx_s) - self._hb_t_ap
+
     def _now(self, odom_slot, arrival: bool) -> float:
         """Supervisor/mission clock. Deadline mode: monotonic. State mode: the autopilot
         clock, so that simulated time rules in lockstep: on a cycle triggered by a sample, the
@@ -169,7 +202,7 @@ class CompanionApp:
             odometry=odom_slot.value if odom_slot else None,
             odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,
             heartbeat=hb_slot.value if hb_slot else None,
-            heartbeat_age_s=(t_start - hb_slot.t_rx_s) if hb_slot else None,
+            heartbeat_age_s=self._heartbeat_age(hb_slot, t_start),
             acked=frozenset(self._acked), rejected=frozenset(self._rejected))
         self._acked.clear()
         self._rejected.clear()
@@ -296,6 +329,7 @@ class CompanionApp:
             self.notifier.close()
             raise
         self.conn.subscribe(codec.CommandAck, self._on_ack)
+        self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         wd_period = Notifier.watchdog_interval_s()
@@ -320,6 +354,9 @@ class CompanionApp:
                         deadline = time.monotonic() + period
                 if not asked_rate and self.conn.autopilot is not None:
                     asked_rate = True
+                    if s.supervisor.param_check != "off" and \
+                            self.conn.autopilot.flavour == s.supervisor.autopilot:
+                        self._param_task = asyncio.create_task(self._check_params())
                     for msg_id, rate_hz in self.source.message_intervals():
                         self.conn.send_command_long(*codec.cmd_set_message_interval(
                             msg_id, rate_hz))
@@ -331,6 +368,11 @@ class CompanionApp:
                     self.healthy = False
                 if self.cycle.finished and s.loop.exit_when_done:
                     break
+                if self.cycle.sup.terminal and s.loop.exit_when_done:
+                    self._event(self._t_ap, "exit", "stopped for supervisor."
+                                f"stopped_terminal_s: exiting ({self.cycle.sup.stop_reason})",
+                                "warning")
+                    break
                 if t_end is not None and now > t_end:
                     break
                 await asyncio.sleep(0)
@@ -341,6 +383,8 @@ class CompanionApp:
     async def _shutdown(self) -> None:
         """Neutral setpoint, hand the vehicle back, save the experience, close everything."""
         self.notifier.stopping()
+        if self._param_task is not None:
+            self._param_task.cancel()
         conn = self.conn
         if conn is not None and self.cycle.state in (State.TAKEOFF, State.MISSION, State.HOLD,
                                                      State.ARMING, State.PREFLIGHT,
@@ -379,7 +423,9 @@ class CompanionApp:
                 "cycle_us": self.cycle_us.summary(), "query_us": self.query_us.summary(),
                 "state_to_setpoint_us": self.state_to_setpoint_us.summary(),
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
-                "state": self.cycle.state.value, "worker": {"solved": self.worker.solved,
+                "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
+                "param_check": self.cycle.sup.param_check.value,
+                "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,
                                                             "dropped": self.worker.dropped},
                 "link": self.conn.counters.as_dict() if self.conn is not None else {},
                 "telemetry": self.pub.status() if self.pub is not None else {},

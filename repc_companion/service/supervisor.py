@@ -7,7 +7,7 @@ whether to re-anchor the reference and reset the learners).
 
 Nominal flight::
 
-    IDLE --heartbeat, fresh state, start_requested--> PREFLIGHT
+    IDLE --heartbeat, fresh state, start_requested, parameter check passed--> PREFLIGHT
     --streamed > prestream_s, mode request, autopilot in offboard--> ARMING --armed--> TAKEOFF
     --takeoff_complete--> MISSION --mission_finished--> LANDING (LAND requested)
     --landed + disarmed--> STOPPED --> DONE
@@ -38,8 +38,20 @@ Failsafes (every transition publishes exactly one :class:`Event` with ``to_state
   for that one cycle + event.
 
 STOPPED means "not commanding" (pilot/autopilot in charge, heartbeat lost, hand-back done,
-mission complete); it becomes the terminal DONE once the vehicle is seen landed and disarmed
-with a live heartbeat. Nothing leaves STOPPED otherwise: resuming is a human decision.
+mission complete, flight refused); it becomes the terminal DONE once the vehicle is seen landed
+and disarmed with a live heartbeat (not after a refused flight: that stays STOPPED). Nothing
+leaves STOPPED otherwise: resuming is a human decision. :attr:`Supervisor.stop_reason` says why
+it stopped; :attr:`Supervisor.terminal` is True in DONE and after ``stopped_terminal_s`` in
+STOPPED (default inf: a daemon on a vehicle stays up; the demo sets a few seconds so that a
+flight that cannot end exits instead of waiting for its timeout).
+
+Preflight parameter check (``param_check``): the caller reads the autopilot parameters of
+:data:`REQUIRED_PARAMS` after discovery and passes them to :meth:`Supervisor.set_param_check`;
+:func:`judge_params` decides. Until the check has passed the supervisor stays in IDLE: it never
+requests the offboard mode nor arms. A parameter with a value we must not fly with (ArduPilot
+``GUID_OPTIONS`` without bit 3: ``thrust`` would be read as a climb rate, a fly-away) -> STOPPED
+with an ERROR event naming the parameter, its value and the fix. No answer -> an ERROR event and
+STOPPED (``require``) or flying on (``warn``). ``off``: no check (the gate is open).
 """
 
 from __future__ import annotations
@@ -114,8 +126,95 @@ class Event:
 
 AUTOPILOTS = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
 HANDBACK_MODES = {"hold": Command.HOLD, "land": Command.LAND}
+PARAM_CHECKS = ("require", "warn", "off")
+#: Where ``SupervisorInputs.heartbeat_age_s`` is measured (the caller measures it): "wall" (the
+#: monotonic clock: a real vehicle) or "autopilot" (the state samples' clock: a lockstep
+#: simulator whose 1 Hz heartbeat follows simulated time; needs ``loop.trigger: state``).
+HEARTBEAT_CLOCKS = ("wall", "autopilot")
+
+#: The autopilot parameters the daemon depends on, read before it may request the offboard mode.
+REQUIRED_PARAMS = {"ardupilot": ("GUID_OPTIONS",), "px4": ("COM_OF_LOSS_T",)}
+#: ArduPilot GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET ``thrust`` is thrust, not a climb rate.
+GUID_OPTIONS_THRUST_BIT = 8
+#: Above this PX4's COM_OF_LOSS_T is reported as a warning (PX4's default is 1 s).
+PX4_OFFBOARD_LOSS_WARN_S = 1.0
+
+
+class ParamCheck(enum.Enum):
+    PENDING = "pending"  # not judged yet (or never, with param_check off)
+    PASSED = "passed"
+    FAILED = "failed"  # a parameter we must not fly with
+    NO_ANSWER = "no_answer"  # the autopilot did not report a required parameter
+
+
+@dataclass(frozen=True)
+class ParamVerdict:
+    """:func:`judge_params`' outcome: ``message`` says what was read (and the fix on failure);
+    ``warnings`` are reported but do not block."""
+
+    outcome: ParamCheck
+    message: str
+    warnings: tuple[str, ...] = ()
+    parameter: str = ""
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "no answer"
+    if isinstance(value, float) and math.isfinite(value) and value == int(value):
+        return str(int(value))
+    return repr(value)
+
+
+def judge_params(autopilot: str, values: dict) -> ParamVerdict:
+    """Judge the parameters read from the autopilot (name -> value, None = no answer).
+
+    ArduPilot: GUID_OPTIONS must have bit 3 (8). PX4: COM_OF_LOSS_T is reported, a warning
+    above 1 s. Never raises on bad numbers (a non-finite GUID_OPTIONS fails the check).
+    """
+    names = REQUIRED_PARAMS.get(autopilot, ())
+    missing = [n for n in names if values.get(n) is None]
+    if missing:
+        return ParamVerdict(
+            ParamCheck.NO_ANSWER,
+            f"no answer from the autopilot for parameter {', '.join(missing)}",
+            parameter=missing[0],
+        )
+    if autopilot == "ardupilot":
+        v = values["GUID_OPTIONS"]
+        ok = isinstance(v, int | float) and math.isfinite(v)
+        if ok and int(v) & GUID_OPTIONS_THRUST_BIT:
+            return ParamVerdict(
+                ParamCheck.PASSED,
+                f"GUID_OPTIONS = {_fmt(v)}: bit 3 set, SET_ATTITUDE_TARGET thrust is thrust",
+                parameter="GUID_OPTIONS",
+            )
+        fix = int(v) | GUID_OPTIONS_THRUST_BIT if ok and v >= 0 else GUID_OPTIONS_THRUST_BIT
+        return ParamVerdict(
+            ParamCheck.FAILED,
+            f"GUID_OPTIONS = {_fmt(v)}: bit 3 clear, ArduCopter would read our thrust as a climb "
+            f"rate; set GUID_OPTIONS to {fix} (bit 3: thrust as thrust)",
+            parameter="GUID_OPTIONS",
+        )
+    if autopilot == "px4":
+        v = values["COM_OF_LOSS_T"]
+        text = f"COM_OF_LOSS_T = {_fmt(v)} s"
+        warnings: tuple[str, ...] = ()
+        finite = isinstance(v, int | float) and math.isfinite(v)
+        if not finite or v > PX4_OFFBOARD_LOSS_WARN_S:
+            warnings = (
+                f"{text} > {PX4_OFFBOARD_LOSS_WARN_S} s: when our setpoints stop, PX4 keeps "
+                f"flying the last one that long before its offboard-loss failsafe; consider "
+                f"COM_OF_LOSS_T <= {PX4_OFFBOARD_LOSS_WARN_S}",
+            )
+        return ParamVerdict(ParamCheck.PASSED, f"{text} (offboard-loss timeout)", warnings,
+                            parameter="COM_OF_LOSS_T")
+    return ParamVerdict(ParamCheck.PASSED, "no parameters to check", parameter="")
 #: PX4 needs setpoints for more than 1 s before it accepts OFFBOARD.
 PX4_MIN_PRESTREAM_S = 1.0
+
+
+_INF_ALLOWED = frozenset({"stopped_terminal_s"})
 
 
 @dataclass(frozen=True)
@@ -137,30 +236,44 @@ class SupervisorSettings:
     handback_timeout_s: float = 5.0
     disarm_after_s: float = 2.0
     warning_interval_s: float = 10.0
+    heartbeat_clock: str = "wall"
+    # Preflight parameter check: require | warn | off; each parameter is asked up to
+    # 1 + param_retries times, param_timeout_s apart.
+    param_check: str = "require"
+    param_timeout_s: float = 1.0
+    param_retries: int = 2
+    # STOPPED for this long (supervisor clock) is terminal (``Supervisor.terminal``): with
+    # loop.exit_when_done the daemon exits. inf: never (a vehicle's daemon stays up).
+    stopped_terminal_s: float = math.inf
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type in ("float", float):
+                inf_ok = f.name in _INF_ALLOWED
                 if (
                     isinstance(value, bool)
                     or not isinstance(value, int | float)
-                    or not math.isfinite(value)
+                    or not (math.isfinite(value) or (inf_ok and value == math.inf))
                     or value <= 0
                 ):
+                    what = "a number > 0 (inf allowed)" if inf_ok else "a finite number > 0"
                     raise ValueError(
-                        f"SupervisorSettings.{f.name}: must be a finite number > 0, got {value!r}"
+                        f"SupervisorSettings.{f.name}: must be {what}, got {value!r}"
                     )
             elif f.type in ("bool", bool) and not isinstance(value, bool):
                 raise ValueError(
                     f"SupervisorSettings.{f.name}: must be true or false, got {value!r}"
                 )
-        n = self.bad_status_cycles
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(
-                f"SupervisorSettings.bad_status_cycles: must be an integer >= 0, got {n!r}"
-            )
-        for name, options in (("autopilot", AUTOPILOTS), ("handback_mode", HANDBACK_MODES)):
+        for name in ("bad_status_cycles", "param_retries"):
+            n = getattr(self, name)
+            if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+                raise ValueError(
+                    f"SupervisorSettings.{name}: must be an integer >= 0, got {n!r}"
+                )
+        for name, options in (("autopilot", AUTOPILOTS), ("handback_mode", HANDBACK_MODES),
+                              ("param_check", PARAM_CHECKS),
+                              ("heartbeat_clock", HEARTBEAT_CLOCKS)):
             if getattr(self, name) not in options:
                 raise ValueError(
                     f"SupervisorSettings.{name}: must be one of {list(options)}, "
@@ -171,6 +284,11 @@ class SupervisorSettings:
                 f"SupervisorSettings.prestream_s: PX4 needs > {PX4_MIN_PRESTREAM_S} s of "
                 f"setpoints before OFFBOARD, got {self.prestream_s!r}"
             )
+
+    @property
+    def required_params(self) -> tuple[str, ...]:
+        """The parameters to read before flying (none with ``param_check: off``)."""
+        return () if self.param_check == "off" else REQUIRED_PARAMS[self.autopilot]
 
     @property
     def offboard_mode_name(self) -> str:
@@ -285,6 +403,10 @@ class _Memory:
     cov_reported: bool = False
     last_cov_event_s: float = -math.inf
     landed_armed_since_s: float | None = None
+    param_verdict: ParamVerdict | None = None
+    param_reported: bool = False
+    refused: bool = False  # the flight was refused (parameter check): STOPPED never becomes DONE
+    stop_reason: str = ""
     acked: set[Command] = field(default_factory=set)
     last_sent_s: dict[Command, float] = field(default_factory=dict)
 
@@ -301,6 +423,47 @@ class Supervisor:
     def state(self) -> State:
         return self._state
 
+    # -- preflight parameter check --------------------------------------------------------------
+    def set_param_check(self, values: dict) -> ParamVerdict:
+        """Record the parameters read from the autopilot (name -> value, None = no answer);
+        judged by :func:`judge_params`, acted on (events, gate, refusal) at the next update.
+        The first verdict stands: later calls are ignored."""
+        m = self._m
+        if m.param_verdict is None:
+            m.param_verdict = judge_params(self.settings.autopilot, dict(values))
+        return m.param_verdict
+
+    @property
+    def param_check(self) -> ParamCheck:
+        v = self._m.param_verdict
+        return ParamCheck.PENDING if v is None else v.outcome
+
+    @property
+    def param_gate_open(self) -> bool:
+        """True when the offboard mode may be requested and the vehicle armed."""
+        if self.settings.param_check == "off":
+            return True
+        outcome = self.param_check
+        return outcome is ParamCheck.PASSED or (
+            outcome is ParamCheck.NO_ANSWER and self.settings.param_check == "warn"
+        )
+
+    @property
+    def stop_reason(self) -> str:
+        """``kind: message`` of the transition into STOPPED ("" before)."""
+        return self._m.stop_reason
+
+    @property
+    def terminal(self) -> bool:
+        """DONE, or STOPPED for at least ``stopped_terminal_s`` (as of the last update)."""
+        if self._state is State.DONE:
+            return True
+        m = self._m
+        return (
+            self._state is State.STOPPED
+            and m.last_now_s - m.entered_s >= self.settings.stopped_terminal_s
+        )
+
     # -- the cycle ------------------------------------------------------------------------------
     def update(self, now_s: float, inputs: SupervisorInputs) -> Decision:
         """Advance one cycle at monotonic time ``now_s`` (s) and return what to do."""
@@ -314,6 +477,7 @@ class Supervisor:
             self._watch_covariance(now_s, inputs, events)
         self._watch_acks(now_s, inputs, events)
         self._watch_stale(now_s, inputs)
+        self._watch_params(now_s, events)
 
         step = self._transition(now_s, inputs)
         if step is not None:
@@ -389,6 +553,31 @@ class Supervisor:
                 )
             )
 
+    def _watch_params(self, now_s: float, events: list[Event]) -> None:
+        """Report the parameter verdict once. A refusal is reported by its transition."""
+        m, v = self._m, self._m.param_verdict
+        if v is None or m.param_reported or self.settings.param_check == "off":
+            return
+        if self._refuses(v):
+            return
+        m.param_reported = True
+        if v.outcome is ParamCheck.NO_ANSWER:
+            events.append(Event(now_s, "param_check_no_answer", Severity.ERROR,
+                                f"parameter check: {v.message}; param_check is warn: flying "
+                                "without it"))
+        else:
+            events.append(Event(now_s, "param_check_passed", Severity.INFO,
+                                f"parameter check passed: {v.message}"))
+        for w in v.warnings:
+            events.append(Event(now_s, "param_warning", Severity.WARNING, w))
+
+    def _refuses(self, v: ParamVerdict | None) -> bool:
+        if v is None or self.settings.param_check == "off":
+            return False
+        return v.outcome is ParamCheck.FAILED or (
+            v.outcome is ParamCheck.NO_ANSWER and self.settings.param_check == "require"
+        )
+
     def _watch_stale(self, now_s: float, inp: SupervisorInputs) -> None:
         """Track since when the state has been stale (from the sample age when known)."""
         s, m = self.settings, self._m
@@ -461,8 +650,17 @@ class Supervisor:
         return handler(now_s, inp, hb_ok, state_ok, elapsed)
 
     def _from_idle(self, now_s, inp, hb_ok, state_ok, elapsed) -> _Transition | None:
-        s = self.settings
-        if hb_ok and state_ok and inp.start_requested:
+        s, v = self.settings, self._m.param_verdict
+        if self._refuses(v):
+            self._m.refused = True
+            self._m.param_reported = True
+            if v.outcome is ParamCheck.FAILED:
+                return _Transition(State.STOPPED, "param_check_failed", Severity.ERROR,
+                                   f"refusing to fly: {v.message}")
+            return _Transition(State.STOPPED, "param_check_no_answer", Severity.ERROR,
+                               f"refusing to fly: {v.message} (param_check is require; "
+                               "check the link or set supervisor.param_check: warn)")
+        if hb_ok and state_ok and inp.start_requested and self.param_gate_open:
             return _Transition(
                 State.PREFLIGHT,
                 "preflight",
@@ -568,7 +766,7 @@ class Supervisor:
         return None
 
     def _from_stopped(self, now_s, inp, hb_ok, state_ok, elapsed) -> _Transition | None:
-        if hb_ok and inp.landed and not inp.armed:
+        if hb_ok and inp.landed and not inp.armed and not self._m.refused:
             return _Transition(State.DONE, "done", Severity.INFO, "vehicle landed and disarmed")
         return None
 
@@ -611,6 +809,8 @@ class Supervisor:
         )
         self._state = step.to
         m.entered_s = now_s
+        if step.to is State.STOPPED:
+            m.stop_reason = f"{step.kind}: {step.message}"
         m.acked.clear()
         m.landed_armed_since_s = None
         if step.to is State.TAKEOFF and previous is State.ARMING:
@@ -661,6 +861,8 @@ class Supervisor:
                 m.landed_armed_since_s = None
         if wanted is None or wanted in m.acked:
             return None
+        if wanted in (Command.SET_MODE_OFFBOARD, Command.ARM) and not self.param_gate_open:
+            return None  # never reached (IDLE holds until the gate opens): defence in depth
         last = m.last_sent_s.get(wanted)
         if last is not None and now_s - last < s.command_retry_s:
             return None
