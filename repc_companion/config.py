@@ -241,9 +241,9 @@ def dataclass_from_dict(cls, data: Any, path: str, nested: dict | None = None):
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:
         text = str(exc)
-        prefix = path.split(".")[-1]
-        if text.startswith(prefix + "."):
-            text = text[len(prefix) + 1:]
+        for prefix in (path.split(".")[-1], cls.__name__):   # "SupervisorSettings.x: ..."
+            if text.startswith(prefix + "."):
+                text = text[len(prefix) + 1:]
         raise ConfigError(f"{path}.{text}" if not text.startswith(path) else text) from None
 
 

@@ -66,13 +66,19 @@ def demo_config(scenario: str, controller: str, port: int, zenoh_port: int, work
     cfg = merge(cfg, {
         "link": {"url": f"udpin:127.0.0.1:{port}"},
         "controller": {"mode": controller},
-        "supervisor": {"autopilot": flavour},
         "telemetry": {"listen_endpoints": [f"tcp/127.0.0.1:{zenoh_port}"]},
         "persistence": {"state_dir": str(workdir / "state")},
         "log": {"path": str(workdir / "daemon.mcap")},
         # One cycle per state sample. Real time: a fallback cycle 1.5 periods after the last
         # when samples stop; lockstep: every setpoint advances the plant, so only after 0.25 s.
         "loop": {"trigger": "state", "state_timeout_s": 0.015 if realtime else 0.25},
+        # A flight that cannot end (heartbeat lost, hand-back done, flight refused) exits a few
+        # seconds after the supervisor stopped, with the reason in its summary, instead of
+        # waiting for --timeout. Lockstep: the plant's 1 Hz heartbeat follows simulated time,
+        # so its age is measured on the state samples' clock (a starved plant's time stands
+        # still); real time keeps the wall clock.
+        "supervisor": {"autopilot": flavour, "stopped_terminal_s": 3.0,
+                       "heartbeat_clock": "wall" if realtime else "autopilot"},
     })
     if controller == "fixed-bound":
         cfg = merge({"controller": {"fixed_delta_x": [0.1, 0.1, 0.1, 0.25, 0.25, 0.25]}}, cfg)
@@ -153,7 +159,8 @@ def summarize(cfg, truth_path, daemon_log, summary_path, wall_s, merged_path=Non
     return {**m, "db_size": daemon["db_size"], "hits": daemon["hits"],
             "misses": daemon["misses"], "query_us": _pp(daemon["query_us"]),
             "cycle_us": _pp(daemon["cycle_us"]), "deadline_misses": daemon["deadline_misses"],
-            "final_state": daemon["state"], "sim_s": round(sim_s, 2), "wall_s": round(wall_s, 2),
+            "final_state": daemon["state"], "stop_reason": daemon.get("stop_reason", ""),
+            "sim_s": round(sim_s, 2), "wall_s": round(wall_s, 2),
             "cpu_s": round(daemon.get("cpu_s", 0.0), 2)}
 
 
@@ -184,4 +191,9 @@ def run(args) -> int:
                   "db_size", "hits", "misses", "intermediate_steps_per_lap", "query_us",
                   "cycle_us", "deadline_misses", "final_state"):
             print(f"  {k:28s} {summary[k]}")
+    if summary["final_state"] != "done":
+        print(f"repc-companion demo: the flight did not complete (final state "
+              f"{summary['final_state']}): {summary['stop_reason'] or 'no reason recorded'}",
+              file=sys.stderr)
+        return 1
     return 0

@@ -5,8 +5,10 @@ component 1, MAV_AUTOPILOT_PX4) sends HEARTBEAT with a PX4 ``custom_mode`` at ``
 and ODOMETRY either at 100 Hz on the wall clock (``lockstep=False``) or lockstep-style (the
 next ODOMETRY after the daemon answered the previous one, or after ``lockstep_timeout_s``).
 It acknowledges every COMMAND_LONG (ACCEPTED) and acts on DO_SET_MODE, ARM/DISARM and
-NAV_LAND like PX4, and records every message it receives with its monotonic arrival time,
-so a test controls exactly what the "autopilot" does and sees exactly what the daemon sent.
+NAV_LAND like PX4, answers PARAM_REQUEST_READ from ``params`` (REAL32; a name not in it, or
+``answer_params = False``, gets no answer), and records every message it receives with its
+monotonic arrival time, so a test controls exactly what the "autopilot" does and sees exactly
+what the daemon sent.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ class FakePX4:
         self.stream_odometry = True
         self.pose_cov = list(GOOD_POSE_COV)
         self.vel_cov = list(GOOD_VEL_COV)
+        self.params = {"COM_OF_LOSS_T": 0.5}
+        self.answer_params = True
         # What the test reads.
         self.lock = threading.Lock()
         self.received: list[tuple[float, object]] = []   # (t_rx monotonic, message)
@@ -158,6 +162,14 @@ class FakePX4:
                    mavlink.MAV_CMD_NAV_LAND):
             self._send_heartbeat()
 
+    def _on_param_request(self, m) -> None:
+        names = sorted(self.params)
+        if not self.answer_params or m.param_id not in self.params:
+            return
+        self._send(mavlink.MAVLink_param_value_message(
+            m.param_id.encode(), float(self.params[m.param_id]), mavlink.MAV_PARAM_TYPE_REAL32,
+            len(names), names.index(m.param_id)))
+
     def _receive(self, timeout_s: float) -> None:
         r, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
         while r:
@@ -177,6 +189,8 @@ class FakePX4:
                     self.received.append((t, m))
                 if m.get_type() == "COMMAND_LONG":
                     self._on_command(m)
+                elif m.get_type() == "PARAM_REQUEST_READ":
+                    self._on_param_request(m)
                 elif m.get_type() == "SET_ATTITUDE_TARGET":
                     self._awaiting_reply = False
             r, _, _ = select.select([self.sock], [], [], 0)

@@ -141,8 +141,18 @@ class Flight:
         return [d.state for _, d in self.log]
 
 
+#: Parameters that pass the preflight check of either flavour (tests/service/test_param_gate.py
+#: covers the check itself).
+GOOD_PARAMS = {"GUID_OPTIONS": 8.0, "COM_OF_LOSS_T": 0.5}
+
+
+def checked(sup: Supervisor) -> Supervisor:
+    sup.set_param_check(GOOD_PARAMS)
+    return sup
+
+
 def flight(**settings_kw) -> Flight:
-    return Flight(Supervisor(SupervisorSettings(**settings_kw)), FakeAutopilot())
+    return Flight(checked(Supervisor(SupervisorSettings(**settings_kw))), FakeAutopilot())
 
 
 def in_mission(**settings_kw) -> Flight:
@@ -605,7 +615,7 @@ _random_inputs = st.builds(
 @given(st.lists(st.tuples(st.floats(0.0, 0.3), _random_inputs), min_size=1, max_size=120))
 def test_invariants_under_arbitrary_inputs(steps):
     s = SupervisorSettings(command_retry_s=0.2)
-    sup, t, previous = Supervisor(s), 0.0, State.IDLE
+    sup, t, previous = checked(Supervisor(s)), 0.0, State.IDLE
     last_sent: dict[Command, float] = {}
     for gap, inp in steps:
         t += gap
