@@ -774,7 +774,7 @@ def encode_command_long(
 
 
 def _check_param_id(name: str) -> bytes:
-    raw = str(name).encode("ascii", errors="strict") if isinstance(name, str) else b""
+    raw = name.encode("ascii") if isinstance(name, str) and name.isascii() else b""
     if not raw or len(raw) > _PARAM_ID_LEN or b"\x00" in raw:
         raise ValueError(f"param_id must be 1-{_PARAM_ID_LEN} ASCII characters, got {name!r}")
     return raw

@@ -17,7 +17,8 @@ What the daemon gets:
 * :class:`LinkCounters`: received, decoded, ignored, dropped-malformed, unsigned-refused,
   bad-signature, decode errors, send errors ...;
 * 1 Hz heartbeats as MAV_TYPE_ONBOARD_CONTROLLER from component 191;
-* autopilot discovery (:meth:`wait_autopilot`), commands with COMMAND_ACK
+* autopilot discovery (:meth:`wait_autopilot`), parameter reads (:meth:`read_param`),
+  commands with COMMAND_ACK
   (:meth:`command`), message intervals, attitude setpoints (:meth:`send_attitude_target`:
   non-blocking, never raises; failures are counted and reported by the return value);
 * optional MAVLink 2 signing from a key file; unsigned or badly signed incoming messages are

@@ -12,13 +12,15 @@ import socket
 import threading
 import time
 
+from repc_companion.link import codec
 from repc_companion.link._mav import mavlink
 
 
 class FakeAutopilot:
     def __init__(self, sysid=1, compid=1, autopilot=mavlink.MAV_AUTOPILOT_PX4,
                  custom_mode=3 << 16, signing_key=None, bind_port=0, heartbeat_hz=20.0,
-                 ack_results=None, ack_in_progress_first=(), ignore_first=None):
+                 ack_results=None, ack_in_progress_first=(), ignore_first=None,
+                 params=None, param_ignore_first=0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", bind_port))
         self.address = self.sock.getsockname()
@@ -36,6 +38,9 @@ class FakeAutopilot:
         self.ack_results = dict(ack_results or {})
         self.ack_in_progress_first = set(ack_in_progress_first)
         self.ignore_first = dict(ignore_first or {})  # command -> how many to ignore
+        # PARAM_REQUEST_READ answers: name -> (value, MAV_PARAM_TYPE, flavour encoding)
+        self.params = dict(params or {})
+        self.param_ignore_first = param_ignore_first  # requests left unanswered first
         self.companion: tuple[str, int] | None = None
         self.received: list = []
         self.lock = threading.Lock()
@@ -111,6 +116,13 @@ class FakeAutopilot:
         with self.cond:
             self.received.append(m)
             self.cond.notify_all()
+        if m.get_type() == "PARAM_REQUEST_READ" and m.param_id in self.params:
+            if self.param_ignore_first > 0:
+                self.param_ignore_first -= 1
+                return
+            value, ptype, flavour = self.params[m.param_id]
+            self.send(codec.encode_param_value(m.param_id, value, ptype, flavour,
+                                               len(self.params), 0))
         if m.get_type() == "COMMAND_LONG":
             cmd = m.command
             if self.ignore_first.get(cmd, 0) > 0:
