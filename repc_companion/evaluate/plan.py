@@ -15,11 +15,6 @@ from pathlib import Path
 RMPC_HORIZON = 10
 #: Robust EPC's (and EPC's) horizon.
 EPC_HORIZON = 25
-#: The supervisor's heartbeat timeout is wall-clock while a lockstep plant's 1 Hz heartbeat
-#: follows simulated time: on a loaded 2-core machine a slow cycle (R-MPC's online QP) stretches
-#: one simulated second past the 3 s default and the daemon stops commanding. Raised for the
-#: campaign only; it changes nothing while the heartbeat is alive.
-LOCKSTEP_SETS = ("supervisor.heartbeat_timeout_s=30",)
 #: Fixed-bound variants: fractions of the largest bound Robust EPC applied in the scenario.
 FIXED_SCALES = (1.0, 0.75, 0.5)
 
@@ -37,7 +32,7 @@ class Variant:
     def overrides(self) -> list[str]:
         horizon = {"rmpc": f"controller.intermediate_horizon={RMPC_HORIZON}"}.get(
             self.controller, f"controller.horizon={EPC_HORIZON}")
-        return [horizon, f"adaptation.kind={self.adaptation}", *LOCKSTEP_SETS, *self.sets]
+        return [horizon, f"adaptation.kind={self.adaptation}", *self.sets]
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import numpy as np
 from repc_companion.demo.metrics import rounded_list as _rounded
 from repc_companion.evaluate.plan import RunSpec
 
-FLIGHT_TIMEOUT_S = 300.0
+FLIGHT_TIMEOUT_S = 200.0           # wall s; a flight takes 20-90 s here
 
 
 # ---------------------------------------------------------------- records
@@ -93,6 +93,7 @@ def execute(spec: RunSpec, out: Path, fixed_delta_x=None,
     t0 = time.monotonic()
     sets = spec.variant.overrides()
     if fixed_delta_x is not None:
+        fixed_delta_x = pad_bound(spec, fixed_delta_x)
         sets.append("controller.fixed_delta_x=" + json.dumps([float(v) for v in fixed_delta_x]))
     args = argparse.Namespace(scenario=spec.scenario, controller=spec.variant.controller,
                               seed=spec.seed, set=sets, state_dir=None, realtime=False,
@@ -119,6 +120,19 @@ def execute(spec: RunSpec, out: Path, fixed_delta_x=None,
         rec = failed_record(spec, text, time.monotonic() - t0)
     write_record(spec.record_path(out), rec)
     return rec
+
+
+def pad_bound(spec: RunSpec, delta_x) -> list[float]:
+    """The logged tube carries the six translational states; the controller's model may carry
+    more (the attitude-lag model, n = 9: thrust-acceleration states, no state constraints).
+    Those get a zero fixed bound."""
+    from repc_companion.config import build_settings
+    from repc_companion.demo.run import _overrides, demo_config
+
+    cfg = demo_config(spec.scenario, "robust-epc", 0, 0, Path(tempfile.gettempdir()), False,
+                      "px4", _overrides(spec.variant.overrides()))
+    n = build_settings(cfg).model.n
+    return [float(v) for v in delta_x][:n] + [0.0] * max(0, n - len(delta_x))
 
 
 def _channel(channels: dict, suffix: str) -> list[dict]:
