@@ -18,6 +18,13 @@ setup(
             sources=["repc_companion/adaptation/_kernels.c"],
             extra_compile_args=_FLAGS,
             optional=True,
-        )
+        ),
+        # control/: the tube's box bounds (eqs. 3, 7, 8) in one call; numpy fallback in tube.py.
+        Extension(
+            "repc_companion.control._tube_kernel",
+            sources=["repc_companion/control/_tube_kernel.c"],
+            extra_compile_args=_FLAGS,
+            optional=True,
+        ),
     ]
 )

@@ -182,9 +182,15 @@ class RobustEPC:
             return (tighten_box(self._gx, self._gx_lim, dx[1:]),
                     tighten_box(self._gu, self._gu_lim, du), dx, du)
         v = s.meas_noise if meas_cov is None else meas_cov
-        sigma = self._belief.propagate(sigma0, v)
-        dx = box_bounds(sigma, self.level_sq)
-        du = diag_bounds(input_variances(self._gains, sigma), self.level_sq)
+        if s.tightening == "box":
+            # eqs. 3, 7, 8 in one call (compiled when built); Sigma_k only on demand
+            # (self._belief.last_sigma()).
+            sigma = None
+            dx, du, _fast = self._belief.box(sigma0, v, self.level_sq)
+        else:
+            sigma = self._belief.propagate(sigma0, v)
+            dx = box_bounds(sigma, self.level_sq)
+            du = diag_bounds(input_variances(self._gains, sigma), self.level_sq)
         if s.tube == "monotone":
             # The propagated covariance can shrink along the horizon (measurement update,
             # contracting A - BK); a plan that uses the looser later bounds sits outside the

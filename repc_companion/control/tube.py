@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2, norm
 
+from repc_companion.control import kernels
+
 
 def chi2_quantile(alpha: float, dof: int) -> float:
     """chi2.ppf(1 - alpha, dof): the ellipsoid level of eqs. 7-8."""
@@ -132,15 +134,23 @@ class BeliefPropagator:
     exceeds ``growth_max`` (precision: about eps times that, relative), or the result is not a
     valid covariance.
 
+    ``box`` gives only the box bounds (eqs. 7-8) of the same Sigma_k, through the compiled
+    kernel when it is there (``impl``); ``propagate`` gives the full Sigma_k (numpy).
+
     Parameters
     ----------
     a : (n, n), b : (n, m), gains : (N, m, n), w : (n, n), c : (p, n)
+    impl : "auto" | "c" | "numpy" for ``box`` (``repc_companion.control.kernels``)
     """
 
     def __init__(self, a, b, gains, w, c, cond_max: float = 1e8, growth_max: float = 1e5,
-                 pi_max: float = 1e9):
+                 pi_max: float = 1e9, impl: str = "auto"):
         self.pi_max = pi_max
+        gains = np.ascontiguousarray(gains, dtype=float)
         self.a, self.b, self.gains, self.w, self.c = a, b, gains, w, c
+        # Box bounds: "c" (compiled kernel, one call) or "numpy" (kernels.resolve).
+        self.impl = kernels.resolve(impl)
+        self._last = None  # (sigma0, v) of the last box() call, for last_sigma()
         N, n = gains.shape[0], a.shape[0]
         self.N, self.n = N, n
         acl = a[None] - np.einsum("ij,kjl->kil", b, gains)
@@ -185,15 +195,26 @@ class BeliefPropagator:
             return None
         return pi
 
-    def propagate(self, sigma0, v):
-        """Sigma_0..Sigma_N, shape (N + 1, n, n), for covariance ``sigma0`` and noise ``v``."""
-        if self.ok:
-            key = v.tobytes()
-            if key != self._v_key:
-                self._pi = self._products(v)
-                self._v_key = key
-        if not self.ok or self._pi is None:
-            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+    def _update_v(self, v) -> bool:
+        """Refresh the cached products for noise ``v``; True when the fast path applies."""
+        if not self.ok:
+            return False
+        key = v.tobytes()
+        if key != self._v_key:
+            self._pi = self._products(v)
+            self._v_key = key
+            if self._pi is not None and self.impl == "c":
+                # The kernel's layout: Q_k = Pi_k^T with its column halves swapped, so that
+                # [Y_k^T | X_k^T] = [Sigma_0^T  I] Q_k row by row (contiguous, vectorized).
+                n = self.n
+                qt = np.transpose(self._pi, (0, 2, 1))
+                self._qt = np.ascontiguousarray(np.concatenate([qt[:, :, n:], qt[:, :, :n]],
+                                                               axis=2))
+        return self._pi is not None
+
+    def _fast(self, sigma0):
+        """Sigma_0..Sigma_N (N + 1, n, n) by X_k Y_k^-1, or None when the direct recursion
+        must run (singular Y_k, a non-finite entry or a diagonal < -1e-12)."""
         n = self.n
         z0 = np.concatenate([sigma0, np.eye(n)], axis=0)      # (2n, n)
         z = self._pi @ z0                                      # (N, 2n, n)
@@ -202,11 +223,49 @@ class BeliefPropagator:
         try:
             sig = np.linalg.solve(np.transpose(y, (0, 2, 1)), np.transpose(x, (0, 2, 1)))
         except np.linalg.LinAlgError:
-            return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+            return None
         out = np.empty((self.N + 1, n, n))
         out[0] = sigma0
         np.add(sig, np.transpose(sig, (0, 2, 1)), out=out[1:])
         out[1:] *= 0.5
         if not np.isfinite(out.sum()) or np.diagonal(out, axis1=1, axis2=2).min() < -1e-12:
+            return None
+        return out
+
+    def propagate(self, sigma0, v):
+        """Sigma_0..Sigma_N, shape (N + 1, n, n), for covariance ``sigma0`` and noise ``v``."""
+        out = self._fast(sigma0) if self._update_v(v) else None
+        if out is None:
             return propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
         return out
+
+    def box(self, sigma0, v, level: float):
+        """The box bounds of Sigma_0..Sigma_N (eqs. 3, 7, 8) without forming Sigma in Python.
+
+        Returns (dx (N + 1, n), du (N, m), fast): dx = sqrt(level * diag Sigma_k),
+        du = sqrt(level * diag(K_k Sigma_k K_k^T)); ``fast`` is False when the direct
+        recursion ran (the same fallback conditions as ``propagate``). The full Sigma_k of
+        this call are available lazily from ``last_sigma()``.
+        """
+        self._last = (np.array(sigma0, dtype=float), v)
+        if self._update_v(v):
+            if self.impl == "c":
+                s0 = np.ascontiguousarray(sigma0, dtype=float)
+                dx = np.empty((self.N + 1, self.n))
+                du = np.empty((self.N, self.gains.shape[1]))
+                if kernels.compiled.box_bounds(self._qt, s0, self.gains, dx, du, float(level),
+                                               self.N, self.n, self.gains.shape[1]):
+                    return dx, du, True
+                sigma = None
+            else:
+                sigma = self._fast(sigma0)
+            if sigma is not None:
+                return box_bounds(sigma, level), diag_bounds(
+                    input_variances(self.gains, sigma), level), True
+        sigma = propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        return box_bounds(sigma, level), diag_bounds(input_variances(self.gains, sigma),
+                                                     level), False
+
+    def last_sigma(self):
+        """Sigma_0..Sigma_N (N + 1, n, n) of the last ``box`` call (computed now), or None."""
+        return None if self._last is None else self.propagate(*self._last)
