@@ -83,6 +83,12 @@ supervisor:
   # DO_SET_MODE ALT_HOLD (2): LOITER needs a position source a GPS-denied vehicle may lack.
   handback_mode: land
   heartbeat_timeout_s: 3.0
+  # Preflight: GUID_OPTIONS is read after discovery (PARAM_REQUEST_READ, 1 + param_retries tries
+  # param_timeout_s apart); without bit 3 (8) the daemon refuses to fly (thrust would be read as
+  # a climb rate). require: no answer -> refuse; warn: no answer -> error event, fly; off: skip.
+  param_check: require
+  param_timeout_s: 1.0
+  param_retries: 2
 telemetry:
   mode: peer
   listen_endpoints: ["tcp/127.0.0.1:7447"]

@@ -50,6 +50,7 @@ supervisor:
   stale_hold_s: 1.0            # hand-back requested <= 1.2 s (+ one cycle) after state loss
   handback_mode: land          # or hold (AUTO.LOITER)
   heartbeat_timeout_s: 3.0
+  param_check: require         # COM_OF_LOSS_T read and reported before OFFBOARD (warn if > 1 s)
 telemetry:
   mode: peer
   # A ground station on the network: add e.g. "tcp/0.0.0.0:7447" (and TLS via json5_overrides).
