@@ -96,6 +96,29 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             proc.wait(timeout_s)
 
 
+def run_pair(cfg_path: Path, summary_path: Path, sim_cmd: list[str], workdir: Path,
+             timeout_s: float) -> tuple[int | None, float]:
+    """Start the daemon (``cfg_path``) and the plant (``sim_cmd``), wait up to ``timeout_s``
+    for the daemon to exit, stop both (by PID). (daemon exit code or None, wall s); the
+    outputs go to ``workdir``/daemon.log and sim.log."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    daemon_cmd = [sys.executable, "-m", "repc_companion", "run", "--config", str(cfg_path),
+                  "--summary", str(summary_path)]
+    t0 = time.monotonic()
+    with open(workdir / "daemon.log", "wb") as dlog, open(workdir / "sim.log", "wb") as slog:
+        daemon = subprocess.Popen(daemon_cmd, stdout=dlog, stderr=subprocess.STDOUT, env=env)
+        sim = subprocess.Popen(sim_cmd, stdout=slog, stderr=subprocess.STDOUT, env=env)
+        try:
+            try:
+                rc = daemon.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                rc = None
+        finally:
+            stop_process(daemon)
+            stop_process(sim)
+    return rc, time.monotonic() - t0
+
+
 def fly(args, workdir: Path) -> dict:
     port, zport = free_port(), free_port(socket.SOCK_STREAM)
     extra = _overrides(args.set)
@@ -108,7 +131,6 @@ def fly(args, workdir: Path) -> dict:
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     truth_path = workdir / "truth.mcap"
     summary_path = workdir / "daemon_summary.json"
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     sim_cmd = [sys.executable, "-m", "repc_sim", "--scenario", args.scenario,
                "--flavour", args.flavour, "--mavlink", f"udpout:127.0.0.1:{port}",
                "--seed", str(args.seed), "--truth-log", str(truth_path), "--duration", "600"]
@@ -118,21 +140,7 @@ def fly(args, workdir: Path) -> dict:
         # Set up like the README's ArduCopter: SET_ATTITUDE_TARGET.thrust is thrust, not a
         # climb rate (GUID_OPTIONS bit 3).
         sim_cmd += ["--param", "GUID_OPTIONS=8"]
-    daemon_cmd = [sys.executable, "-m", "repc_companion", "run", "--config", str(cfg_path),
-                  "--summary", str(summary_path)]
-    t0 = time.monotonic()
-    with open(workdir / "daemon.log", "wb") as dlog, open(workdir / "sim.log", "wb") as slog:
-        daemon = subprocess.Popen(daemon_cmd, stdout=dlog, stderr=subprocess.STDOUT, env=env)
-        sim = subprocess.Popen(sim_cmd, stdout=slog, stderr=subprocess.STDOUT, env=env)
-        try:
-            try:
-                rc = daemon.wait(args.timeout)
-            except subprocess.TimeoutExpired:
-                rc = None
-        finally:
-            stop_process(daemon)
-            stop_process(sim)
-    wall_s = time.monotonic() - t0
+    rc, wall_s = run_pair(cfg_path, summary_path, sim_cmd, workdir, args.timeout)
     if rc != 0 or not summary_path.exists():
         tail = (workdir / "daemon.log").read_text(errors="replace").splitlines()[-15:]
         raise RuntimeError(f"the daemon did not finish cleanly (exit {rc}); its log:\n"

@@ -11,9 +11,7 @@
 from __future__ import annotations
 
 import json
-import os
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,7 +19,7 @@ from pathlib import Path
 import yaml
 
 from repc_companion.config import build_settings
-from repc_companion.demo.run import demo_config, free_port, stop_process
+from repc_companion.demo.run import demo_config, free_port, run_pair
 from repc_companion.telemetry.mcap_log import read_channels
 
 from ._daemon import Daemon
@@ -38,25 +36,10 @@ def test_ardupilot_guid_options_0_refused_without_a_mode_change_or_arm(tmp_path)
     cfg_path, summary = tmp_path / "daemon.yaml", tmp_path / "daemon_summary.json"
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     truth = tmp_path / "truth.mcap"
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     sim_cmd = [sys.executable, "-m", "repc_sim", "--scenario", "hover", "--flavour", "ardupilot",
                "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", "0", "--lockstep",
                "--truth-log", str(truth), "--duration", "60", "--param", "GUID_OPTIONS=0"]
-    daemon_cmd = [sys.executable, "-m", "repc_companion", "run", "--config", str(cfg_path),
-                  "--summary", str(summary)]
-    t0 = time.monotonic()
-    with open(tmp_path / "daemon.log", "wb") as dlog, open(tmp_path / "sim.log", "wb") as slog:
-        daemon = subprocess.Popen(daemon_cmd, stdout=dlog, stderr=subprocess.STDOUT, env=env)
-        sim = subprocess.Popen(sim_cmd, stdout=slog, stderr=subprocess.STDOUT, env=env)
-        try:
-            try:
-                rc = daemon.wait(35.0)
-            except subprocess.TimeoutExpired:
-                rc = None
-        finally:
-            stop_process(daemon)
-            stop_process(sim)
-    wall = time.monotonic() - t0
+    rc, wall = run_pair(cfg_path, summary, sim_cmd, tmp_path, 35.0)
     log = (tmp_path / "daemon.log").read_text(errors="replace")
     assert rc == 0, f"the daemon did not exit on its own (rc {rc}):\n{log[-2000:]}"
     s = json.loads(summary.read_text())
