@@ -388,6 +388,10 @@ def param_wire_to_value(wire: float, param_type: int, flavour: str) -> float:
     Integer types (UINT8 .. INT32) are bytewise for PX4 (the float's 4 bytes are the integer,
     little endian; signed for INT8/16/32, unsigned otherwise) and a cast for ArduPilot; REAL32
     is the float itself. Never raises on a bad number (NaN stays NaN for a cast).
+
+    Limit: PX4 int32 values whose bits are a signalling NaN as float32 (2139095041 ...
+    2143289343 and -8388607 ... -4194305) come out quieted, because pymavlink widens the field
+    to a Python float; no parameter the daemon reads is near them.
     """
     wire = float(wire)
     if param_type not in PARAM_INT_TYPES or _param_encoding(flavour) == "c_cast":

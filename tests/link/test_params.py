@@ -63,8 +63,17 @@ def test_the_bundled_plants_encoding_decodes(flavour):
         assert wire(msg).value(flavour) == pytest.approx(value)
 
 
+def _signaling_nan_bits(n: int) -> bool:
+    bits = n & 0xFFFFFFFF
+    return (bits & 0x7F800000) == 0x7F800000 and (bits & 0x007FFFFF) and not bits & 0x00400000
+
+
 @given(st.integers(-(2**31), 2**31 - 1), st.sampled_from(["px4", "ardupilot"]))
 def test_int32_round_trip_property(n, flavour):
+    if flavour == "px4" and _signaling_nan_bits(n):
+        # A known limit (codec.param_wire_to_value): these int32 bit patterns are signalling
+        # NaNs as float32, quieted when pymavlink widens the field to a Python float.
+        return
     w = codec.param_value_to_wire(float(n), INT32, flavour)
     if flavour == "ardupilot" and abs(n) > 2**24:
         # A float32 on the wire holds 24 bits of mantissa: ArduPilot's cast loses the rest.
@@ -89,6 +98,11 @@ def test_param_request_read_round_trip():
 def test_bad_param_names_are_refused(name):
     with pytest.raises(ValueError, match="param_id must be 1-16 ASCII characters"):
         codec.encode_param_request_read(1, name)
+
+
+def test_signaling_nan_patterns_are_a_known_limit():
+    assert _signaling_nan_bits(-4194305) and not _signaling_nan_bits(8)
+    assert not _signaling_nan_bits(-1)          # 0xFFFFFFFF: a quiet NaN, kept
 
 
 def test_bad_values_and_flavours():
