@@ -252,8 +252,103 @@ done:
     return PyBool_FromLong(rc == 0);
 }
 
+/* ---- covariance check ------------------------------------------------------------------ */
+
+/* The decision of tube.covariance_problem in one pass over sigma (n, n) plus a Cholesky of
+ * sigma + jitter I (lower triangle, as np.linalg.cholesky): 0 usable, 1 not finite,
+ * 2 not symmetric, 3 negative variance, 4 not positive semidefinite, 5 undecided (entries
+ * above 1e150: the caller runs numpy). */
+static int cov_check(const double *restrict s, Py_ssize_t n, double sym_tol, double psd_tol,
+                     double *restrict l)
+{
+    double sum = 0.0, amax = 0.0, asym = 0.0, dmin = INFINITY, dmax = -INFINITY;
+    for (Py_ssize_t i = 0; i < n * n; i++) {
+        sum += s[i];
+        double v = fabs(s[i]);
+        amax = v > amax ? v : amax;
+    }
+    if (!isfinite(sum))
+        return 1;
+    if (amax > 1e150)
+        return 5; /* sums/products may overflow differently from numpy: let numpy decide */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double d = s[i * n + i];
+        dmin = d < dmin ? d : dmin;
+        dmax = d > dmax ? d : dmax;
+        for (Py_ssize_t j = i + 1; j < n; j++) {
+            double v = fabs(s[i * n + j] - s[j * n + i]);
+            asym = v > asym ? v : asym;
+        }
+    }
+    double scale = amax > 1.0 ? amax : 1.0;
+    if (asym > sym_tol * scale)
+        return 2;
+    if (dmin < 0.0)
+        return 3;
+    double jitter = psd_tol * scale + 1e-15 + 1e-12 * dmax;
+    for (Py_ssize_t j = 0; j < n; j++) { /* Cholesky-Crout, lower: l[i][j], j <= i */
+        double d = s[j * n + j] + jitter;
+        for (Py_ssize_t k = 0; k < j; k++)
+            d -= l[j * n + k] * l[j * n + k];
+        if (!(d > 0.0))
+            return 4; /* also NaN, as LAPACK potrf */
+        double ljj = sqrt(d), inv = 1.0 / ljj;
+        l[j * n + j] = ljj;
+        for (Py_ssize_t i = j + 1; i < n; i++) {
+            double v = s[i * n + j];
+            for (Py_ssize_t k = 0; k < j; k++)
+                v -= l[i * n + k] * l[j * n + k];
+            l[i * n + j] = v * inv;
+        }
+    }
+    return 0;
+}
+
+PyDoc_STRVAR(covariance_check_doc,
+"covariance_check(sigma, sym_tol, psd_tol) -> int\n\n"
+"sigma (n, n) contiguous float64: 0 usable, 1 not finite, 2 not symmetric, 3 negative\n"
+"variance, 4 not positive semidefinite (tube.covariance_problem's tests, in its order),\n"
+"5 undecided (entries above 1e150: run the numpy check).");
+
+static PyObject *covariance_check(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "covariance_check takes 3 arguments");
+        return NULL;
+    }
+    double sym_tol = PyFloat_AsDouble(args[1]), psd_tol = PyFloat_AsDouble(args[2]);
+    if (PyErr_Occurred())
+        return NULL;
+    Py_buffer v;
+    if (PyObject_GetBuffer(args[0], &v, PyBUF_FORMAT | PyBUF_ND | PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    const char *f = v.format ? v.format : "B";
+    while (*f == '@' || *f == '=' || *f == '<')
+        f++;
+    if (v.ndim != 2 || v.shape[0] != v.shape[1] || v.shape[0] < 1 || v.itemsize != 8
+        || f[0] != 'd' || f[1] != '\0') {
+        PyBuffer_Release(&v);
+        PyErr_SetString(PyExc_ValueError, "covariance_check: expected a square float64 matrix");
+        return NULL;
+    }
+    Py_ssize_t n = v.shape[0];
+    double stack[256], *l = n * n <= 256 ? stack : malloc((size_t)(n * n) * sizeof(double));
+    if (l == NULL) {
+        PyBuffer_Release(&v);
+        return PyErr_NoMemory();
+    }
+    int code = cov_check(v.buf, n, sym_tol, psd_tol, l);
+    if (l != stack)
+        free(l);
+    PyBuffer_Release(&v);
+    return PyLong_FromLong(code);
+}
+
 static PyMethodDef tube_methods[] = {
     {"box_bounds", (PyCFunction)(void (*)(void))box_bounds, METH_FASTCALL, box_bounds_doc},
+    {"covariance_check", (PyCFunction)(void (*)(void))covariance_check, METH_FASTCALL,
+     covariance_check_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -75,6 +75,8 @@ class CondensedProblem:
         self.Gamma = np.vstack([gx_bc, _block_diag_repeat(gu, N)])
         self.gx, self.gu = gx, gu
         self.rows = self.Gamma.shape[0]
+        self._v_h = np.empty(self.Fh.shape[1])   # scratch of vectors()
+        self._v_g = np.empty(2 * n)
         self.row_stage = np.concatenate(
             [np.repeat(np.arange(N), self.rx), np.repeat(np.arange(N), self.ru)]
         ).astype(np.int64)
@@ -112,10 +114,22 @@ class CondensedProblem:
         gu_tight : (N, ru) tightened input limits per stage (absolute, for u_0..u_{N-1})
         x_star : (n,), u_star : (m,)
         """
-        h = self.Fh @ np.concatenate([c_tilde, r_dev.reshape(-1), u_c])
-        gam_x = gx_tight.reshape(-1) - self.Fgx @ np.concatenate([x_star, c_tilde])
-        gam_u = gu_tight.reshape(-1) - self.Fgu @ u_star
-        return h, np.concatenate([gam_x, gam_u])
+        # The stacked right-hand sides go into scratch vectors (not returned); h and gamma
+        # are new arrays every call (the caller keeps them: last_qp, solve requests).
+        n, nr = self.n, self.N * self.n
+        v = self._v_h                                # [c~; r (N n); u_c]
+        v[:n] = c_tilde
+        v[n:n + nr] = r_dev.reshape(-1)
+        v[n + nr:] = u_c
+        h = self.Fh @ v
+        w = self._v_g                                # [x*; c~]
+        w[:n] = x_star
+        w[n:] = c_tilde
+        gamma = np.empty(self.rows)
+        nx = self.N * self.rx
+        np.subtract(gx_tight.reshape(-1), self.Fgx @ w, out=gamma[:nx])
+        np.subtract(gu_tight.reshape(-1), self.Fgu @ u_star, out=gamma[nx:])
+        return h, gamma
 
     def shift_rows(self, rows: np.ndarray, keep_tail: bool) -> np.ndarray:
         """The time-shifted active set: stage k -> k-1, stage-0 rows dropped.

@@ -56,4 +56,4 @@ class ModelCorrection:
         return ModelCorrection(rho_hat, -d)
 
     def is_finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.rho_hat)) and np.all(np.isfinite(self.u_comp)))
+        return bool(np.isfinite(self.rho_hat).all() and np.isfinite(self.u_comp).all())

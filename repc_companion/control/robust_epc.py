@@ -18,6 +18,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from repc_companion.control import kernels
 from repc_companion.control.condensed import CondensedProblem, soft_qp
 from repc_companion.control.correction import ModelCorrection
 from repc_companion.control.database import ExperienceDatabase
@@ -123,6 +124,13 @@ class RobustEPC:
         self._width_x = self._width_matrix(settings.state_constraints)
         self._width_u = self._width_matrix(settings.input_constraints)
         self._sat = self._box_u if settings.input_constraints.rows else None
+        # |G|^T of eq. 9 and eq. 19's rounding tolerance, once (per-cycle temporaries).
+        self._agx_t = np.abs(self._gx).T
+        self._agu_t = np.abs(self._gu).T
+        self._tol_x = settings.eps_primal * (1.0 + np.abs(self._gx_lim))
+        # "c": the compiled covariance check and box bounds (control/kernels.py), else numpy;
+        # REPC_CONTROL_KERNELS=numpy forces numpy (read here and per model version).
+        self.kernel_impl = kernels.resolve()
         self._ver = None
         self._online = make_backend(settings.online_backend)
         self._hard_i = make_backend("daqp")
@@ -158,7 +166,7 @@ class RobustEPC:
             self._online.setup(hs, gs, key=("soft", ver))
             self.db.set_problem(self._prob)
             self._belief = BeliefPropagator(dm.A, dm.B, self._gains, s.process_noise,
-                                            s.meas_matrix)
+                                            s.meas_matrix, impl=self.kernel_impl)
             self._ver = ver
         return dm
 
@@ -201,10 +209,11 @@ class RobustEPC:
         elif s.tube == "anchored":
             # The least change that stops the ratchet: the next state (stage 1), which becomes
             # the next cycle's x0, is held to at least the stage-0 bound.
-            dx[1] = np.maximum(dx[1], dx[0])
+            np.maximum(dx[1], dx[0], out=dx[1])
         if s.tightening == "box":
-            gx_t = tighten_box(self._gx, self._gx_lim, dx[1:])
-            gu_t = tighten_box(self._gu, self._gu_lim, du)
+            # eq. 9, g~ = g - delta |G|^T (tighten_box with the cached |G|^T)
+            gx_t = self._gx_lim[None, :] - dx[1:] @ self._agx_t
+            gu_t = self._gu_lim[None, :] - du @ self._agu_t
         else:
             gx_t = tighten_marginal(self._gx, self._gx_lim, sigma[1:], self.level)
             ucov = input_covariances(self._gains, sigma)
@@ -226,7 +235,7 @@ class RobustEPC:
         if G.shape[0] == 0:
             return x0, "inside"
         gx0 = G @ x0
-        tol = self.s.eps_primal * (1.0 + np.abs(self._gx_lim))   # rounding is not a violation
+        tol = self._tol_x   # eps_primal (1 + |g|): rounding is not a violation
         if (gx0 <= g0_tight + tol).all():
             return x0, "inside"
         if not (gx0 <= self._gx_lim + tol).all():
@@ -269,7 +278,8 @@ class RobustEPC:
             return self._neutral(Status.BAD_ESTIMATE, "nominal input is not finite", t0)
         self._u_star_safe = u_star
         cov = np.asarray(estimate.cov, dtype=float)
-        problem = covariance_problem(cov) if cov.shape == (n, n) else f"shape {cov.shape}"
+        problem = (covariance_problem(cov, impl=self.kernel_impl) if cov.shape == (n, n)
+                   else f"shape {cov.shape}")
         if problem is not None:
             status, reason = Status.BAD_COVARIANCE, problem
             cov = s.fallback_cov if s.fallback_cov is not None else np.diag(
@@ -279,7 +289,8 @@ class RobustEPC:
         if meas_cov is not None:
             meas_cov = np.asarray(meas_cov, dtype=float)
             p = s.meas_matrix.shape[0]
-            if meas_cov.shape != (p, p) or covariance_problem(meas_cov) is not None:
+            if meas_cov.shape != (p, p) or covariance_problem(
+                    meas_cov, impl=self.kernel_impl) is not None:
                 status = status or Status.BAD_COVARIANCE
                 reason = reason or "measurement covariance invalid; default used"
                 meas_cov = None
@@ -298,9 +309,11 @@ class RobustEPC:
         # Stage-0 bound -> mu_0 (eq. 19) -> linearize about (mu_0, u*) (sect. 2.3).
         t1 = time.perf_counter_ns()
         if s.uncertainty == "belief":
-            d0 = box_bounds(cov, self.level_sq) if s.tightening == "box" else None
-            g0 = (tighten_box(self._gx, self._gx_lim, d0[None])[0] if d0 is not None else
-                  tighten_marginal(self._gx, self._gx_lim, cov[None], self.level)[0])
+            if s.tightening == "box":  # eqs. 7, 9 at stage 0 (box_bounds, tighten_box)
+                d0 = np.sqrt(self.level_sq * np.maximum(cov.diagonal(), 0.0))
+                g0 = self._gx_lim - d0 @ self._agx_t
+            else:
+                g0 = tighten_marginal(self._gx, self._gx_lim, cov[None], self.level)[0]
         elif s.uncertainty == "fixed":
             g0 = tighten_box(self._gx, self._gx_lim, s.fixed_delta_x[None])[0]
         else:
@@ -330,7 +343,8 @@ class RobustEPC:
             hit = derived = False
             idx = -1
             u_seq = None
-            empty = where == "empty" or u_empty or self._limits_empty(gx_t, gu_t)
+            # (the input rows were just tested: u_empty; only the state rows are left)
+            empty = where == "empty" or u_empty or self._limits_empty(gx_t, None)
             if s.controller == "experience" and where != "outside" and not empty:
                 q = self.db.query(h, gamma, now)
                 timings["query_us"] = (time.perf_counter_ns() - t3) / 1e3
@@ -381,7 +395,7 @@ class RobustEPC:
             ref = ref[None, :]
         if ref.ndim != 2 or ref.shape[1] != n or ref.shape[0] == 0:
             return None
-        if not np.all(np.isfinite(ref)):
+        if not np.isfinite(ref).all():
             return None
         if ref.shape[0] < N:
             ref = np.vstack([ref, np.repeat(ref[-1:], N - ref.shape[0], axis=0)])
@@ -402,7 +416,7 @@ class RobustEPC:
     def _limits_empty(self, gx_t, gu_t) -> bool:
         """Some stage's tightened box has a lower limit above its upper limit."""
         for width, lim in ((self._width_x, gx_t), (self._width_u, gu_t)):
-            if width is not None and (lim @ width).min() < 0:
+            if width is not None and lim is not None and (lim @ width).min() < 0:
                 return True
         return False
 

@@ -5,7 +5,10 @@ Everything here is per cycle and allocation-bounded: shapes are fixed by (n, m, 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.stats import chi2, norm
 
 from repc_companion.control import kernels
@@ -95,8 +98,69 @@ def tighten_marginal(G: np.ndarray, g: np.ndarray, cov: np.ndarray, quantile: fl
     return g[None, :] - quantile * np.sqrt(np.maximum(var, 0.0))
 
 
-def covariance_problem(sigma: np.ndarray, sym_tol: float = 1e-9, psd_tol: float = 1e-12):
-    """Why ``sigma`` (n, n) is not a usable covariance, or None if it is."""
+def _not_psd(sigma):
+    ev_min = float(np.linalg.eigvalsh(0.5 * (sigma + sigma.T))[0])
+    return f"covariance is not positive semidefinite (min eigenvalue {ev_min:.3g})"
+
+
+_COV_MESSAGES = {  # covariance_check codes -> message (only on failure)
+    1: lambda s: "covariance has NaN/Inf entries",
+    2: lambda s: "covariance is not symmetric",
+    3: lambda s: f"covariance has a negative variance ({float(s.diagonal().min()):.3g})",
+    4: _not_psd,
+}
+
+
+def covariance_problem(sigma: np.ndarray, sym_tol: float = 1e-9, psd_tol: float = 1e-12,
+                       impl: str = "c"):
+    """Why ``sigma`` (n, n) is not a usable covariance, or None if it is.
+
+    ``impl="c"`` uses the compiled check when it is built (float64, C-contiguous input; the
+    caller resolves ``REPC_CONTROL_KERNELS``), else numpy.
+
+    Checks in order: square, finite, symmetric (to ``sym_tol`` relative to max(1, max|sigma|);
+    an exactly symmetric matrix skips the difference), no negative variance, semidefinite
+    (a Cholesky factorization of sigma + jitter I, LAPACK potrf called directly: the control
+    loop calls this twice per cycle).
+    """
+    if sigma.ndim != 2 or sigma.shape[0] != sigma.shape[1]:
+        return f"covariance has shape {sigma.shape}, expected square"
+    n = sigma.shape[0]
+    if n == 0:
+        return _covariance_problem_reference(sigma, sym_tol, psd_tol)
+    if impl != "numpy" and kernels.compiled is not None and sigma.dtype == np.float64 \
+            and sigma.flags.c_contiguous:
+        code = kernels.compiled.covariance_check(sigma, sym_tol, psd_tol)
+        if code == 0:
+            return None
+        if code in _COV_MESSAGES:
+            return _COV_MESSAGES[code](sigma)
+    if not math.isfinite(sigma.sum()):
+        return "covariance has NaN/Inf entries"
+    scale = max(1.0, float(sigma.max()), -float(sigma.min()))
+    if not (sigma == sigma.T).all() and np.abs(sigma - sigma.T).max() > sym_tol * scale:
+        return "covariance is not symmetric"
+    d = sigma.diagonal()
+    d_min = float(d.min())
+    if d_min < 0:
+        return f"covariance has a negative variance ({d_min:.3g})"
+    jitter = psd_tol * scale + 1e-15 + 1e-12 * float(d.max())
+    a = sigma.astype(float, copy=True)
+    a.flat[:: n + 1] += jitter
+    # a.T is Fortran-ordered (no copy); its upper triangle is a's lower one, what
+    # np.linalg.cholesky factors.
+    factor, info = _potrf(a.T, lower=0, clean=0, overwrite_a=1)
+    if info == 0 and not math.isfinite(factor.sum()):
+        # overflow in the factor: let numpy decide exactly as before (rare: entries > 1e150)
+        return _covariance_problem_reference(sigma, sym_tol, psd_tol)
+    if info != 0:
+        return _not_psd(sigma)
+    return None
+
+
+def _covariance_problem_reference(sigma: np.ndarray, sym_tol: float = 1e-9,
+                                  psd_tol: float = 1e-12):
+    """The plain numpy statement of ``covariance_problem`` (its reference in the tests)."""
     if sigma.ndim != 2 or sigma.shape[0] != sigma.shape[1]:
         return f"covariance has shape {sigma.shape}, expected square"
     if not np.isfinite(sigma.sum()):
@@ -107,8 +171,6 @@ def covariance_problem(sigma: np.ndarray, sym_tol: float = 1e-9, psd_tol: float 
     d = np.diagonal(sigma)
     if d.min() < 0:
         return f"covariance has a negative variance ({d.min():.3g})"
-    # Semidefinite test by a Cholesky factorization of a slightly inflated matrix (cheap in the
-    # loop); only when it fails is the smallest eigenvalue computed for the message.
     jitter = psd_tol * scale + 1e-15 + 1e-12 * float(d.max())
     try:
         np.linalg.cholesky(sigma + jitter * np.eye(sigma.shape[0]))

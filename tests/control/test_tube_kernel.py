@@ -18,7 +18,9 @@ from repc_companion.control.lqr import finite_horizon_lqr
 from repc_companion.control.robust_epc import Estimate, RobustEPC
 from repc_companion.control.tube import (
     BeliefPropagator,
+    _covariance_problem_reference,
     box_bounds,
+    covariance_problem,
     diag_bounds,
     input_variances,
     propagate_belief,
@@ -29,6 +31,12 @@ from .test_tube import _random_system
 
 HYP = dict(derandomize=True, deadline=None)
 needs_c = pytest.mark.skipif(kernels.compiled is None, reason=kernels.UNAVAILABLE_REASON)
+
+
+@pytest.fixture(autouse=True)
+def _kernel_env(monkeypatch):
+    """These tests pick the implementation themselves, whatever REPC_CONTROL_KERNELS says."""
+    monkeypatch.delenv(kernels.ENV_VAR, raising=False)
 
 
 def _rel(x, y):
@@ -144,6 +152,46 @@ def test_fallback_flag_equals_numpy(seed, kind):
         assert not ok_c
 
 
+def _cov_cases(rng, count):
+    """Covariances of every kind covariance_problem tells apart (sizes 1..9)."""
+    for i in range(count):
+        n, k = int(rng.integers(1, 10)), i % 9
+        lo = rng.normal(size=(n, n)) * 10 ** rng.uniform(-6, 6)
+        s = lo @ lo.T
+        if k == 1:
+            s[0, 0] = -abs(s[0, 0]) - 1e-3
+        elif k == 2:
+            s[0, -1] += 1e-6 * np.abs(s).max() + 1e-6
+        elif k == 3:
+            s = s - s.max() * 1.0001 * np.eye(n) * rng.uniform(0, 1)
+        elif k == 4:
+            s[rng.integers(n), rng.integers(n)] = np.nan
+        elif k == 5:
+            s = s * 1e300
+        elif k == 6:
+            s = np.zeros((n, n))
+        elif k == 7:
+            v = rng.normal(size=n)
+            s = np.outer(v, v) * 10 ** rng.uniform(-9, 9)
+        elif k == 8:
+            s = ((s + s.T) / 2).astype(np.float32).astype(float)
+        yield s
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+@pytest.mark.parametrize("impl", [pytest.param("c", marks=needs_c), "numpy"])
+def test_covariance_problem_equals_reference(impl):
+    """The compiled check and the potrf path give the plain numpy statement's answer (and
+    message) on every kind of bad covariance."""
+    rng = np.random.default_rng(17)
+    for s in _cov_cases(rng, 6000):
+        assert covariance_problem(s, impl=impl) == _covariance_problem_reference(s)
+    for s in (np.eye(3)[:, ::-1].T, np.eye(4, dtype=np.float32), np.zeros((0, 0))):
+        if s.size:  # non-contiguous / float32: the numpy path
+            assert covariance_problem(s, impl=impl) == _covariance_problem_reference(s)
+
+
 @needs_c
 def test_kernel_rejects_bad_buffers():
     bb = kernels.compiled.box_bounds
@@ -161,6 +209,11 @@ def test_kernel_rejects_bad_buffers():
         bb(qt, s0, g, dx, du, 1.0, N, n, m)                         # read-only output
     with pytest.raises(TypeError):
         bb(qt, s0, g)
+    cc = kernels.compiled.covariance_check
+    with pytest.raises(ValueError):
+        cc(np.zeros((2, 3)), 1e-9, 1e-12)
+    with pytest.raises(ValueError):
+        cc(np.zeros((0, 0)), 1e-9, 1e-12)
 
 
 def test_resolve_and_env(monkeypatch):
