@@ -7,7 +7,8 @@ paced (each step waits for the next 10 ms deadline, as the 100 Hz loop does). Th
 (H, h, Gamma, gamma) are then replayed on a hot-started ``daqp.Model`` and a warm-started OSQP,
 tight and paced. Figures: p50/p99 of the database decision (all, hits; a miss costs the scan
 plus the intermediate controller), daqp, OSQP and the whole step (bounds + QP build +
-decision), hit rate after lap 2, and max |u_database - u_daqp| over hits.
+decision), hit rate after lap 2, and max |u_database - u_daqp| over hits. ``tube_kernel``
+says which implementation of the box bounds ran ("c": the compiled kernel, or "numpy").
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from repc_companion.bench.cases import CASES, DT_S, Case
 from repc_companion.bench.pacing import Pacer
+from repc_companion.control import kernels
 from repc_companion.control.qp import DaqpBackend, OsqpBackend
 from repc_companion.control.robust_epc import Estimate, RobustEPC
 
@@ -122,6 +124,8 @@ def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None) 
             "step_us": _pct([r["step_us"] for r in rows_p]),
             "max_abs_diff": diff,
             "derived": ctrl_p.stats["derived"], "added": ctrl_p.stats["added"],
+            # which box-bound / covariance-check implementation ran (control/kernels.py)
+            "tube_kernel": ctrl_p.kernel_impl,
         })
     return out
 
@@ -146,4 +150,5 @@ def run(args) -> int:
               f"{f(r['epc_query_us']):>15s} {f(r['epc_hit_us']):>15s} {f(r['daqp_us']):>15s} "
               f"{f(r['osqp_us']):>15s} {f(r['step_us']):>15s} {r['max_abs_diff']:8.1e}")
     print("times in microseconds; hit>2: hit rate from lap 2 on (0-based laps 2..)")
+    print(f"tube box bounds + covariance check: {kernels.describe()}")
     return 0
