@@ -66,7 +66,8 @@ def tracks(g: dict) -> bool:
 def fixed_bound(groups, scenario="vertical_circle_noise_low") -> dict:
     crit = ("Robust EPC's mean |y| error < the largest fixed-bound variant that tracks "
             f"(completes, mean error norm <= {TRACK_MEAN_ERROR_M} m); the x1.00 variant (the "
-            "largest bound Robust EPC applied) does not track or is infeasible")
+            "largest bound Robust EPC applied) does not track or is infeasible (a step with "
+            "an empty tightened set)")
     r = _g(groups, scenario, "robust-epc")
     fixed = sorted(((k[1], g) for k, g in groups.items()
                     if k[0] == scenario and k[1].startswith("fixed-bound-x") and g["runs"]),
@@ -80,18 +81,19 @@ def fixed_bound(groups, scenario="vertical_circle_noise_low") -> dict:
     best = None
     for name, g in fixed:
         dv = g["fixed_delta_x"][3] if g["fixed_delta_x"] else float("nan")
-        infeasible = sum(v for k, v in g["status_steps"].items() if k != "ok")
+        infeasible = g["status_steps"].get("tightened_empty", 0)
         t = tracks(g)
         parts.append(f"{name} (velocity bound {dv:.3f} m/s): "
                      f"{'tracks' if t else 'does not track'}, mean/max |y| "
                      f"{_mean_axis(g['tracking_abs_mean_m'], 1):.3f} / "
                      f"{_max_axis(g['tracking_abs_max_m'], 1):.3f} m, "
-                     f"{infeasible} non-ok controller steps")
+                     f"{infeasible} infeasible (tightened set empty) and "
+                     f"{g['status_steps'].get('intermediate', 0)} intermediate steps")
         if t and best is None:
             best = (name, g)
     top = dict(fixed).get("fixed-bound-x1.00")
-    top_fails = top is not None and (not tracks(top) or any(
-        k != "ok" and v > 0 for k, v in top["status_steps"].items()))
+    top_fails = top is not None and (not tracks(top) or
+                                     top["status_steps"].get("tightened_empty", 0) > 0)
     beats = best is not None and ry < _mean_axis(best[1]["tracking_abs_mean_m"], 1)
     return _claim("A2", f"{scenario}: belief propagation vs fixed bounds",
                   "true upper bound (0.53 m/s) fails to track; Robust EPC mean/max y error "
