@@ -234,9 +234,9 @@ def frequency(groups) -> dict:
                   crit + " (decided on Robust EPC's rows; the others are reported)")
 
 
-def all_claims(groups, records) -> list[dict]:
-    return [ordering(groups), fixed_bound(groups), zero_mean(groups), fan(groups),
-            hexarotor(groups, records), frequency(groups)]
+def all_claims(groups, records, min_seeds: int = 10) -> list[dict]:
+    return [ordering(groups, min_seeds=min_seeds), fixed_bound(groups), zero_mean(groups),
+            fan(groups), hexarotor(groups, records), frequency(groups)]
 
 
 #: The control period (100 Hz): R2's real-time bound for a cycle.

@@ -77,11 +77,11 @@ def run(args) -> int:
     keys = {s.key for s in specs}
     records = [r for r in load_records(out) if r["key"] in keys]
     from repc_companion.evaluate.aggregate import summarize_all
-    from repc_companion.evaluate.claims import all_claims, ordering, paper_claims
+    from repc_companion.evaluate.claims import all_claims, paper_claims
     from repc_companion.evaluate.results_md import write_results
 
     groups = summarize_all(records)
-    claims = all_claims(groups, records)
+    claims = all_claims(groups, records, min_seeds=seeds if args.quick else 10)
     figures = []
     if not args.no_figures:
         from repc_companion.evaluate.figures import write_figures
@@ -100,7 +100,7 @@ def run(args) -> int:
         print(f"  failed (retried by the next invocation): {', '.join(failed)}",
               file=sys.stderr)
     if args.quick:
-        c = ordering(groups, min_seeds=seeds)
+        c = claims[0]
         if c["outcome"] != "reproduces":
             print(f"repc-companion evaluate --quick: acceptance ordering does not hold: "
                   f"{c['measured']} (criterion: {c['criterion']})", file=sys.stderr)

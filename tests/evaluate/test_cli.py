@@ -52,7 +52,8 @@ def test_quick_campaign(tmp_path):
     assert runs == [f"linear_noise/{v}/{s}.json" for v in ("epc", "rmpc", "robust-epc")
                     for s in (0, 1)]
     text = (tmp_path / "RESULTS.md").read_text()
-    assert "| A1 |" in text and "**reproduces**" in text
+    a1 = next(line for line in text.splitlines() if line.startswith("| A1 |"))
+    assert a1.endswith("| **reproduces** |"), a1
     assert (tmp_path / "fig12_velocity_linear_noise.png").stat().st_size > 1000
     # resumable: a second invocation flies nothing
     p = subprocess.run([sys.executable, "-m", "repc_companion", "evaluate", "--quick",
