@@ -275,7 +275,12 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
     sa = c.process_noise_accel_m_s2 * dt_s
     w = np.diag([(0.5 * sa * dt_s) ** 2] * 3 + [sa ** 2] * 3 + [(0.2 * sa / dt_s) ** 2 * dt_s]
                 * (n - 6))
+    # Weights and fixed bounds may be given for the six translational states [p, v]; the lag
+    # model's thrust-acceleration states then get zero (no weight, no state constraint).
     q = list(c.q) + [0.0] * (n - len(c.q)) if len(c.q) == 6 else c.q
+    fixed_dx = c.fixed_delta_x
+    if fixed_dx is not None and len(fixed_dx) == 6:
+        fixed_dx = list(fixed_dx) + [0.0] * (n - 6)
     if c.mode == "fixed-bound" and c.fixed_delta_x is None:
         raise ConfigError("controller.fixed_delta_x: required for mode fixed-bound, got None")
     try:
@@ -285,7 +290,7 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
             terminal=c.terminal, tube=c.tube,
             process_noise=w, meas_matrix=np.eye(n)[:6],
             meas_noise=np.diag([0.02**2] * 3 + [0.05**2] * 3),
-            fixed_delta_x=c.fixed_delta_x,
+            fixed_delta_x=fixed_dx,
             uncertainty="fixed" if c.mode == "fixed-bound" else "belief",
             capacity=c.capacity, intermediate_horizon=c.intermediate_horizon,
             repair_iterations=c.repair_iterations, solver_backend=c.solver_backend,
