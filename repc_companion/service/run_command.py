@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import os
+import sys
 
 
 def add_arguments(p) -> None:
@@ -24,7 +26,7 @@ def run(args) -> int:
     from repc_companion.service.app import run_daemon
 
     try:
-        return run_daemon(settings, summary_path=args.summary)
+        rc = run_daemon(settings, summary_path=args.summary)
     except OSError as exc:   # e.g. the serial device or UDP port is not available
         raise UserError(f"link {settings.link.url}: {exc}") from None
     except ModuleNotFoundError as exc:   # pymavlink opens serial ports with pyserial
@@ -32,3 +34,18 @@ def run(args) -> int:
             raise
         raise UserError(f"link {settings.link.url}: a serial link needs pyserial "
                         "(pip install pyserial)") from None
+    _exit_without_finalization(rc)
+
+
+def _exit_without_finalization(rc: int) -> None:
+    """Leave once the daemon has saved, closed and reported everything. Interpreter
+    finalization is skipped: a native thread still running then (zenoh's runtime, a solver in
+    the worker) can abort the process ("FATAL: exception not rethrown", exit -6, seen in 2 of
+    54 campaign flights) and turn a clean stop into a systemd failure and restart."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(int(rc))

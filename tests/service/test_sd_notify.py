@@ -8,7 +8,7 @@ import socket
 import threading
 import time
 
-from ._daemon import Daemon
+from ._daemon import Daemon, wait_until
 from ._fake_px4 import FakePX4
 
 
@@ -37,7 +37,12 @@ def test_ready_watchdog_stopping_over_a_fake_notify_socket(tmp_path):
     ap = FakePX4(d.port).start()
     try:
         d.start()
-        time.sleep(4.0)
+        # SIGTERM only once the daemon is up (READY=1 comes after its signal handlers are
+        # installed; start-up takes seconds on a loaded machine), then ~40 watchdog periods.
+        def count(word):
+            return sum(ln == word for _t, msg in list(got) for ln in msg.split("\n"))
+        assert wait_until(lambda: count("READY=1") or not d.alive(), 60.0), d.output()[-2000:]
+        wait_until(lambda: count("WATCHDOG=1") >= 40 or not d.alive(), 30.0)
         assert d.alive(), d.output()[-2000:]
         t_term = time.monotonic()
         rc = d.stop()

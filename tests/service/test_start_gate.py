@@ -16,7 +16,10 @@ def test_on_arm_gate_waits_for_the_pilot(tmp_path):
     ap = FakePX4(d.port).start()
     try:
         d.start()
-        # Autopilot and state present for 2 s: no mode request, no arming, no setpoints.
+        # Wait until the daemon is up and has read its parameters (its PARAM_REQUEST_READ;
+        # start-up takes seconds on a loaded machine), then autopilot and state present for
+        # 2 s: no mode request, no arming, no setpoints.
+        assert ap.wait(lambda: ap.of_type("PARAM_REQUEST_READ") or not d.alive(), 60.0)
         time.sleep(2.0)
         assert d.alive(), d.output()[-2000:]
         assert not ap.commands(MAV_CMD_DO_SET_MODE)
