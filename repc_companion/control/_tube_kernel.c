@@ -199,9 +199,10 @@ static int box_kernel(const double *restrict qt, const double *restrict s0,
 
 PyDoc_STRVAR(box_bounds_doc,
 "box_bounds(qt, sigma0, gains, dx, du, level, N, n, m) -> bool\n\n"
-"qt (N, 2n, 2n) = Pi_k^T with column halves swapped, sigma0 (n, n), gains (N, m, n) contiguous float64; writes dx (N + 1, n) and\n"
-"du (N, m). False when a Sigma_k is not finite, has a diagonal < -1e-12 or Y_k is singular\n"
-"(the caller then runs the direct recursion); dx, du are then partly written.");
+"qt (N, 2n, 2n) = Pi_k^T with column halves swapped, sigma0 (n, n), gains (N, m, n)\n"
+"contiguous float64; writes dx (N + 1, n) and du (N, m). False when a Sigma_k is not\n"
+"finite, has a diagonal < -1e-12 or Y_k is singular (the caller then runs the direct\n"
+"recursion); dx, du are then partly written.");
 
 static PyObject *box_bounds(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -305,7 +306,7 @@ static int cov_check(const double *restrict s, Py_ssize_t n, double sym_tol, dou
 }
 
 PyDoc_STRVAR(covariance_check_doc,
-"covariance_check(sigma, sym_tol, psd_tol) -> int\n\n"
+"covariance_check(sigma, n, sym_tol, psd_tol) -> int\n\n"
 "sigma (n, n) contiguous float64: 0 usable, 1 not finite, 2 not symmetric, 3 negative\n"
 "variance, 4 not positive semidefinite (tube.covariance_problem's tests, in its order),\n"
 "5 undecided (entries above 1e150: run the numpy check).");
@@ -313,26 +314,21 @@ PyDoc_STRVAR(covariance_check_doc,
 static PyObject *covariance_check(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "covariance_check takes 3 arguments");
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "covariance_check takes 4 arguments");
         return NULL;
     }
-    double sym_tol = PyFloat_AsDouble(args[1]), psd_tol = PyFloat_AsDouble(args[2]);
+    Py_ssize_t n = PyLong_AsSsize_t(args[1]);
+    double sym_tol = PyFloat_AsDouble(args[2]), psd_tol = PyFloat_AsDouble(args[3]);
     if (PyErr_Occurred())
         return NULL;
-    Py_buffer v;
-    if (PyObject_GetBuffer(args[0], &v, PyBUF_FORMAT | PyBUF_ND | PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    const char *f = v.format ? v.format : "B";
-    while (*f == '@' || *f == '=' || *f == '<')
-        f++;
-    if (v.ndim != 2 || v.shape[0] != v.shape[1] || v.shape[0] < 1 || v.itemsize != 8
-        || f[0] != 'd' || f[1] != '\0') {
-        PyBuffer_Release(&v);
-        PyErr_SetString(PyExc_ValueError, "covariance_check: expected a square float64 matrix");
+    if (n < 1 || n > 4096) {
+        PyErr_SetString(PyExc_ValueError, "covariance_check: bad dimension");
         return NULL;
     }
-    Py_ssize_t n = v.shape[0];
+    Py_buffer v;
+    if (get_f64(args[0], &v, n * n, 0, "sigma") < 0)
+        return NULL;
     double stack[256], *l = n * n <= 256 ? stack : malloc((size_t)(n * n) * sizeof(double));
     if (l == NULL) {
         PyBuffer_Release(&v);
@@ -358,7 +354,16 @@ static struct PyModuleDef tube_module = {
     -1, tube_methods,
 };
 
+/* Bumped with every change of a function's arguments; kernels.py refuses another value
+ * (a stale build after an update then runs numpy instead of raising in the loop). */
+#define TUBE_KERNEL_API 2
+
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {
-    return PyModule_Create(&tube_module);
+    PyObject *m = PyModule_Create(&tube_module);
+    if (m != NULL && PyModule_AddIntConstant(m, "API", TUBE_KERNEL_API) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

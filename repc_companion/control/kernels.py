@@ -13,6 +13,8 @@ from __future__ import annotations
 import importlib
 import os
 
+API = 2  # the argument lists this module calls (TUBE_KERNEL_API in _tube_kernel.c)
+
 try:
     compiled = importlib.import_module("repc_companion.control._tube_kernel")
 except ImportError as exc:  # no compiler at install time: the numpy implementation runs
@@ -20,6 +22,10 @@ except ImportError as exc:  # no compiler at install time: the numpy implementat
     UNAVAILABLE_REASON = f"compiled tube kernel not built ({exc})"
 else:
     UNAVAILABLE_REASON = ""
+    if getattr(compiled, "API", None) != API:  # a stale build: rebuild with pip install
+        UNAVAILABLE_REASON = (f"compiled tube kernel is stale (API {getattr(compiled, 'API', '?')}"
+                              f", expected {API}; reinstall)")
+        compiled = None
 
 IMPLS = ("auto", "c", "numpy")
 ENV_VAR = "REPC_CONTROL_KERNELS"

@@ -374,7 +374,9 @@ class RobustEPC:
                                         else "tightened set is empty")
             u_dev = u_seq[:m]
         # Applied command: u_0 + u* - K_0 (x0 - mu0) (DESIGN.md 2.10), saturated to the box.
-        u_app = u_dev + u_star - self._gains[0] @ (x0 - mu0)
+        u_app = u_dev + u_star
+        if mu0 is not x0:  # (x0 - mu0 = 0 otherwise: the same command without the product)
+            u_app -= self._gains[0] @ (x0 - mu0)
         u_app, sat = self._saturate(u_app)
         if not math.isfinite(u_app.sum()):
             return self._neutral(Status.SOLVER_FAILED, "non-finite command", t0, mu0, dx, du)

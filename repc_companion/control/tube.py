@@ -130,7 +130,7 @@ def covariance_problem(sigma: np.ndarray, sym_tol: float = 1e-9, psd_tol: float 
         return _covariance_problem_reference(sigma, sym_tol, psd_tol)
     if impl != "numpy" and kernels.compiled is not None and sigma.dtype == np.float64 \
             and sigma.flags.c_contiguous:
-        code = kernels.compiled.covariance_check(sigma, sym_tol, psd_tol)
+        code = kernels.compiled.covariance_check(sigma, n, sym_tol, psd_tol)
         if code == 0:
             return None
         if code in _COV_MESSAGES:
@@ -309,10 +309,11 @@ class BeliefPropagator:
         recursion ran (the same fallback conditions as ``propagate``). The full Sigma_k of
         this call are available lazily from ``last_sigma()``.
         """
-        self._last = (np.array(sigma0, dtype=float), v)
+        self._last = (sigma0, v)  # as passed (not copied: the cycle's own arrays)
         if self._update_v(v):
             if self.impl == "c":
-                s0 = np.ascontiguousarray(sigma0, dtype=float)
+                s0 = sigma0 if sigma0.flags.c_contiguous and sigma0.dtype == np.float64 \
+                    else np.ascontiguousarray(sigma0, dtype=float)
                 dx = np.empty((self.N + 1, self.n))
                 du = np.empty((self.N, self.gains.shape[1]))
                 if kernels.compiled.box_bounds(self._qt, s0, self.gains, dx, du, float(level),

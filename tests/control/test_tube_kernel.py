@@ -211,9 +211,11 @@ def test_kernel_rejects_bad_buffers():
         bb(qt, s0, g)
     cc = kernels.compiled.covariance_check
     with pytest.raises(ValueError):
-        cc(np.zeros((2, 3)), 1e-9, 1e-12)
+        cc(np.zeros((2, 3)), 2, 1e-9, 1e-12)
     with pytest.raises(ValueError):
-        cc(np.zeros((0, 0)), 1e-9, 1e-12)
+        cc(np.zeros((0, 0)), 0, 1e-9, 1e-12)
+    with pytest.raises(ValueError):
+        cc(np.eye(3, dtype=np.float32), 3, 1e-9, 1e-12)
 
 
 def test_resolve_and_env(monkeypatch):
