@@ -140,9 +140,12 @@ class ControlCycle:
         """Level attitude, idle thrust (on the ground; before/while arming; at shutdown)."""
         return self._setpoint_level(0.0)
 
-    def _reference(self, mission_t_s, x):
+    def _reference(self, mission_t_s, x, u_comp_m_s2=None):
         """(N, n) reference: the mission's [p, v] (held position if none), and for the lag
-        model's thrust-acceleration states the hover value (they carry no weight)."""
+        model's thrust-acceleration states the input that holds it: hover plus the learned
+        compensation u_c (shape (3,)). Their stage weight is zero, but the DARE terminal
+        weight is not: a hover-only reference there fights the compensated equilibrium and
+        leaves a steady offset (13 % of the unadapted one in a 6 m/s crosswind)."""
         N, n = self.ctrl.s.horizon, self.ctrl.model.n
         ref = np.zeros((N, n))
         if self.mission is None or mission_t_s is None:
@@ -152,6 +155,8 @@ class ControlCycle:
             ref[:, :3] += self.offset_ned_m
         if n > 6:
             ref[:, 8] = -GRAVITY_M_S2
+            if u_comp_m_s2 is not None and np.isfinite(u_comp_m_s2).all():
+                ref[:, 6:9] += u_comp_m_s2
         return ref
 
     # A cycle triggered by a sample evaluates the mission at the sample's time, one period
@@ -247,7 +252,6 @@ class ControlCycle:
         out = CycleOutput(None, dec.command, list(dec.events))
         result = None
         if dec.setpoint == Setpoint.CONTROLLER and finite:
-            ref = self._reference(dec.mission_t_s, x)
             airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3
             if self._x_prev is not None and self._u_prev is not None and airborne:
                 # Learned after the setpoint is out (``learn``): not on the latency path.
@@ -255,6 +259,7 @@ class ControlCycle:
             u_prev = self._u_prev if self._u_prev is not None else \
                 np.array([0.0, 0.0, -GRAVITY_M_S2])
             corr = self.adapt.correction(x, u_prev)
+            ref = self._reference(dec.mission_t_s, x, corr.u_comp)
             result = self.ctrl.step(Estimate(x, cov, V), ref, corr)
             self.last_result = result
             sp = thrust_vector_to_setpoint(result.u_applied, self.yaw, self.params, self.curve)

@@ -3,6 +3,8 @@ and a hover-throttle error (issue 3 acceptance, paper sect. 3.2.1 / Fig. 8)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -79,19 +81,23 @@ STRATEGIES = {
 
 
 def fly(adaptation: AdaptationSettings | None, seed: int = 0,
-        observe_after_step: bool = False, lag_s: float | None = None) -> dict:
+        observe_after_step: bool = False, lag_s: float | None = None,
+        terminal: str = "stage", lag_ref: str = "compensated") -> dict:
     """Fly DURATION_S; return the mean tail error (east, down) and adaptation statistics.
 
     ``observe_after_step``: learn from the last transition only after the controller has
     decided (the learner update off the control path; the correction is one sample older).
     ``lag_s``: plant and controller model with the thrust lag (QuadrotorTranslationalLag).
+    ``terminal``: the controller's terminal weight ("stage": Q, or "dare", the daemon's).
+    ``lag_ref``: reference of the lag states, "compensated" (u* + u_c, as the daemon's
+    ControlCycle) or "hover" (u* only).
     """
     if lag_s is None:
         model = QuadrotorTranslational(QUADROTOR_0_79KG)
     else:
         model = QuadrotorTranslationalLag(QUADROTOR_0_79KG, lag_s=lag_s)
     n = model.n
-    settings = epc_settings(n)
+    settings = dataclasses.replace(epc_settings(n), terminal=terminal)
     ctrl = RobustEPC(model, settings)
     adapt = make_adaptation(adaptation or AdaptationSettings(kind="none"), model, DT_S)
     rng = np.random.default_rng(seed)
@@ -111,8 +117,9 @@ def fly(adaptation: AdaptationSettings | None, seed: int = 0,
             statuses.append(adapt.observe(x_meas, u_prev, x_prev))
         corr = adapt.correction(x_meas, u_prev)
         ref = reference(k * DT_S, settings.horizon)
-        if n > 6:  # lag states: hover thrust acceleration
-            ref = np.hstack([ref, np.tile(model.nominal_input(x), (settings.horizon, 1))])
+        if n > 6:  # lag states: the thrust acceleration that holds the reference
+            u_eq = model.nominal_input(x) + (corr.u_comp if lag_ref == "compensated" else 0.0)
+            ref = np.hstack([ref, np.tile(u_eq, (settings.horizon, 1))])
         res = ctrl.step(Estimate(x_meas, cov), ref, corr)
         if x_prev is not None and observe_after_step:
             statuses.append(adapt.observe(x_meas, u_prev, x_prev))
@@ -178,3 +185,20 @@ def test_thrust_lag_model_removes_the_offset(adaptation, unadapted_lag):
     out = fly(adaptation, lag_s=LAG_S)
     assert abs(out["offset_east_m"]) < OFFSET_FRACTION * unadapted["offset_east_m"], out
     assert abs(out["offset_down_m"]) < OFFSET_FRACTION * unadapted["offset_down_m"], out
+
+
+@pytest.mark.parametrize("lag_ref", ["compensated", "hover"])
+def test_dare_terminal_needs_the_compensated_lag_reference(lag_ref):
+    """The daemon's terminal weight is the DARE solution, which weights the lag states. Their
+    reference must be the compensated equilibrium u* + u_c (ControlCycle._reference): with
+    hover only, the terminal cost fights the compensation and a steady offset of ~13 % of the
+    unadapted one remains (what the SITL crosswind campaign showed)."""
+    unadapted = fly(None, lag_s=LAG_S, terminal="dare")
+    assert unadapted["offset_east_m"] > 0.05
+    out = fly(AdaptationSettings(kind="observer"), lag_s=LAG_S, terminal="dare",
+              lag_ref=lag_ref)
+    ratio = abs(out["offset_east_m"]) / unadapted["offset_east_m"]
+    if lag_ref == "compensated":
+        assert ratio < OFFSET_FRACTION, out
+    else:
+        assert ratio > OFFSET_FRACTION, out
