@@ -11,8 +11,9 @@ $(VPY):
 	$(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 
-# setup.py builds the optional C kernels of adaptation/: a change there reinstalls too.
-$(STAMP): $(VPY) pyproject.toml setup.py repc_companion/adaptation/_kernels.c
+# setup.py builds the optional C kernels (adaptation/, control/): a change reinstalls too.
+$(STAMP): $(VPY) pyproject.toml setup.py repc_companion/adaptation/_kernels.c \
+          repc_companion/control/_tube_kernel.c
 	$(VPY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
