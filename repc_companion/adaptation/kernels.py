@@ -9,25 +9,22 @@ is built by ``pip install`` when a C compiler is there; without it every learner
 
 from __future__ import annotations
 
-import importlib
 import logging
 import mmap
-import os
 
 import numpy as np
 
 from repc_companion.adaptation.status import SampleStatus
+from repc_companion.native import IMPLS, OptionalKernel
 
-try:
-    compiled = importlib.import_module("repc_companion.adaptation._kernels")
-except ImportError as exc:  # no compiler at install time: the numpy implementation runs
-    compiled = None
-    UNAVAILABLE_REASON = f"compiled kernels not built ({exc})"
-else:
-    UNAVAILABLE_REASON = ""
-
-IMPLS = ("auto", "c", "numpy")
 ENV_VAR = "REPC_ADAPTATION_KERNELS"
+_KERNEL = OptionalKernel("repc_companion.adaptation._kernels", ENV_VAR, "compiled kernels")
+compiled = _KERNEL.compiled
+UNAVAILABLE_REASON = _KERNEL.unavailable_reason
+why_not_compiled = _KERNEL.why_not_compiled
+resolve = _KERNEL.resolve
+__all__ = ["ENV_VAR", "IMPLS", "STATUSES", "UNAVAILABLE_REASON", "announce", "asarray_f64",
+           "compiled", "huge_page_zeros", "resolve", "why_not_compiled"]
 # The order of the status codes the kernels return (0, 1, 2).
 STATUSES = (SampleStatus.ACCEPTED, SampleStatus.REJECTED_NONFINITE,
             SampleStatus.REJECTED_NUMERICS)
@@ -63,34 +60,6 @@ def huge_page_zeros(n: int) -> np.ndarray:
     except OSError:
         pass  # THP disabled: ordinary pages, same numbers
     return whole[start : start + nbytes].view(np.float64)
-
-
-def resolve(impl: str, supported: bool = True) -> str:
-    """``"c"`` or ``"numpy"`` for a requested ``impl`` in ``IMPLS``.
-
-    ``auto``: the compiled kernel when it is built, ``supported`` by the configuration and not
-    disabled by ``REPC_ADAPTATION_KERNELS=numpy``. ``c`` raises ValueError when that is not
-    possible (tests and benchmarks that must measure it).
-    """
-    if impl not in IMPLS:
-        raise ValueError(f"impl must be one of {', '.join(IMPLS)}; got {impl!r}")
-    if impl == "numpy":
-        return "numpy"
-    reason = why_not_compiled(supported)
-    if impl == "c" and reason:
-        raise ValueError(f"impl='c' is not available: {reason}")
-    return "numpy" if reason else "c"
-
-
-def why_not_compiled(supported: bool = True) -> str:
-    """Empty when the compiled kernel would run for ``auto``, else the reason (one phrase)."""
-    if compiled is None:
-        return UNAVAILABLE_REASON
-    if os.environ.get(ENV_VAR, "").strip().lower() == "numpy":
-        return f"{ENV_VAR}=numpy"
-    if not supported:
-        return "no compiled kernel for this configuration"
-    return ""
 
 
 def announce(kind: str, impl: str, reason: str = "") -> None:

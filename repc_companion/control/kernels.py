@@ -10,50 +10,19 @@ is built by ``pip install`` when a C compiler is there; without it numpy runs.
 
 from __future__ import annotations
 
-import importlib
-import os
+from repc_companion.native import IMPLS, OptionalKernel
 
 API = 2  # the argument lists this module calls (TUBE_KERNEL_API in _tube_kernel.c)
-
-try:
-    compiled = importlib.import_module("repc_companion.control._tube_kernel")
-except ImportError as exc:  # no compiler at install time: the numpy implementation runs
-    compiled = None
-    UNAVAILABLE_REASON = f"compiled tube kernel not built ({exc})"
-else:
-    UNAVAILABLE_REASON = ""
-    if getattr(compiled, "API", None) != API:  # a stale build: rebuild with pip install
-        UNAVAILABLE_REASON = (f"compiled tube kernel is stale (API {getattr(compiled, 'API', '?')}"
-                              f", expected {API}; reinstall)")
-        compiled = None
-
-IMPLS = ("auto", "c", "numpy")
 ENV_VAR = "REPC_CONTROL_KERNELS"
 
-
-def why_not_compiled() -> str:
-    """Empty when the compiled kernel would run for ``auto``, else the reason (one phrase)."""
-    if compiled is None:
-        return UNAVAILABLE_REASON
-    if os.environ.get(ENV_VAR, "").strip().lower() == "numpy":
-        return f"{ENV_VAR}=numpy"
-    return ""
-
-
-def resolve(impl: str = "auto") -> str:
-    """``"c"`` or ``"numpy"`` for a requested ``impl`` in ``IMPLS``.
-
-    ``auto``: the compiled kernel when it is built and not disabled by the environment;
-    ``c`` raises ValueError when it is not available (tests and benchmarks that need it).
-    """
-    if impl not in IMPLS:
-        raise ValueError(f"impl must be one of {', '.join(IMPLS)}; got {impl!r}")
-    if impl == "numpy":
-        return "numpy"
-    reason = why_not_compiled()
-    if impl == "c" and reason:
-        raise ValueError(f"impl='c' is not available: {reason}")
-    return "numpy" if reason else "c"
+_KERNEL = OptionalKernel("repc_companion.control._tube_kernel", ENV_VAR,
+                         "compiled tube kernel", api=API)
+compiled = _KERNEL.compiled
+UNAVAILABLE_REASON = _KERNEL.unavailable_reason
+why_not_compiled = _KERNEL.why_not_compiled
+resolve = _KERNEL.resolve
+__all__ = ["API", "ENV_VAR", "IMPLS", "UNAVAILABLE_REASON", "compiled", "describe", "resolve",
+           "why_not_compiled"]
 
 
 def describe() -> str:
