@@ -262,6 +262,15 @@ def _vehicle_params(v: VehicleSection) -> VehicleParams:
         raise ConfigError(f"vehicle: {exc}") from None
 
 
+def _pad_translational(values, n: int):
+    """Weights and fixed bounds may be given for the six translational states [p, v]; the lag
+    model's thrust-acceleration states then get zero (no weight, no state constraint). Any
+    other length is passed on (EPCSettings names the field if it is wrong)."""
+    if values is None or len(values) != 6:
+        return values
+    return list(values) + [0.0] * (n - 6)
+
+
 def controller_settings(c: ControllerSection, k: ConstraintsSection, params: VehicleParams,
                         dt_s: float, n: int = 6) -> EPCSettings:
     """The EPC settings of a quadrotor: velocity box, DESIGN.md section 3 input box, W from
@@ -275,12 +284,8 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
     sa = c.process_noise_accel_m_s2 * dt_s
     w = np.diag([(0.5 * sa * dt_s) ** 2] * 3 + [sa ** 2] * 3 + [(0.2 * sa / dt_s) ** 2 * dt_s]
                 * (n - 6))
-    # Weights and fixed bounds may be given for the six translational states [p, v]; the lag
-    # model's thrust-acceleration states then get zero (no weight, no state constraint).
-    q = list(c.q) + [0.0] * (n - len(c.q)) if len(c.q) == 6 else c.q
-    fixed_dx = c.fixed_delta_x
-    if fixed_dx is not None and len(fixed_dx) == 6:
-        fixed_dx = list(fixed_dx) + [0.0] * (n - 6)
+    q = _pad_translational(c.q, n)
+    fixed_dx = _pad_translational(c.fixed_delta_x, n)
     if c.mode == "fixed-bound" and c.fixed_delta_x is None:
         raise ConfigError("controller.fixed_delta_x: required for mode fixed-bound, got None")
     try:

@@ -144,16 +144,17 @@ class CompanionApp:
         if slot is not None:
             self._hb_t_ap = slot.value.time_usec * 1e-6 + (t_rx - slot.t_rx_s)
 
-    def _heartbeat_age(self, hb_slot, t_start: float) -> float | None:
+    def _heartbeat_age(self, hb_slot, state_slot, t_start: float) -> float | None:
         """Wall age of the heartbeat, or with heartbeat_clock autopilot its age on the state
-        samples' clock (a starved lockstep plant's simulated time stands still)."""
+        samples' clock (a starved lockstep plant's simulated time stands still).
+        ``state_slot``: this cycle's newest state sample (its time and arrival)."""
         if hb_slot is None:
             return None
-        marker = self.conn.latest(self.source.marker)
         if self.s.supervisor.heartbeat_clock != "autopilot" or self._hb_t_ap is None \
-                or marker is None:
+                or state_slot is None:
             return t_start - hb_slot.t_rx_s
-        return marker.value.time_usec * 1e-6 + (t_start - marker.t_rx_s) - self._hb_t_ap
+        return (state_slot.value.time_usec * 1e-6 + (t_start - state_slot.t_rx_s)
+                - self._hb_t_ap)
 
     def _now(self, odom_slot, arrival: bool) -> float:
         """Supervisor/mission clock. Deadline mode: monotonic. State mode: the autopilot
@@ -202,7 +203,7 @@ class CompanionApp:
             odometry=odom_slot.value if odom_slot else None,
             odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,
             heartbeat=hb_slot.value if hb_slot else None,
-            heartbeat_age_s=self._heartbeat_age(hb_slot, t_start),
+            heartbeat_age_s=self._heartbeat_age(hb_slot, odom_slot, t_start),
             acked=frozenset(self._acked), rejected=frozenset(self._rejected))
         self._acked.clear()
         self._rejected.clear()
@@ -214,8 +215,7 @@ class CompanionApp:
             # plant advance while we do not command (an autopilot ignores it).
             conn.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=_TICK_MASK)
         t_sent = time.monotonic()
-        self.cycle.learn()
-        self.cycle.prepare_next()
+        self.cycle.after_send()
         if out.command is not None:
             self._send_command(out.command)
         for ev in out.events:

@@ -160,7 +160,7 @@ class ControlCycle:
         return ref
 
     # A cycle triggered by a sample evaluates the mission at the sample's time, one period
-    # after the previous one: ``prepare_next`` computes that horizon after the setpoint is
+    # after the previous one: ``after_send`` computes that horizon after the setpoint is
     # out, and the next cycle takes it when its mission time matches (to 1 us).
     _HORIZON_MATCH_S = 1e-6
 
@@ -170,13 +170,15 @@ class ControlCycle:
         self._last_mission_t = mission_t_s
         if pre is not None and pre[0] is self.mission and \
                 abs(pre[1] - mission_t_s) < self._HORIZON_MATCH_S:
-            self.horizon_hits += 1
             return pre[2]
         return self.mission.horizon(mission_t_s, self.dt_s, self.ctrl.s.horizon)
 
-    def prepare_next(self) -> None:
-        """Off the latency path (after the setpoint is sent): the next cycle's mission
-        horizon, one period ahead of this cycle's."""
+    def after_send(self) -> None:
+        """Off the latency path, once the setpoint is out: the learner update for the last
+        transition, then the next cycle's mission horizon (one period ahead of this one's)."""
+        if self._to_learn is not None:
+            self.adapt.observe(*self._to_learn)
+            self._to_learn = None
         t = self._last_mission_t
         self._last_mission_t = None
         if t is None or self.mission is None:
@@ -187,7 +189,6 @@ class ControlCycle:
 
     _next_horizon = None
     _last_mission_t = None
-    horizon_hits = 0
 
     def _start_mission(self, x):
         """Takeoff from the current position to the mission start, then the mission."""
@@ -254,7 +255,7 @@ class ControlCycle:
         if dec.setpoint == Setpoint.CONTROLLER and finite:
             airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3
             if self._x_prev is not None and self._u_prev is not None and airborne:
-                # Learned after the setpoint is out (``learn``): not on the latency path.
+                # Learned after the setpoint is out (``after_send``): not on the latency path.
                 self._to_learn = (x, self._u_prev, self._x_prev)
             u_prev = self._u_prev if self._u_prev is not None else \
                 np.array([0.0, 0.0, -GRAVITY_M_S2])
@@ -307,12 +308,6 @@ class ControlCycle:
 
     _mission_t_hint = None
     _to_learn = None
-
-    def learn(self) -> None:
-        """The learner update for the sample of the last cycle (call after sending)."""
-        if self._to_learn is not None:
-            self.adapt.observe(*self._to_learn)
-            self._to_learn = None
 
     @property
     def finished(self) -> bool:

@@ -37,6 +37,11 @@ def app(clock: str) -> CompanionApp:
     return a
 
 
+def age(a: CompanionApp, hb, t_start: float):
+    """The heartbeat age as a cycle asks it: with that cycle's newest state sample."""
+    return a._heartbeat_age(hb, a.conn.latest(a.source.marker), t_start)
+
+
 def starved_flight(a: CompanionApp, wall_per_step_s: float):
     """Lockstep: one step (0.01 s simulated) per ``wall_per_step_s``; the plant's heartbeat
     every 100 steps, in the datagram before the step's state. Returns the heartbeat slot and
@@ -59,20 +64,20 @@ def test_autopilot_clock_a_starved_plant_keeps_the_heartbeat_young():
     assert wall - hb.t_rx_s == pytest.approx(2.5)
     # 0.5 s simulated since the beat, less the wall time of one step: the beat is dated by the
     # sample before it plus the wall time since that sample (0.99 + 0.05).
-    assert a._heartbeat_age(hb, wall) == pytest.approx(0.5 - (0.05 - 0.01), abs=1e-6)
+    assert age(a, hb, wall) == pytest.approx(0.5 - (0.05 - 0.01), abs=1e-6)
     # Then the plant dies: the age grows at wall rate from the last sample.
-    assert a._heartbeat_age(hb, wall + 3.0) == pytest.approx(3.46, abs=1e-6)
+    assert age(a, hb, wall + 3.0) == pytest.approx(3.46, abs=1e-6)
 
 
 def test_wall_clock_is_what_a_vehicle_uses():
     a = app("wall")
     hb, wall = starved_flight(a, 0.05)
-    assert a._heartbeat_age(hb, wall) == pytest.approx(2.5)
-    assert a._heartbeat_age(None, wall) is None
+    assert age(a, hb, wall) == pytest.approx(2.5)
+    assert age(a, None, wall) is None
 
 
 def test_autopilot_clock_falls_back_to_the_wall_before_any_state():
     a = app("autopilot")
     a._on_heartbeat(None, 10.0)              # heartbeat before any state sample
     assert a._hb_t_ap is None
-    assert a._heartbeat_age(Slot(None, 10.0, 0), 12.0) == pytest.approx(2.0)
+    assert age(a, Slot(None, 10.0, 0), 12.0) == pytest.approx(2.0)
