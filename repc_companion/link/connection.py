@@ -246,6 +246,9 @@ class MavlinkConnection:
 
     def _on_readable(self) -> None:
         f = self._file
+        # Every message of this wake-up is stamped with the wake-up time: the moment the
+        # datagram was seen at the socket, before pymavlink parses it (state-in latency).
+        t_wake = self._clock()
         got = 0
         exhausted = True
         for _ in range(self._max_per_wakeup):
@@ -261,7 +264,7 @@ class MavlinkConnection:
                 exhausted = False
                 break
             got += 1
-            self._handle(msg, self._clock())
+            self._handle(msg, t_wake)
         if exhausted and self._loop is not None and not self._closed:
             # Budget used up: let the loop run its other callbacks (the control cycle), then
             # continue; bytes already inside pymavlink's buffer would not wake the selector.

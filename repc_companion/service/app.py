@@ -63,7 +63,10 @@ class CompanionApp:
         self.worker = SolveWorker(self.ctrl.make_solver())
         self.notifier = Notifier()
         self.cycle_us = Ring()
-        self.state_to_setpoint_us = Ring()   # ODOMETRY received -> setpoint sent
+        self.state_to_setpoint_us = Ring()   # state datagram seen -> setpoint sent
+        # ... and its parts: datagram seen -> cycle start (parse, decode, wake-up), the cycle's
+        # computation, the setpoint's encode + send.
+        self.parts_us = {"read": Ring(), "compute": Ring(), "send": Ring()}
         self.query_us = Ring()
         self.late_ms = Ring()
         self.deadline_misses = 0
@@ -208,6 +211,7 @@ class CompanionApp:
         self._acked.clear()
         self._rejected.clear()
         out = self.cycle.run(now, inp)
+        t_out = time.monotonic()
         if out.setpoint is not None:
             conn.send_attitude_target(out.setpoint[0], out.setpoint[1], type_mask=7)
         elif self.s.loop.trigger == "state":
@@ -234,6 +238,11 @@ class CompanionApp:
                 else (t_sent - t_start) * 1e6
             self.cycle_us.add(cyc)
             self.state_to_setpoint_us.add((t_sent - odom_slot.t_rx_s) * 1e6)
+            if arrival:
+                parts = self.parts_us
+                parts["read"].add((t_start - odom_slot.t_rx_s) * 1e6)
+                parts["compute"].add((t_out - t_start) * 1e6)
+                parts["send"].add((t_sent - t_out) * 1e6)
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
         self._publish(self._t_ap, out)
@@ -422,6 +431,8 @@ class CompanionApp:
                 "added": st["added"], "derived": st["derived"],
                 "cycle_us": self.cycle_us.summary(), "query_us": self.query_us.summary(),
                 "state_to_setpoint_us": self.state_to_setpoint_us.summary(),
+                "state_to_setpoint_parts_us": {k: r.summary() for k, r in
+                                               self.parts_us.items()},
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
