@@ -74,32 +74,52 @@ def _ro(a) -> np.ndarray:
     return arr
 
 
+def _ro_split(values, *sizes: int) -> tuple[np.ndarray, ...]:
+    """Read-only float64 views of consecutive parts of ``values`` (one array for all)."""
+    arr = _ro(values)
+    out, k = [], 0
+    for n in sizes:
+        out.append(arr[k:k + n])
+        k += n
+    return tuple(out)
+
+
+_NAN_QUAT = (math.nan, math.nan, math.nan, math.nan)
+
+
+def unit_quat(q_wxyz) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of ``q_wxyz`` (4,) as plain floats; NaN when zero or
+    non-finite."""
+    w, x, y, z = q_wxyz
+    w, x, y, z = float(w), float(x), float(y), float(z)
+    n2 = w * w + x * x + y * y + z * z
+    if not (math.isfinite(n2) and n2 > 1e-18):
+        return _NAN_QUAT
+    inv = 1.0 / math.sqrt(n2)
+    return w * inv, x * inv, y * inv, z * inv
+
+
+def _rotation_rows(q_wxyz) -> tuple[float, ...]:
+    """Row-major 9 floats of the rotation body -> local of ``q_wxyz`` (normalized first)."""
+    w, x, y, z = unit_quat(q_wxyz)
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )
+
+
 def quat_to_rotmat(q_wxyz) -> np.ndarray:
     """Rotation matrix (3, 3) body -> local of the quaternion ``q_wxyz`` (4,).
 
     The quaternion is normalized first; a zero or non-finite quaternion gives NaNs.
     """
-    w, x, y, z = (float(v) for v in q_wxyz)
-    n2 = w * w + x * x + y * y + z * z
-    if not (math.isfinite(n2) and n2 > 1e-18):
-        return np.full((3, 3), np.nan)
-    inv = 1.0 / math.sqrt(n2)
-    w, x, y, z = w * inv, x * inv, y * inv, z * inv
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(_rotation_rows(q_wxyz)).reshape(3, 3)
 
 
 def normalize_quat(q_wxyz) -> np.ndarray:
     """Unit quaternion (4,) (w, x, y, z) of ``q_wxyz``; NaN (4,) when zero or non-finite."""
-    qw, qx, qy, qz = (float(v) for v in q_wxyz)
-    n2 = qw * qw + qx * qx + qy * qy + qz * qz
-    if math.isfinite(n2) and n2 > 1e-18:
-        inv = 1.0 / math.sqrt(n2)
-        return np.array([qw * inv, qx * inv, qy * inv, qz * inv])
-    return np.full(4, np.nan)
+    return np.array(unit_quat(q_wxyz))
 
 
 # --------------------------------------------------------------------------- decoded types
@@ -493,118 +513,206 @@ def decode_heartbeat_mode(autopilot: int, custom_mode: int) -> tuple[str, int, i
     return "other", -1, -1, -1, ""
 
 
-def _decode_odometry(msg) -> Odometry:
-    if msg.frame_id not in _POSE_FRAMES:
-        raise DecodeError(f"ODOMETRY frame_id {msg.frame_id} not LOCAL_NED/LOCAL_FRD")
-    q = normalize_quat(msg.q)
-    vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
-    vel_cov, vel_info = unpack_upper_triangle(msg.velocity_covariance, 6)
-    if msg.child_frame_id == _BODY_FRD:
-        rot = quat_to_rotmat(q)
-        vel = rot @ vel
-        if vel_cov is not None:  # linear block R S R^T, cross block R S_vw, angular as is
-            c = np.array(vel_cov)
-            c[:3, :3] = rot @ c[:3, :3] @ rot.T
-            c[:3, 3:] = rot @ c[:3, 3:]
-            c[3:, :3] = c[:3, 3:].T
-            vel_cov = _ro(c)
-    elif msg.child_frame_id not in (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0):
-        raise DecodeError(f"ODOMETRY child_frame_id {msg.child_frame_id} not supported")
-    pose_cov, pose_info = unpack_upper_triangle(msg.pose_covariance, 6)
+# Builders: one per hot message, from the field values. The pymavlink decoders below and the
+# frame decoders of :mod:`repc_companion.link.frames` both call them (plain floats in, one
+# array per dataclass: the vector fields are read-only views of it).
+
+
+def _rotate_velocity_cov(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Covariance (6, 6) of (v, w) with v rotated by ``rot`` (3, 3): linear block R S R^T,
+    cross block R S_vw, angular block as is."""
+    c = np.array(cov)
+    c[:3, :3] = rot @ c[:3, :3] @ rot.T
+    c[:3, 3:] = rot @ c[:3, 3:]
+    c[3:, :3] = c[:3, 3:].T
+    c.setflags(write=False)
+    return c
+
+
+_VELOCITY_FRAMES_AS_SENT = (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0)
+
+
+def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel_m_s,
+                         rates_frd_rad_s, pose_cov_tri, vel_cov_tri, reset_counter,
+                         estimator_type, quality, src_system=0, src_component=0) -> Odometry:
+    """:class:`Odometry` from the field values of an ODOMETRY (331).
+
+    Parameters
+    ----------
+    time_usec, frame_id, child_frame_id, reset_counter, estimator_type, quality : int
+        As sent.
+    pos_m : sequence of float (3,)
+        x, y, z in ``frame_id`` (LOCAL_NED or LOCAL_FRD).
+    q_wxyz : sequence of float (4,)
+        Attitude as sent (normalized here; NaN when zero or non-finite).
+    vel_m_s : sequence of float (3,)
+        vx, vy, vz in ``child_frame_id`` (BODY_FRD is rotated to NED by ``q_wxyz``).
+    rates_frd_rad_s : sequence of float (3,)
+    pose_cov_tri, vel_cov_tri : sequence of float (21,)
+        Upper triangles of the 6 x 6 covariances.
+    src_system, src_component : int
+
+    Raises
+    ------
+    DecodeError
+        ``frame_id`` not LOCAL_NED/LOCAL_FRD, or an unsupported ``child_frame_id``.
+    """
+    if frame_id not in _POSE_FRAMES:
+        raise DecodeError(f"ODOMETRY frame_id {frame_id} not LOCAL_NED/LOCAL_FRD")
+    q = unit_quat(q_wxyz)
+    vel_cov, vel_info = unpack_upper_triangle(vel_cov_tri, 6)
+    if child_frame_id == _BODY_FRD:
+        rot = np.array(_rotation_rows(q)).reshape(3, 3)
+        vel_m_s = (rot @ np.array(vel_m_s, dtype=np.float64)).tolist()
+        if vel_cov is not None:
+            vel_cov = _rotate_velocity_cov(vel_cov, rot)
+    elif child_frame_id not in _VELOCITY_FRAMES_AS_SENT:
+        raise DecodeError(f"ODOMETRY child_frame_id {child_frame_id} not supported")
+    pose_cov, pose_info = unpack_upper_triangle(pose_cov_tri, 6)
+    pos, q_ro, vel, rates = _ro_split((*pos_m, *q, *vel_m_s, *rates_frd_rad_s), 3, 4, 3, 3)
     return Odometry(
-        time_usec=int(msg.time_usec),
-        frame_id=int(msg.frame_id),
-        child_frame_id=int(msg.child_frame_id),
-        pos_ned_m=_ro([msg.x, msg.y, msg.z]),
-        q_wxyz=_ro(q),
-        vel_ned_m_s=_ro(vel),
-        rates_frd_rad_s=_ro([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+        time_usec=int(time_usec),
+        frame_id=int(frame_id),
+        child_frame_id=int(child_frame_id),
+        pos_ned_m=pos,
+        q_wxyz=q_ro,
+        vel_ned_m_s=vel,
+        rates_frd_rad_s=rates,
         pose_cov=pose_cov,
         pose_cov_info=pose_info,
         vel_cov=vel_cov,
         vel_cov_info=vel_info,
-        reset_counter=int(msg.reset_counter),
-        quality_pct=int(msg.quality),
-        estimator_type=int(msg.estimator_type),
-        src_system=_src(msg)[0],
-        src_component=_src(msg)[1],
+        reset_counter=int(reset_counter),
+        quality_pct=int(quality),
+        estimator_type=int(estimator_type),
+        src_system=src_system,
+        src_component=src_component,
     )
 
 
-def _decode_lpn(msg) -> LocalPositionNed:
-    s, c = _src(msg)
-    t_ms = int(msg.time_boot_ms)
+def local_position_ned_from_fields(time_boot_ms, pos_ned_m, vel_ned_m_s, src_system=0,
+                                   src_component=0) -> LocalPositionNed:
+    """:class:`LocalPositionNed` from LOCAL_POSITION_NED (32): ``pos_ned_m`` (3,) x, y, z and
+    ``vel_ned_m_s`` (3,) vx, vy, vz as sent."""
+    t_ms = int(time_boot_ms)
+    pos, vel = _ro_split((*pos_ned_m, *vel_ned_m_s), 3, 3)
     return LocalPositionNed(
         time_boot_ms=t_ms,
         time_usec=t_ms * 1000,
-        pos_ned_m=_ro([msg.x, msg.y, msg.z]),
-        vel_ned_m_s=_ro([msg.vx, msg.vy, msg.vz]),
-        src_system=s,
-        src_component=c,
+        pos_ned_m=pos,
+        vel_ned_m_s=vel,
+        src_system=src_system,
+        src_component=src_component,
     )
 
 
-def _decode_lpn_cov(msg) -> LocalPositionNedCov:
-    cov, info = unpack_upper_triangle(msg.covariance, 9)
-    s, c = _src(msg)
+def local_position_ned_cov_from_fields(time_usec, estimator_type, pos_ned_m, vel_ned_m_s,
+                                       acc_ned_m_s2, cov_tri, src_system=0,
+                                       src_component=0) -> LocalPositionNedCov:
+    """:class:`LocalPositionNedCov` from LOCAL_POSITION_NED_COV (64): vectors (3,) each,
+    ``cov_tri`` (45,) the upper triangle of the 9 x 9 covariance."""
+    cov, info = unpack_upper_triangle(cov_tri, 9)
+    pos, vel, acc = _ro_split((*pos_ned_m, *vel_ned_m_s, *acc_ned_m_s2), 3, 3, 3)
     return LocalPositionNedCov(
-        time_usec=int(msg.time_usec),
-        estimator_type=int(msg.estimator_type),
-        pos_ned_m=_ro([msg.x, msg.y, msg.z]),
-        vel_ned_m_s=_ro([msg.vx, msg.vy, msg.vz]),
-        acc_ned_m_s2=_ro([msg.ax, msg.ay, msg.az]),
+        time_usec=int(time_usec),
+        estimator_type=int(estimator_type),
+        pos_ned_m=pos,
+        vel_ned_m_s=vel,
+        acc_ned_m_s2=acc,
         cov=cov,
         cov_info=info,
-        src_system=s,
-        src_component=c,
+        src_system=src_system,
+        src_component=src_component,
     )
 
 
-def _decode_att_q(msg) -> AttitudeQuaternion:
-    s, c = _src(msg)
+def attitude_quaternion_from_fields(time_boot_ms, q_wxyz, rates_frd_rad_s, src_system=0,
+                                    src_component=0) -> AttitudeQuaternion:
+    """:class:`AttitudeQuaternion` from ATTITUDE_QUATERNION (31): ``q_wxyz`` (4,) q1..q4 as
+    sent (not normalized), ``rates_frd_rad_s`` (3,)."""
+    q, rates = _ro_split((*q_wxyz, *rates_frd_rad_s), 4, 3)
     return AttitudeQuaternion(
-        time_boot_ms=int(msg.time_boot_ms),
-        q_wxyz=_ro([msg.q1, msg.q2, msg.q3, msg.q4]),
-        rates_frd_rad_s=_ro([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
-        src_system=s,
-        src_component=c,
+        time_boot_ms=int(time_boot_ms),
+        q_wxyz=q,
+        rates_frd_rad_s=rates,
+        src_system=src_system,
+        src_component=src_component,
     )
 
 
-def _decode_ekf(msg) -> EkfStatusReport:
-    s, c = _src(msg)
-    airspeed = getattr(msg, "airspeed_variance", math.nan)
+def ekf_status_from_fields(flags, velocity_variance, pos_horiz_variance, pos_vert_variance,
+                           compass_variance, terrain_alt_variance, airspeed_variance,
+                           src_system=0, src_component=0) -> EkfStatusReport:
+    """:class:`EkfStatusReport` from EKF_STATUS_REPORT (193) (normalized variances)."""
     return EkfStatusReport(
-        flags=int(msg.flags),
-        velocity_variance=float(msg.velocity_variance),
-        pos_horiz_variance=float(msg.pos_horiz_variance),
-        pos_vert_variance=float(msg.pos_vert_variance),
-        compass_variance=float(msg.compass_variance),
-        terrain_alt_variance=float(msg.terrain_alt_variance),
-        airspeed_variance=float(airspeed),
-        src_system=s,
-        src_component=c,
+        flags=int(flags),
+        velocity_variance=float(velocity_variance),
+        pos_horiz_variance=float(pos_horiz_variance),
+        pos_vert_variance=float(pos_vert_variance),
+        compass_variance=float(compass_variance),
+        terrain_alt_variance=float(terrain_alt_variance),
+        airspeed_variance=float(airspeed_variance),
+        src_system=src_system,
+        src_component=src_component,
     )
 
 
-def _decode_heartbeat(msg) -> Heartbeat:
-    flavour, main, sub, ap_mode, name = decode_heartbeat_mode(msg.autopilot, msg.custom_mode)
-    s, c = _src(msg)
+def heartbeat_from_fields(type, autopilot, base_mode, custom_mode, system_status,
+                          mavlink_version, src_system=0, src_component=0) -> Heartbeat:
+    """:class:`Heartbeat` from HEARTBEAT (0), flavour and mode decoded."""
+    flavour, main, sub, ap_mode, name = decode_heartbeat_mode(autopilot, custom_mode)
     return Heartbeat(
-        type=int(msg.type),
-        autopilot=int(msg.autopilot),
-        base_mode=int(msg.base_mode),
-        custom_mode=int(msg.custom_mode),
-        system_status=int(msg.system_status),
-        mavlink_version=int(msg.mavlink_version),
+        type=int(type),
+        autopilot=int(autopilot),
+        base_mode=int(base_mode),
+        custom_mode=int(custom_mode),
+        system_status=int(system_status),
+        mavlink_version=int(mavlink_version),
         flavour=flavour,
         px4_main_mode=main,
         px4_sub_mode=sub,
         ardupilot_mode=ap_mode,
         mode_name=name,
-        src_system=s,
-        src_component=c,
+        src_system=src_system,
+        src_component=src_component,
     )
+
+
+def _decode_odometry(msg) -> Odometry:
+    return odometry_from_fields(
+        msg.time_usec, msg.frame_id, msg.child_frame_id, (msg.x, msg.y, msg.z), msg.q,
+        (msg.vx, msg.vy, msg.vz), (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+        msg.pose_covariance, msg.velocity_covariance, msg.reset_counter, msg.estimator_type,
+        msg.quality, *_src(msg))
+
+
+def _decode_lpn(msg) -> LocalPositionNed:
+    return local_position_ned_from_fields(
+        msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), *_src(msg))
+
+
+def _decode_lpn_cov(msg) -> LocalPositionNedCov:
+    return local_position_ned_cov_from_fields(
+        msg.time_usec, msg.estimator_type, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+        (msg.ax, msg.ay, msg.az), msg.covariance, *_src(msg))
+
+
+def _decode_att_q(msg) -> AttitudeQuaternion:
+    return attitude_quaternion_from_fields(
+        msg.time_boot_ms, (msg.q1, msg.q2, msg.q3, msg.q4),
+        (msg.rollspeed, msg.pitchspeed, msg.yawspeed), *_src(msg))
+
+
+def _decode_ekf(msg) -> EkfStatusReport:
+    return ekf_status_from_fields(
+        msg.flags, msg.velocity_variance, msg.pos_horiz_variance, msg.pos_vert_variance,
+        msg.compass_variance, msg.terrain_alt_variance,
+        getattr(msg, "airspeed_variance", math.nan), *_src(msg))
+
+
+def _decode_heartbeat(msg) -> Heartbeat:
+    return heartbeat_from_fields(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
+                                 msg.system_status, msg.mavlink_version, *_src(msg))
 
 
 def _decode_ack(msg) -> CommandAck:
@@ -707,14 +815,72 @@ def decode(msg) -> Decoded | None:
 # --------------------------------------------------------------------------- encoders
 
 
-def _check_q(q_wxyz) -> list[float]:
+def _check_q_numpy(q_wxyz) -> tuple[float, float, float, float]:
     q = np.asarray(q_wxyz, dtype=np.float64)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
         raise ValueError(f"q_wxyz must be 4 finite floats, got {q_wxyz!r}")
-    norm = math.sqrt(float(q @ q))
+    return _unit_setpoint_quat(*q.tolist())
+
+
+def _unit_setpoint_quat(w: float, x: float, y: float, z: float):
+    norm = math.sqrt(w * w + x * x + y * y + z * z)  # the sum order of numpy's q @ q
     if norm < 1e-6:
         raise ValueError("q_wxyz has zero norm")
-    return (q / norm).tolist()
+    return w / norm, x / norm, y / norm, z / norm
+
+
+def _check_q(q_wxyz) -> tuple[float, float, float, float]:
+    """``q_wxyz`` (4,) normalized, plain floats. Lists/tuples of Python floats and float
+    arrays (4,) take the plain path; anything else goes through ``np.asarray`` (the same
+    acceptance and errors).
+
+    Raises
+    ------
+    ValueError
+        Not 4 finite numbers, or a norm below 1e-6.
+    """
+    kind = type(q_wxyz)
+    if kind is np.ndarray and q_wxyz.shape == (4,) and q_wxyz.dtype.kind == "f":
+        vals = q_wxyz.tolist()
+    elif (kind is list or kind is tuple) and len(q_wxyz) == 4 \
+            and all(type(v) is float or type(v) is int for v in q_wxyz):
+        vals = q_wxyz
+    else:
+        return _check_q_numpy(q_wxyz)
+    w, x, y, z = vals
+    w, x, y, z = float(w), float(x), float(y), float(z)
+    if w - w != 0.0 or x - x != 0.0 or y - y != 0.0 or z - z != 0.0:  # NaN or inf
+        raise ValueError(f"q_wxyz must be 4 finite floats, got {q_wxyz!r}")
+    return _unit_setpoint_quat(w, x, y, z)
+
+
+_ZERO_RATES = (0.0, 0.0, 0.0)
+
+
+def attitude_target_values(q_wxyz, thrust_norm: float, type_mask: int = DEFAULT_ATTITUDE_TYPE_MASK,
+                           body_rates_frd_rad_s=_ZERO_RATES):
+    """The checked wire values of a SET_ATTITUDE_TARGET: (q (4,), rates (3,), thrust).
+
+    ``q`` is ``q_wxyz`` normalized, ``thrust`` is ``thrust_norm`` clipped to [0, 1], as plain
+    floats. Shared by :func:`encode_set_attitude_target` and the connection's frame packer.
+
+    Raises
+    ------
+    ValueError
+        Non-finite quaternion/thrust/rates, zero quaternion, or THRUST_BODY_SET in type_mask.
+    """
+    if type_mask & TYPE_MASK_THRUST_BODY_SET:
+        raise ValueError("THRUST_BODY_SET needs thrust_body, which this pymavlink lacks")
+    if not math.isfinite(thrust_norm):
+        raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
+    if body_rates_frd_rad_s is _ZERO_RATES:
+        rates = _ZERO_RATES
+    else:
+        rates = tuple(float(r) for r in body_rates_frd_rad_s)
+        if len(rates) != 3 or not all(math.isfinite(r) for r in rates):
+            raise ValueError(
+                f"body rates must be 3 finite floats, got {body_rates_frd_rad_s!r}")
+    return _check_q(q_wxyz), rates, min(1.0, max(0.0, float(thrust_norm)))
 
 
 def encode_set_attitude_target(
@@ -724,7 +890,7 @@ def encode_set_attitude_target(
     target_component: int = AUTOPILOT_COMPONENT_ID,
     type_mask: int = DEFAULT_ATTITUDE_TYPE_MASK,
     time_boot_ms: int = 0,
-    body_rates_frd_rad_s=(0.0, 0.0, 0.0),
+    body_rates_frd_rad_s=_ZERO_RATES,
 ):
     """SET_ATTITUDE_TARGET with attitude ``q_wxyz`` (4,) body FRD -> NED and thrust 0..1.
 
@@ -736,16 +902,11 @@ def encode_set_attitude_target(
     ValueError
         Non-finite quaternion/thrust/rates, zero quaternion, or THRUST_BODY_SET in type_mask.
     """
-    if type_mask & TYPE_MASK_THRUST_BODY_SET:
-        raise ValueError("THRUST_BODY_SET needs thrust_body, which this pymavlink lacks")
-    if not math.isfinite(thrust_norm):
-        raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
-    rates = [float(r) for r in body_rates_frd_rad_s]
-    if len(rates) != 3 or not all(math.isfinite(r) for r in rates):
-        raise ValueError(f"body rates must be 3 finite floats, got {body_rates_frd_rad_s!r}")
+    q, rates, thrust = attitude_target_values(q_wxyz, thrust_norm, type_mask,
+                                              body_rates_frd_rad_s)
     return mavlink.MAVLink_set_attitude_target_message(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, type_mask,
-        _check_q(q_wxyz), rates[0], rates[1], rates[2], min(1.0, max(0.0, float(thrust_norm))),
+        list(q), rates[0], rates[1], rates[2], thrust,
     )
 
 

@@ -11,7 +11,6 @@ MAVLink sends a symmetric n x n covariance as its upper triangle, row-major
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,21 +54,72 @@ def triangle_length(n: int) -> int:
     return n * (n + 1) // 2
 
 
-_INDEX_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+#: Interpretations without a matrix problem, shared (the dataclass is frozen).
+KNOWN_FULL = CovarianceInfo(True, True, True, "")
+KNOWN_PARTIAL = CovarianceInfo(True, False, True, "")
+NON_FINITE_DIAGONAL = CovarianceInfo(False, False, False, "non-finite value on the diagonal")
+NEGATIVE_DIAGONAL = CovarianceInfo(False, False, False, "negative variance on the diagonal")
 
 
-def _indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rows, cols, positions of the diagonal in the triangle) for size n, cached."""
-    idx = _INDEX_CACHE.get(n)
-    if idx is None:
-        rows, cols = np.triu_indices(n)
-        idx = (rows, cols, np.flatnonzero(rows == cols))
-        _INDEX_CACHE[n] = idx
-    return idx
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """Positions in the n (n + 1) / 2 triangle: of the diagonal, of the off-diagonals, and of
+    each element of the row-major n x n matrix."""
+
+    length: int
+    diagonal: tuple[int, ...]
+    off_diagonal: tuple[int, ...]
+    square: tuple[int, ...]
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+
+
+def _layout(n: int) -> _Layout:
+    lay = _LAYOUTS.get(n)
+    if lay is None:
+        tri = [(i, j) for i in range(n) for j in range(i, n)]
+        index = {ij: k for k, ij in enumerate(tri)}
+        square = tuple(index[min(i, j), max(i, j)] for i in range(n) for j in range(n))
+        diagonal = tuple(index[i, i] for i in range(n))
+        off = tuple(k for k in range(len(tri)) if k not in diagonal)
+        lay = _LAYOUTS[n] = _Layout(len(tri), diagonal, off, square)
+    return lay
+
+
+try:  # the LAPACK gufunc behind np.linalg.eigvalsh, without its per-call wrapper overhead
+    from numpy.linalg import _umath_linalg
+
+    _EIGVALSH_LO = _umath_linalg.eigvalsh_lo
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _EIGVALSH_LO = None
+
+
+def min_eigenvalue(cov: np.ndarray) -> float:
+    """Smallest eigenvalue of the finite symmetric (n, n) ``cov`` (``np.linalg.eigvalsh``,
+    lower triangle), through the gufunc directly when this numpy has it."""
+    if _EIGVALSH_LO is not None:
+        w = float(_EIGVALSH_LO(cov, signature="d->d")[0])
+        if w == w:
+            return w
+    return float(np.linalg.eigvalsh(cov)[0])   # raises LinAlgError on non-convergence
+
+
+def _floats(values, length: int) -> list[float]:
+    if type(values) not in (list, tuple):
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (length,):
+            raise ValueError(f"expected {length} covariance floats, got {values.shape}")
+        return values.tolist()
+    if len(values) != length:
+        raise ValueError(f"expected {length} covariance floats, got {(len(values),)}")
+    return [float(v) for v in values]
 
 
 def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, CovarianceInfo]:
     """Rebuild a symmetric (n, n) covariance from its row-major upper triangle.
+
+    Plain floats up to one array (and one eigenvalue call when an off-diagonal is non-zero).
 
     Parameters
     ----------
@@ -84,66 +134,35 @@ def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, Covariance
         None when ``info.known`` is False.
     info : CovarianceInfo
     """
-    rows, cols, dpos = _indices(n)
-    fast = _diagonal_fast_path(values, n, dpos)
-    if fast is not None:
-        return fast
-    tri = np.array(values, dtype=np.float64)
-    if tri.shape != rows.shape:
-        raise ValueError(f"expected {rows.size} covariance floats, got {tri.shape}")
+    lay = _layout(n)
+    tri = _floats(values, lay.length)
     if tri[0] != tri[0]:  # NaN
         return None, UNKNOWN_FIRST_NAN
-    diag = tri[dpos]
-    if not np.isfinite(diag).all():
-        return None, CovarianceInfo(False, False, False, "non-finite value on the diagonal")
-    if (diag < 0.0).any():
-        return None, CovarianceInfo(False, False, False, "negative variance on the diagonal")
-    bad = ~np.isfinite(tri)
-    full = not bad.any()
-    if not full:
-        tri[bad] = 0.0
-    cov = np.empty((n, n))
-    cov[rows, cols] = tri
-    cov[cols, rows] = tri
-    tri[dpos] = 0.0
-    if not tri.any():  # diagonal matrix with a non-negative diagonal: PSD, no eig needed
-        psd, reason = True, ""
-    else:
-        scale = max(1.0, float(diag.max()))
-        min_eig = float(np.linalg.eigvalsh(cov)[0])
-        psd = min_eig >= -PSD_RTOL * scale
-        reason = "" if psd else f"not positive semi-definite (min eigenvalue {min_eig:.3g})"
+    diag = [tri[k] for k in lay.diagonal]
+    for v in diag:
+        if v - v != 0.0:  # NaN or inf
+            return None, NON_FINITE_DIAGONAL
+    for v in diag:
+        if v < 0.0:
+            return None, NEGATIVE_DIAGONAL
+    full = True
+    coupled = False  # some off-diagonal is non-zero
+    for k in lay.off_diagonal:
+        v = tri[k]
+        if v - v != 0.0:
+            tri[k] = 0.0
+            full = False
+        elif v != 0.0:
+            coupled = True
+    cov = np.array([tri[k] for k in lay.square]).reshape(n, n)
+    info = KNOWN_FULL if full else KNOWN_PARTIAL
+    if coupled:  # a diagonal matrix with a non-negative diagonal is PSD: no eigenvalues
+        min_eig = min_eigenvalue(cov)
+        if not min_eig >= -PSD_RTOL * max(1.0, max(diag)):
+            info = CovarianceInfo(True, full, False,
+                                  f"not positive semi-definite (min eigenvalue {min_eig:.3g})")
     cov.setflags(write=False)
-    return cov, CovarianceInfo(True, full, psd, reason)
-
-
-_DIAG_POS: dict[int, tuple[tuple[int, ...], tuple[int, ...]]] = {}
-
-
-def _diagonal_fast_path(values, n: int, dpos: np.ndarray):
-    """The common case on the latency path, in plain floats (no array until the result): a
-    finite non-negative diagonal whose off-diagonals are all NaN (PX4) or all zero. Returns
-    what the general path would, or None to take the general path."""
-    pos = _DIAG_POS.get(n)
-    if pos is None:
-        d = tuple(int(k) for k in dpos)
-        pos = _DIAG_POS[n] = (d, tuple(k for k in range(triangle_length(n)) if k not in d))
-    dpos_t, off_t = pos
-    if len(values) != len(dpos_t) + len(off_t):
-        return None
-    diag = [float(values[k]) for k in dpos_t]
-    if not all(math.isfinite(v) and v >= 0.0 for v in diag):
-        return None
-    off = [float(values[k]) for k in off_t]
-    if off and all(v != v for v in off):   # NaN off-diagonals: not reported
-        full = False
-    elif all(v == 0.0 for v in off):
-        full = True
-    else:
-        return None
-    cov = np.diag(diag)
-    cov.setflags(write=False)
-    return cov, CovarianceInfo(True, full, True, "")
+    return cov, info
 
 
 def pack_upper_triangle(cov: np.ndarray) -> list[float]:
