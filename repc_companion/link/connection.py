@@ -6,6 +6,18 @@ ODOMETRY is decoded and handed to listeners in the same loop iteration it arrive
 a thread hop. Links without a pollable descriptor fall back to polling every
 ``poll_interval_s``.
 
+UDP links (``udpin:``, ``udpout:``, ``udp:``) with signing off take the fast path: the reader
+receives the datagrams itself (``recvfrom`` until the socket is empty or the budget is used;
+a ``udpin`` peer is learned as pymavlink's reader learns it) and :mod:`.frames` frames each
+datagram, checks the CRC and decodes the hot messages (ODOMETRY, ATTITUDE_QUATERNION,
+LOCAL_POSITION_NED(_COV), EKF_STATUS_REPORT, HEARTBEAT) straight into the codec dataclasses;
+every other frame (other ids, MAVLink 1) is parsed and posted by pymavlink as before.
+pymavlink's per-source sequence statistics (``packet_loss()``) and receive totals are kept;
+its per-system message cache (``messages``, ``sysid_state``) sees only the handed-over frames.
+With signing on, TCP and serial links pymavlink's reader runs (it verifies signatures).
+SET_ATTITUDE_TARGET is packed by :func:`.frames.set_attitude_target_frame` (byte-identical to
+pymavlink's packing, signed or not).
+
 What the daemon gets:
 
 * latest-value slots per consumed message type (:meth:`latest`) with the monotonic receive
@@ -35,11 +47,14 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
-from . import codec
+from . import codec, frames
 from ._mav import mavlink, mavutil
 from .signing import load_signing_key
 
 log = logging.getLogger(__name__)
+
+UDP_MAX_DATAGRAM = 65535  # pymavlink's UDP_MAX_PACKET_LEN
+_RADIO_SOURCE = (ord("3"), ord("D"))  # 3DR radio: pymavlink leaves it out of the loss count
 
 Listener = Callable[[object, float], None]
 
@@ -110,6 +125,9 @@ class MavlinkConnection:
         runs in a worker thread; the loop never waits for it).
     clock : callable
         Monotonic seconds (injectable for tests).
+    udp_fast_path : bool
+        Read UDP links without signing through :mod:`.frames` (default); False keeps
+        pymavlink's reader (for comparisons).
     """
 
     def __init__(
@@ -127,6 +145,7 @@ class MavlinkConnection:
         poll_interval_s: float = 0.002,
         reconnect_interval_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
+        udp_fast_path: bool = True,
     ):
         self.url = url
         self.source_system = int(source_system)
@@ -157,6 +176,9 @@ class MavlinkConnection:
         self._ack_queues: dict[int, list[asyncio.Queue]] = {}
         self._badsig_seen = 0
         self._udp_dest: tuple[str, int] | None = None
+        self._udp_fast_path = bool(udp_fast_path)
+        self._udp_port: socket.socket | None = None  # UDP socket we send on
+        self._datagram_port: socket.socket | None = None  # UDP socket we read (fast path)
         self._closed = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -171,9 +193,13 @@ class MavlinkConnection:
         )
         f = self._file
         self.link_up = True
-        if isinstance(f, mavutil.mavudp) and not f.udp_server:
-            host, port = f.destination_addr
-            self._udp_dest = (socket.gethostbyname(host), int(port))
+        if isinstance(f, mavutil.mavudp):
+            self._udp_port = f.port
+            if not f.udp_server:
+                host, port = f.destination_addr
+                self._udp_dest = (socket.gethostbyname(host), int(port))
+            if self._udp_fast_path and self._signing_key is None and not f.broadcast:
+                self._datagram_port = f.port
         if self._signing_key is not None:
             f.setup_signing(self._signing_key, sign_outgoing=True,
                             allow_unsigned_callback=self._refuse_unsigned)
@@ -222,12 +248,15 @@ class MavlinkConnection:
 
     # ------------------------------------------------------------------ receiving
 
+    def _reader(self) -> Callable[[], None]:
+        return self._on_datagrams if self._datagram_port is not None else self._on_readable
+
     def _register_reader(self) -> None:
         fd = getattr(self._file, "fd", None)
         if fd is None or self._loop is None:
             return
         try:
-            self._loop.add_reader(fd, self._on_readable)
+            self._loop.add_reader(fd, self._reader())
             self._reader_fd = fd
         except (OSError, ValueError, NotImplementedError) as e:
             self.last_error = f"add_reader: {e!r}"
@@ -240,9 +269,112 @@ class MavlinkConnection:
         self._reader_fd = None
 
     async def _poll_loop(self) -> None:
+        read = self._reader()
         while True:
-            self._on_readable()
+            read()
             await asyncio.sleep(self._poll_interval_s)
+
+    def _on_datagrams(self) -> None:
+        """Reader of the UDP fast path: whole datagrams, framed and decoded by :mod:`.frames`.
+
+        At most ``max_msgs_per_wakeup`` frames per wake-up (a datagram is always finished);
+        what is left stays in the socket, which wakes the selector again.
+        """
+        t_wake = self._clock()  # every message of this wake-up gets the wake-up time
+        port = self._datagram_port
+        f = self._file
+        budget = self._max_per_wakeup
+        while budget > 0:
+            try:
+                data, addr = port.recvfrom(UDP_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return  # drained (a refused earlier send is ignored, as pymavlink does)
+            except OSError as e:  # socket trouble: count, never propagate into the loop
+                self.counters.recv_errors += 1
+                self.last_error = f"recv: {e!r}"
+                return
+            if f.udp_server:  # learn the peer as pymavlink's mavudp.recv does
+                f.clients.add(addr)
+                f.clients_last_alive[addr] = time.time()
+            budget -= self._on_datagram(data, t_wake)
+        if self._reader_fd is None and self._loop is not None and not self._closed:
+            self._loop.call_soon(self._on_datagrams)  # polled link: go on after the others
+
+    def _on_datagram(self, data: bytes, t_rx: float) -> int:
+        """Handle one datagram's frames; returns how many chunks it had."""
+        c = self.counters
+        chunks = frames.split_frames(data)
+        handed = own = errors = 0  # bytes handed to pymavlink, frames and errors of ours
+        for kind, a, b in chunks:
+            if kind == frames.V2:
+                try:
+                    status, value = frames.decode_frame(data, a)
+                except Exception as e:  # DecodeError or a broken field: never into the loop
+                    c.received += 1
+                    c.decode_errors += 1
+                    self.last_error = f"decode {frames.message_name(data, a)}: {e!r}"
+                    own += 1
+                    self._count_seq(data, a)
+                    continue
+                if status == frames.DECODED:
+                    c.received += 1
+                    own += 1
+                    self._count_seq(data, a)
+                    self._accept(value, t_rx)
+                    continue
+                if status != frames.NOT_HOT:  # bad CRC or incompat flags
+                    c.received += 1
+                    c.dropped_malformed += 1
+                    own += 1
+                    errors += 1
+                    continue
+            elif kind != frames.V1:  # garbage or a truncated frame
+                c.received += 1
+                c.dropped_malformed += 1
+                own += 1
+                errors += 1
+                continue
+            handed += b - a
+            self._hand_over(data[a:b], t_rx)
+        mav = self._file.mav
+        mav.total_bytes_received += len(data) - handed
+        mav.total_packets_received += own
+        mav.total_receive_errors += errors
+        return len(chunks)
+
+    def _count_seq(self, data: bytes, start: int) -> None:
+        """pymavlink's per-source sequence statistics (``last_seq``, ``mav_loss``,
+        ``mav_count`` of ``mavfile.post_message``) for a frame it does not see."""
+        f = self._file
+        src = (data[start + 5], data[start + 6])
+        if src == _RADIO_SOURCE:
+            return
+        seq = data[start + 4]
+        last = f.last_seq.get(src, -1)
+        if last != -1 and seq != (last + 1) % 256:
+            f.mav_loss += (seq - last - 1) % 256
+        f.last_seq[src] = seq
+        f.mav_count += 1
+
+    def _hand_over(self, frame: bytes, t_rx: float) -> None:
+        """A whole frame the fast path does not decode: pymavlink parses (CRC, signature
+        flags, BAD_DATA), counts and posts it as its own reader does; then :meth:`_handle`."""
+        f = self._file
+        mav = f.mav
+        try:
+            msg = mav.parse_char(frame)
+            if msg is not None:
+                f.post_message(msg)
+        except Exception as e:  # never into the loop
+            self.counters.recv_errors += 1
+            self.last_error = f"recv: {e!r}"
+            msg = None
+        if mav.buf_len():  # nothing of one frame is ever carried over to the next datagram
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        if msg is not None:
+            self._handle(msg, t_rx)
 
     def _on_readable(self) -> None:
         f = self._file
@@ -336,12 +468,8 @@ class MavlinkConnection:
             self.counters.unsigned_refused += 1
         return False
 
-    def _is_from_autopilot(self, value) -> bool:
-        if value.src_component != self.target_component:
-            return False
-        return self.target_system is None or value.src_system == self.target_system
-
     def _handle(self, msg, t_rx: float) -> None:
+        """A pymavlink message (BAD_DATA included): count, decode, :meth:`_accept`."""
         c = self.counters
         c.received += 1
         if msg.get_type() == "BAD_DATA":
@@ -357,6 +485,11 @@ class MavlinkConnection:
         if value is None:
             c.ignored += 1
             return
+        self._accept(value, t_rx)
+
+    def _accept(self, value, t_rx: float) -> None:
+        """A decoded dataclass: slots, autopilot discovery, ACKs, listeners."""
+        c = self.counters
         c.decoded += 1
         cls = type(value)
         key = (cls, value.src_system, value.src_component)
@@ -364,8 +497,9 @@ class MavlinkConnection:
         self._slots_by_src[key] = Slot(value, t_rx, 1 if prev is None else prev.count + 1)
         if cls is codec.Heartbeat and value.is_autopilot:
             self._on_autopilot_heartbeat(value)
-        if not self._is_from_autopilot(value):
-            return
+        if value.src_component != self.target_component or (
+                self.target_system is not None and value.src_system != self.target_system):
+            return  # not the autopilot's: only the per-source slot
         prev = self._slots.get(cls)
         self._slots[cls] = Slot(value, t_rx, 1 if prev is None else prev.count + 1)
         if cls is codec.CommandAck:
@@ -464,19 +598,19 @@ class MavlinkConnection:
 
     def _write(self, buf: bytes) -> bool:
         f = self._file
+        port = self._udp_port
         try:
-            if isinstance(f, mavutil.mavudp):
-                if f.udp_server:
-                    clients = list(f.clients)
-                    if not clients:
-                        self.counters.send_no_peer += 1
-                        return False
-                    for addr in clients:
-                        f.port.sendto(buf, addr)
-                else:
-                    f.port.sendto(buf, self._udp_dest)
-            else:
+            if port is None:
                 f.write(buf)
+            elif f.udp_server:
+                clients = f.clients
+                if not clients:
+                    self.counters.send_no_peer += 1
+                    return False
+                for addr in tuple(clients):
+                    port.sendto(buf, addr)
+            else:
+                port.sendto(buf, self._udp_dest)
         except OSError as e:  # EAGAIN on a full buffer, unreachable, closed socket ...
             self.counters.send_errors += 1
             self.last_error = f"send: {e!r}"
@@ -496,6 +630,10 @@ class MavlinkConnection:
             self.counters.send_errors += 1
             self.last_error = f"pack: {e!r}"
             return False
+        return self._send_packed(mav, buf)
+
+    def _send_packed(self, mav, buf: bytes) -> bool:
+        """Advance the sequence and pymavlink's send totals for ``buf``, then write it."""
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
@@ -510,20 +648,38 @@ class MavlinkConnection:
         """Send SET_ATTITUDE_TARGET (attitude ``q_wxyz`` (4,) FRD -> NED, thrust 0..1).
 
         Non-blocking; never raises. Returns False (and counts) when the values are invalid,
-        no autopilot is known yet, or the socket refused the datagram.
+        no autopilot is known yet, or the socket refused the datagram. The frame is the one
+        pymavlink would pack for ``codec.encode_set_attitude_target`` (signed when signing).
         """
+        c = self.counters
         if self.target_system is None:
-            self.counters.send_no_peer += 1
+            c.send_no_peer += 1
             return False
         try:
-            msg = codec.encode_set_attitude_target(
-                q_wxyz, thrust_norm, self.target_system, self.target_component, type_mask,
-                self.time_boot_ms())
+            q, rates, thrust = codec.attitude_target_values(q_wxyz, thrust_norm, type_mask)
         except ValueError as e:
-            self.counters.send_rejected += 1
+            c.send_rejected += 1
             self.last_error = f"setpoint: {e}"
             return False
-        return self.send(msg)
+        f = self._file
+        if f is None or self._closed or not self.link_up:
+            c.send_no_peer += 1
+            return False
+        mav = f.mav
+        sig = mav.signing
+        signed = sig.sign_outgoing
+        try:
+            buf = frames.set_attitude_target_frame(
+                mav.seq, mav.srcSystem, mav.srcComponent, self.time_boot_ms() & 0xFFFFFFFF,
+                self.target_system, self.target_component, type_mask, q, rates, thrust,
+                (sig.secret_key, sig.link_id, sig.timestamp) if signed else None)
+        except Exception as e:
+            c.send_errors += 1
+            self.last_error = f"pack: {e!r}"
+            return False
+        if signed:
+            sig.timestamp += 1
+        return self._send_packed(mav, buf)
 
     def send_command_long(self, command: int, params=(), confirmation: int = 0,
                           target_system: int | None = None,
