@@ -341,10 +341,465 @@ static PyObject *covariance_check(PyObject *self, PyObject *const *args, Py_ssiz
     return PyLong_FromLong(code);
 }
 
+
+/* ---- the database-hit cycle ---------------------------------------------------------------
+ *
+ * RobustEPC.step's path when a known controller is optimal, in one call, for the daemon's
+ * configuration (belief propagation, box tightening, box state and input sets, an affine
+ * model): the covariance check, the stage-0 tightening and eq. 19's projection (a clip), the
+ * box bounds of the tube (eqs. 3, 7, 8) with its tube rule, the tightened limits (eq. 9), the
+ * emptiness test, the QP vectors h, gamma (eqs. 11-12), the unconstrained optimum and the
+ * KKT test of one stored active set (eqs. 14, 16), and the applied, saturated command
+ * (DESIGN.md 2.10). robust_epc.py's numpy step is the reference the tests compare against;
+ * every case it treats differently (invalid covariance, x0 outside the nominal set, an empty
+ * tightened set, a failed propagation, a non-finite command) returns a negative code and the
+ * caller runs the numpy step. */
+
+enum { HIT = 0, NOT_OPTIMAL = 1, BAD_COV = -1, OUTSIDE = -2, EMPTY = -3, NO_BOUNDS = -4,
+       EMPTY_TIGHTENED = -5, BAD_COMMAND = -6, BAD_INPUT = -7 };
+
+/* lambda = minv r[idx] (dual test), then the primal rows r - cols lambda (active rows
+ * excluded); on success u = u_unc - wcols lambda. 1 optimal, 0 not. */
+static int kkt_check(const double *restrict r, const double *restrict u_unc,
+                     const long long *restrict idx, const double *restrict minv,
+                     const double *restrict cols, const double *restrict wcols, Py_ssize_t k,
+                     Py_ssize_t rows, Py_ssize_t nu, double eps_p, double eps_d,
+                     double *restrict lam, double *restrict u, double *restrict ra)
+{
+    for (Py_ssize_t i = 0; i < k; i++) {
+        if (idx[i] < 0 || idx[i] >= rows)
+            return 0;
+        ra[i] = r[idx[i]];
+    }
+    for (Py_ssize_t i = 0; i < k; i++) {
+        double v = 0.0;
+        for (Py_ssize_t j = 0; j < k; j++)
+            v += minv[i * k + j] * ra[j];
+        if (!(v >= -eps_d)) /* also NaN */
+            return 0;
+        lam[i] = v;
+    }
+    Py_ssize_t a = 0; /* idx sorted ascending: skip the active rows while sweeping */
+    for (Py_ssize_t row = 0; row < rows; row++) {
+        if (a < k && idx[a] == row) {
+            while (a < k && idx[a] == row)
+                a++;
+            continue;
+        }
+        double v = r[row];
+        const double *restrict c = cols + row * k;
+        for (Py_ssize_t j = 0; j < k; j++)
+            v -= c[j] * lam[j];
+        if (!(v <= eps_p))
+            return 0;
+    }
+    for (Py_ssize_t i = 0; i < nu; i++) {
+        double v = u_unc[i];
+        const double *restrict w = wcols + i * k;
+        for (Py_ssize_t j = 0; j < k; j++)
+            v -= w[j] * lam[j];
+        u[i] = v;
+    }
+    return 1;
+}
+
+/* y (rows) = M (rows, cols) v, four rows per pass with two accumulators each (a single
+ * reduction variable makes the compiler keep it in memory: a store-to-load chain). */
+static void matvec(const double *restrict M, const double *restrict v, double *restrict y,
+                   Py_ssize_t rows, Py_ssize_t cols)
+{
+    Py_ssize_t i = 0;
+    for (; i + 4 <= rows; i += 4) {
+        const double *restrict r0 = M + i * cols, *restrict r1 = r0 + cols,
+                               *restrict r2 = r1 + cols, *restrict r3 = r2 + cols;
+        double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0, b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
+        Py_ssize_t j = 0;
+        for (; j + 2 <= cols; j += 2) {
+            double v0 = v[j], v1 = v[j + 1];
+            a0 += r0[j] * v0;
+            b0 += r0[j + 1] * v1;
+            a1 += r1[j] * v0;
+            b1 += r1[j + 1] * v1;
+            a2 += r2[j] * v0;
+            b2 += r2[j + 1] * v1;
+            a3 += r3[j] * v0;
+            b3 += r3[j + 1] * v1;
+        }
+        for (; j < cols; j++) {
+            a0 += r0[j] * v[j];
+            a1 += r1[j] * v[j];
+            a2 += r2[j] * v[j];
+            a3 += r3[j] * v[j];
+        }
+        y[i] = a0 + b0;
+        y[i + 1] = a1 + b1;
+        y[i + 2] = a2 + b2;
+        y[i + 3] = a3 + b3;
+    }
+    for (; i < rows; i++) {
+        const double *restrict row = M + i * cols;
+        double a = 0.0, b = 0.0;
+        Py_ssize_t j = 0;
+        for (; j + 2 <= cols; j += 2) {
+            a += row[j] * v[j];
+            b += row[j + 1] * v[j + 1];
+        }
+        for (; j < cols; j++)
+            a += row[j] * v[j];
+        y[i] = a + b;
+    }
+}
+
+/* Box pairs: the tightened upper limit over the coefficient minus the lower one's, per pair
+ * and stage; any negative width is an empty set (RobustEPC._limits_empty). */
+static int widths_negative(const double *restrict lim, Py_ssize_t stages, Py_ssize_t nrows,
+                           const long long *restrict pairs, const double *restrict pcoef,
+                           Py_ssize_t npairs)
+{
+    for (Py_ssize_t k = 0; k < stages; k++)
+        for (Py_ssize_t p = 0; p < npairs; p++) {
+            double w = lim[k * nrows + pairs[p]] / pcoef[p]
+                       - lim[k * nrows + pairs[npairs + p]] / pcoef[npairs + p];
+            if (w < 0.0)
+                return 1;
+        }
+    return 0;
+}
+
+struct hit_dims {
+    Py_ssize_t N, n, m, rx, ru, tube, npx, npu, k, has_sat;
+};
+
+struct hit_bufs {
+    const long long *col_x, *col_u, *pairs_x, *pairs_u, *idx;
+    const double *coef_x, *coef_u, *gx_lim, *gu_lim, *tol_x, *pcoef_x, *pcoef_u, *qt, *gains,
+        *a, *b, *e, *fh, *fgx, *fgu, *punc, *sat, *x0, *cov, *ref, *rho, *u_comp, *u_star,
+        *minv, *cols, *wcols;
+    double *mu0, *dx, *du, *h, *gamma, *z, *lam, *u_seq, *u_app, *flags, *work;
+    double level, eps_p, eps_d;
+};
+
+static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
+{
+    const Py_ssize_t N = d->N, n = d->n, m = d->m, rx = d->rx, ru = d->ru;
+    const Py_ssize_t nu = N * m, rows = N * rx + N * ru, nv = n + N * n + m;
+    double *work = b->work;          /* 3 n^2 + n (box) | v (nv) | w (2n) | ra (k) | g0 (rx) */
+    double *v = work + 3 * n * n + n, *w = v + nv, *ra = w + 2 * n, *g0 = ra + d->k;
+    double *lo = g0 + rx, *hi = lo + n;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!isfinite(b->x0[i]) || !isfinite(b->rho[i]))
+            return BAD_INPUT;
+    for (Py_ssize_t i = 0; i < m; i++)
+        if (!isfinite(b->u_comp[i]) || !isfinite(b->u_star[i]))
+            return BAD_INPUT;
+    for (Py_ssize_t i = 0; i < N * n; i++)
+        if (!isfinite(b->ref[i]))
+            return BAD_INPUT;
+    if (cov_check(b->cov, n, 1e-9, 1e-12, work) != 0)
+        return BAD_COV;
+    /* stage 0 (eqs. 7, 9): g0 = g - |G| sqrt(level max(diag Sigma_0, 0)) */
+    for (Py_ssize_t j = 0; j < rx; j++) {
+        double s = b->cov[b->col_x[j] * (n + 1)];
+        g0[j] = b->gx_lim[j] - fabs(b->coef_x[j]) * sqrt(b->level * (s > 0.0 ? s : 0.0));
+    }
+    /* eq. 19: inside the tightened set -> mu0 = x0; inside the nominal one -> the clip onto
+     * the tightened box; outside -> the caller's recovery path */
+    int inside = 1, nominal = 1;
+    for (Py_ssize_t j = 0; j < rx; j++) {
+        double gx = b->coef_x[j] * b->x0[b->col_x[j]];
+        inside &= gx <= g0[j] + b->tol_x[j];
+        nominal &= gx <= b->gx_lim[j] + b->tol_x[j];
+    }
+    memcpy(b->mu0, b->x0, (size_t)n * sizeof(double));
+    if (!inside) {
+        if (!nominal)
+            return OUTSIDE;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            lo[i] = -INFINITY;
+            hi[i] = INFINITY;
+        }
+        for (Py_ssize_t j = 0; j < rx; j++) {
+            Py_ssize_t i = b->col_x[j];
+            double bound = g0[j] / b->coef_x[j];
+            if (b->coef_x[j] > 0.0)
+                hi[i] = bound < hi[i] ? bound : hi[i];
+            else
+                lo[i] = bound > lo[i] ? bound : lo[i];
+        }
+        for (Py_ssize_t i = 0; i < n; i++) {
+            if (lo[i] > hi[i])
+                return EMPTY;
+            double x = b->x0[i];
+            x = x > lo[i] ? x : lo[i]; /* np.clip: min(max(x, lo), hi) */
+            b->mu0[i] = x < hi[i] ? x : hi[i];
+        }
+    }
+    b->flags[0] = inside ? 0.0 : 1.0;
+    /* the tube (eqs. 3, 7, 8) and its rule */
+    if (box_kernel(b->qt, b->cov, b->gains, b->level, b->dx, b->du, N, n, m, work) < 0)
+        return NO_BOUNDS;
+    if (d->tube == 1) { /* monotone */
+        for (Py_ssize_t k = 1; k <= N; k++)
+            for (Py_ssize_t i = 0; i < n; i++)
+                if (b->dx[(k - 1) * n + i] > b->dx[k * n + i])
+                    b->dx[k * n + i] = b->dx[(k - 1) * n + i];
+        for (Py_ssize_t k = 1; k < N; k++)
+            for (Py_ssize_t i = 0; i < m; i++)
+                if (b->du[(k - 1) * m + i] > b->du[k * m + i])
+                    b->du[k * m + i] = b->du[(k - 1) * m + i];
+    } else if (d->tube == 2 && N >= 1) { /* anchored */
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (b->dx[i] > b->dx[n + i])
+                b->dx[n + i] = b->dx[i];
+    }
+    /* eq. 9 for the box rows, written straight into gamma (limits first, vectors below) */
+    double *gx_t = b->gamma, *gu_t = b->gamma + N * rx;
+    for (Py_ssize_t k = 0; k < N; k++) {
+        for (Py_ssize_t j = 0; j < rx; j++)
+            gx_t[k * rx + j] = b->gx_lim[j]
+                               - fabs(b->coef_x[j]) * b->dx[(k + 1) * n + b->col_x[j]];
+        for (Py_ssize_t j = 0; j < ru; j++)
+            gu_t[k * ru + j] = b->gu_lim[j] - fabs(b->coef_u[j]) * b->du[k * m + b->col_u[j]];
+    }
+    if (widths_negative(gu_t, N, ru, b->pairs_u, b->pcoef_u, d->npu) ||
+        widths_negative(gx_t, N, rx, b->pairs_x, b->pcoef_x, d->npx))
+        return EMPTY_TIGHTENED;
+    /* c~ = c0 + rho (eq. 2), c0 = A mu0 + B u* + e - mu0 (the affine model's linearization) */
+    double *ct = w + n;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double c = b->e[i];
+        for (Py_ssize_t j = 0; j < n; j++)
+            c += b->a[i * n + j] * b->mu0[j];
+        for (Py_ssize_t j = 0; j < m; j++)
+            c += b->b[i * m + j] * b->u_star[j];
+        ct[i] = (c - b->mu0[i]) + b->rho[i];
+    }
+    /* h = Fh [c~; r - mu0; u_c] ; gamma = [g~x - Fgx [mu0; c~]; g~u - Fgu u*] (eqs. 11-12) */
+    memcpy(v, ct, (size_t)n * sizeof(double));
+    for (Py_ssize_t k = 0; k < N; k++)
+        for (Py_ssize_t i = 0; i < n; i++)
+            v[n + k * n + i] = b->ref[k * n + i] - b->mu0[i];
+    memcpy(v + n + N * n, b->u_comp, (size_t)m * sizeof(double));
+    matvec(b->fh, v, b->h, nu, nv);
+    memcpy(w, b->mu0, (size_t)n * sizeof(double));
+    for (Py_ssize_t i = 0; i < N * rx; i++) {
+        const double *restrict row = b->fgx + i * 2 * n;
+        double acc = 0.0;
+        for (Py_ssize_t j = 0; j < 2 * n; j++)
+            acc += row[j] * w[j];
+        gx_t[i] -= acc;
+    }
+    for (Py_ssize_t i = 0; i < N * ru; i++) {
+        const double *restrict row = b->fgu + i * m;
+        double acc = 0.0;
+        for (Py_ssize_t j = 0; j < m; j++)
+            acc += row[j] * b->u_star[j];
+        gu_t[i] -= acc;
+    }
+    /* z = P_unc h = [u_unc; Gamma u_unc]; r = Gamma u_unc - gamma, kept in z[nu:] */
+    matvec(b->punc, b->h, b->z, nu + rows, nu);
+    double *r = b->z + nu;
+    for (Py_ssize_t i = 0; i < rows; i++)
+        r[i] -= b->gamma[i];
+    if (d->k < 0 || !kkt_check(r, b->z, b->idx, b->minv, b->cols, b->wcols, d->k, rows, nu,
+                               b->eps_p, b->eps_d, b->lam, b->u_seq, ra))
+        return NOT_OPTIMAL;
+    return BAD_COMMAND + 1; /* hit: the command is formed by hit_command */
+}
+
+/* u = u_0 + u* - K_0 (x0 - mu0) (the K term only after a projection), saturated; its
+ * finiteness. flags[1] = saturated. */
+static int hit_command(const struct hit_dims *d, struct hit_bufs *b)
+{
+    const Py_ssize_t n = d->n, m = d->m;
+    double s = 0.0;
+    int sat = 0;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        double u = b->u_seq[i] + b->u_star[i];
+        if (b->flags[0] != 0.0) {
+            double kd = 0.0;
+            for (Py_ssize_t j = 0; j < n; j++)
+                kd += b->gains[i * n + j] * (b->x0[j] - b->mu0[j]);
+            u -= kd;
+        }
+        if (d->has_sat) {
+            double c = u > b->sat[i] ? u : b->sat[i];
+            c = c < b->sat[m + i] ? c : b->sat[m + i];
+            sat |= c != u;
+            u = c;
+        }
+        b->u_app[i] = u;
+        s += u;
+    }
+    b->flags[1] = sat ? 1.0 : 0.0;
+    return isfinite(s) ? HIT : BAD_COMMAND;
+}
+
+/* A contiguous int64 buffer of exactly n items. */
+static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
+{
+    if (PyObject_GetBuffer(obj, v, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) < 0)
+        return -1;
+    const char *f = v->format ? v->format : "B";
+    while (*f == '@' || *f == '=' || *f == '<')
+        f++;
+    if (v->itemsize != 8 || (f[0] != 'q' && f[0] != 'l') || f[1] != '\0' || v->len != n * 8) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous int64, got %zd bytes",
+                     name, n, v->len);
+        PyBuffer_Release(v);
+        return -1;
+    }
+    return 0;
+}
+
+#define HIT_NARGS 41
+
+PyDoc_STRVAR(hit_path_doc,
+"hit_path(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
+"         pcoef_x, pairs_u, pcoef_u, qt, gains, a, b, e, fh, fgx, fgu, p_unc, sat,\n"
+"         x0, cov, ref, rho, u_comp, u_star, idx, minv, cols, wcols,\n"
+"         mu0, dx, du, h, gamma, z, lam, out) -> int\n\n"
+"dims int64 (10,): N, n, m, rx, ru, tube (0 paper, 1 monotone, 2 anchored), box pairs of\n"
+"the state and input rows, k (active-set size, -1: none), has_sat. consts float64 (3,):\n"
+"level, eps_primal, eps_dual. Writes mu0 (n), dx (N+1, n), du (N, m), h (Nm), gamma (rows),\n"
+"z (Nm + rows) = [u_unc; r], lam (k), out = [u_seq (Nm), u_app (m), projected, saturated].\n"
+"0: the active set is optimal (the command is in out); 1: not optimal (mu0 .. z valid);\n"
+"negative: a case the numpy step treats (nothing valid).");
+
+static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != HIT_NARGS) {
+        PyErr_SetString(PyExc_TypeError, "hit_path takes 41 arguments");
+        return NULL;
+    }
+    Py_buffer bd, bufs[HIT_NARGS];
+    int held = 0, rc = -100;
+    double *work = NULL;
+    if (get_i64(args[0], &bd, 10, "dims") < 0)
+        return NULL;
+    const long long *di = bd.buf;
+    struct hit_dims d = {di[0], di[1], di[2], di[3], di[4], di[5], di[6], di[7], di[8], di[9]};
+    PyBuffer_Release(&bd);
+    const Py_ssize_t N = d.N, n = d.n, m = d.m, rx = d.rx, ru = d.ru;
+    if (N < 1 || n < 1 || m < 1 || rx < 0 || ru < 0 || n > 512 || N > 4096 || d.k > N * (rx + ru)
+        || d.npx < 0 || d.npu < 0) {
+        PyErr_SetString(PyExc_ValueError, "hit_path: bad dimensions");
+        return NULL;
+    }
+    const Py_ssize_t nu = N * m, rows = N * (rx + ru), nv = n + N * n + m, k = d.k > 0 ? d.k : 0;
+    /* expected sizes; 'i' marks int64 arguments, 'w' writable float64 */
+    const Py_ssize_t size[HIT_NARGS] = {
+        0, 3, rx, rx, ru, ru, rx, ru, rx, 2 * d.npx, 2 * d.npx, 2 * d.npu, 2 * d.npu,
+        N * 4 * n * n, N * m * n, n * n, n * m, n, nu * nv, N * rx * 2 * n, N * ru * m,
+        (nu + rows) * nu, d.has_sat ? 2 * m : 0,
+        n, n * n, N * n, n, m, m, k, k * k, rows * k, nu * k,
+        n, (N + 1) * n, N * m, nu, rows, nu + rows, k, nu + m + 2};
+    const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwww";
+    const void *ptr[HIT_NARGS] = {0};
+    for (int i = 1; i < HIT_NARGS; i++) {
+        int ok = kind[i] == 'i' ? get_i64(args[i], &bufs[i], size[i], "int64 argument")
+                                : get_f64(args[i], &bufs[i], size[i], kind[i] == 'w',
+                                          "float64 argument");
+        if (ok < 0) {
+            PyErr_Format(PyExc_ValueError, "hit_path: argument %d has the wrong size or type", i);
+            goto done;
+        }
+        held = i;
+        ptr[i] = bufs[i].buf;
+    }
+    work = malloc((size_t)(3 * n * n + n + nv + 2 * n + k + rx + 2 * n) * sizeof(double));
+    if (work == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *cs = (double *)ptr[1], *out = (double *)ptr[40];
+    struct hit_bufs b = {
+        ptr[2], ptr[4], ptr[9], ptr[11], ptr[29],
+        ptr[3], ptr[5], ptr[6], ptr[7], ptr[8], ptr[10], ptr[12], ptr[13], ptr[14],
+        ptr[15], ptr[16], ptr[17], ptr[18], ptr[19], ptr[20], ptr[21], ptr[22],
+        ptr[23], ptr[24], ptr[25], ptr[26], ptr[27], ptr[28], ptr[30], ptr[31], ptr[32],
+        (double *)ptr[33], (double *)ptr[34], (double *)ptr[35], (double *)ptr[36],
+        (double *)ptr[37], (double *)ptr[38], (double *)ptr[39], out, out + nu,
+        out + nu + m, work, cs[0], cs[1], cs[2]};
+    rc = hit_kernel(&d, &b);
+    if (rc == BAD_COMMAND + 1)
+        rc = hit_command(&d, &b);
+done:
+    free(work);
+    for (int i = held; i >= 1; i--)
+        PyBuffer_Release(&bufs[i]);
+    if (rc == -100)
+        return NULL;
+    return PyLong_FromLong(rc);
+}
+
+PyDoc_STRVAR(kkt_doc,
+"kkt(z, idx, minv, cols, wcols, eps_primal, eps_dual, nu, lam, u) -> bool\n\n"
+"The KKT test of one stored active set (eqs. 14, 16) against z = [u_unc (nu); r (rows)]:\n"
+"idx int64 (k,) ascending, minv (k, k) = (G_aa)^-1, cols (rows, k) = G[:, a],\n"
+"wcols (nu, k) = H^-1 Gamma_a^T. Writes lam (k) and u (nu) when optimal.");
+
+static PyObject *kkt(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 10) {
+        PyErr_SetString(PyExc_TypeError, "kkt takes 10 arguments");
+        return NULL;
+    }
+    double eps_p = PyFloat_AsDouble(args[5]), eps_d = PyFloat_AsDouble(args[6]);
+    Py_ssize_t nu = PyLong_AsSsize_t(args[7]);
+    if (PyErr_Occurred())
+        return NULL;
+    Py_buffer bz, bi;
+    if (PyObject_GetBuffer(args[0], &bz, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    if (PyObject_GetBuffer(args[1], &bi, PyBUF_C_CONTIGUOUS) < 0) {
+        PyBuffer_Release(&bz);
+        return NULL;
+    }
+    Py_ssize_t rows = bz.len / 8 - nu, k = bi.len / 8;
+    PyBuffer_Release(&bz);
+    PyBuffer_Release(&bi);
+    if (nu < 0 || rows < 0 || k > rows) {
+        PyErr_SetString(PyExc_ValueError, "kkt: bad dimensions");
+        return NULL;
+    }
+    const Py_ssize_t size[10] = {nu + rows, k, k * k, rows * k, nu * k, 0, 0, 0, k, nu};
+    Py_buffer b[10];
+    int held = 0, rc = -1;
+    double stack[64], *ra = k <= 64 ? stack : malloc((size_t)(k ? k : 1) * sizeof(double));
+    if (ra == NULL)
+        return PyErr_NoMemory();
+    for (int i = 0; i < 10; i++) {
+        if (i >= 5 && i <= 7)
+            continue;
+        int ok = i == 1 ? get_i64(args[i], &b[i], size[i], "idx")
+                        : get_f64(args[i], &b[i], size[i], i >= 8, "kkt argument");
+        if (ok < 0)
+            goto done;
+        held |= 1 << i;
+    }
+    const double *z = b[0].buf;
+    rc = kkt_check(z + nu, z, b[1].buf, b[2].buf, b[3].buf, b[4].buf, k, rows, nu, eps_p,
+                   eps_d, b[8].buf, b[9].buf, ra);
+done:
+    if (ra != stack)
+        free(ra);
+    for (int i = 0; i < 10; i++)
+        if (held & (1 << i))
+            PyBuffer_Release(&b[i]);
+    if (rc < 0)
+        return NULL;
+    return PyBool_FromLong(rc);
+}
+
 static PyMethodDef tube_methods[] = {
     {"box_bounds", (PyCFunction)(void (*)(void))box_bounds, METH_FASTCALL, box_bounds_doc},
     {"covariance_check", (PyCFunction)(void (*)(void))covariance_check, METH_FASTCALL,
      covariance_check_doc},
+    {"hit_path", (PyCFunction)(void (*)(void))hit_path, METH_FASTCALL, hit_path_doc},
+    {"kkt", (PyCFunction)(void (*)(void))kkt, METH_FASTCALL, kkt_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -356,7 +811,7 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 2
+#define TUBE_KERNEL_API 3
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {

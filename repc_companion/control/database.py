@@ -241,6 +241,11 @@ class ExperienceDatabase:
         b.dirty = False
 
     # ----------------------------------------------------------------- KKT tests
+    def factors(self, eid: int):
+        """(idx int64 (k,), (G_aa)^-1 (k, k), G[:, a] (rows, k), H^-1 Gamma_a^T (Nm, k)) of an
+        entry for the current problem, contiguous; cached until the problem changes."""
+        return self._factor(eid)
+
     def _factor(self, eid: int):
         """(idx, (G_aa)^-1, G[:, a], H^-1 Gamma_a^T) of an entry for the current model."""
         f = self._fac.get(eid)
@@ -248,7 +253,9 @@ class ExperienceDatabase:
             idx = np.asarray(self._entries[eid].active, dtype=np.int64)
             prob = self._prob
             minv = self._block_inverse(idx)
-            f = (idx, minv, np.ascontiguousarray(prob.Gram[:, idx]),
+            if minv is None:                  # the empty active set
+                minv = np.zeros((0, 0))
+            f = (idx, np.ascontiguousarray(minv), np.ascontiguousarray(prob.Gram[:, idx]),
                  np.ascontiguousarray(prob.W[:, idx]))
             self._fac[eid] = f
         return f

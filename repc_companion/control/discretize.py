@@ -106,6 +106,12 @@ class Discretizer:
             self._zoh = zoh(np.asarray(a_c, float), np.asarray(b_c, float),
                             np.asarray(e_c, float), self.dt_s)
 
+    @property
+    def affine_zoh(self):
+        """(A (n, n), B (n, m), e (n,)) of x+ = A x + B u + e for a linear model (then the
+        linearization about any point is c0 = A x + B u + e - x), else None."""
+        return self._zoh
+
     def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The nominal one-period prediction f_d(x, u), shape (n,)."""
         if self._zoh is not None:

@@ -23,6 +23,7 @@ from repc_companion.control.condensed import CondensedProblem, soft_qp
 from repc_companion.control.correction import ModelCorrection
 from repc_companion.control.database import ExperienceDatabase
 from repc_companion.control.discretize import Discretizer
+from repc_companion.control.hit_path import HitPath
 from repc_companion.control.lqr import dare_gain, finite_horizon_lqr
 from repc_companion.control.qp import make_backend
 from repc_companion.control.settings import EPCSettings
@@ -40,6 +41,12 @@ from repc_companion.control.tube import (
     tighten_marginal,
 )
 from repc_companion.vehicle.base import DynamicsModel
+
+
+def _plain(a, shape) -> bool:
+    """``a`` is a C-contiguous float64 ndarray of ``shape`` (what the compiled path takes)."""
+    return (type(a) is np.ndarray and a.shape == shape and a.dtype == np.float64
+            and a.flags.c_contiguous)
 
 
 class Status(StrEnum):
@@ -140,6 +147,12 @@ class RobustEPC:
         self.step_count = 0
         self.last_qp: tuple[np.ndarray, np.ndarray] | None = None  # (h, gamma) of the last cycle
         self._u_star_safe = model.nominal_input(np.zeros(model.n))
+        # The compiled hit path (control/hit_path.py); False: always the numpy step (its
+        # reference in the tests).
+        self.use_hit_path = True
+        self._hit_path = None          # the compiled hit path of the current model version
+        self._cand_key = None          # (last hit, db.changes) of the cached candidate ids
+        self._cand_ids: list[int] = []
         self.stats = {"hits": 0, "misses": 0, "derived": 0, "added": 0, "rejected": 0,
                       "solve_failed": 0, "dropped_requests": 0}
 
@@ -268,6 +281,9 @@ class RobustEPC:
         self.step_count += 1
         now = self.db.tick()
         self._merge_ready()
+        fast = self._fast_step(estimate, reference, correction, now, t0)
+        if fast is not None:
+            return fast
         status, reason = None, ""
         x0 = np.asarray(estimate.x, dtype=float).reshape(-1)
         if x0.shape != (n,) or not math.isfinite(x0.sum()):
@@ -386,6 +402,85 @@ class RobustEPC:
         timings["step_us"] = (time.perf_counter_ns() - t0) / 1e3
         return ControlResult(st, reason, u_app, mu0, dx, du, idx, hit, derived, sat, u_seq,
                              timings)
+
+    # ------------------------------------------------------------ compiled hit path
+    def _fast_step(self, estimate, reference, correction, now, t0) -> ControlResult | None:
+        """The cycle through the compiled hit path (``control.hit_path``) when its inputs are
+        plain float64 arrays of the right shapes and a candidate controller is optimal; None
+        otherwise (the numpy step then runs, from scratch)."""
+        if not self.use_hit_path:
+            return None
+        hp = self._hit_path
+        if hp is None or hp.version != self._ver or hp.prob is not self._prob:
+            if self._ver is None or HitPath.why_not(self) is not None:
+                return None
+            hp = self._hit_path = HitPath(self)
+        n, m, N = hp.n, hp.m, hp.N
+        x0, cov = estimate.x, estimate.cov
+        if not (_plain(x0, (n,)) and _plain(cov, (n, n)) and _plain(reference, (N, n))):
+            return None
+        v = estimate.meas_cov
+        if v is None:
+            v = self.s.meas_noise
+        else:
+            p = self.s.meas_matrix.shape[0]
+            if not _plain(v, (p, p)) or kernels.compiled.covariance_check(v, p, 1e-9,
+                                                                          1e-12) != 0:
+                return None
+        qt = self._belief.compiled_products(v)
+        if qt is None:
+            return None
+        if correction is None:
+            rho, u_comp = hp.zero_rho, hp.zero_u
+        else:
+            rho, u_comp = correction.rho_hat, correction.u_comp
+            if not (_plain(rho, (n,)) and _plain(u_comp, (m,))):
+                return None
+        u_star = self.model.nominal_input(x0)
+        if not _plain(u_star, (m,)):
+            return None
+        db = self.db
+        t1 = time.perf_counter_ns()
+        res = hp.run(qt, x0, cov, reference, rho, u_comp, u_star, self._hit_candidates(),
+                     (db.eps_primal, db.eps_dual))
+        if res is None:
+            return None
+        t2 = time.perf_counter_ns()
+        eid, lam, a = res
+        self._u_star_safe = u_star
+        db._hit(db.get(eid), a["u_seq"], lam, now, 1, 0)
+        self.stats["hits"] += 1
+        self.last_qp = (a["h"], a["gamma"])
+        self._after_step()
+        return ControlResult(Status.OK, "", a["u_app"], a["mu0"], a["dx"], a["du"], eid, True,
+                             False, a["saturated"], a["u_seq"],
+                             {"hit_path_us": (t2 - t1) / 1e3, "query_us": (t2 - t1) / 1e3,
+                              "step_us": (time.perf_counter_ns() - t0) / 1e3})
+
+    def _hit_candidates(self):
+        """[(entry id, factors)] the database tries first, in its order: the last hit, then
+        its time-shifted sets while they are stored (one that is not stored would be derived,
+        which the numpy step does). Cached per (last hit, table revision)."""
+        db = self.db
+        last = db.get(db.last_hit)
+        if last is None:
+            return []
+        key = (last.id, db.changes, self._ver)
+        if key != self._cand_key:
+            ids = [last.id]
+            for keep_tail in (True, False):
+                eid = db.find(self._prob.shift_rows(last.active, keep_tail))
+                if eid < 0:
+                    break
+                ids.append(eid)
+            self._cand_ids, self._cand_key = ids, key
+        return [(eid, db.factors(eid)) for eid in self._cand_ids]
+
+    def prepare_next(self) -> None:
+        """Off the latency path (after the setpoint is sent): the next cycle's candidate
+        controllers and their factors, so that the compiled hit path finds them cached."""
+        if self._hit_path is not None and self._ver is not None:
+            self._hit_candidates()
 
     def _reference(self, reference, x0):
         n, N = self.model.n, self.s.horizon

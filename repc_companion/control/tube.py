@@ -274,6 +274,13 @@ class BeliefPropagator:
                                                                axis=2))
         return self._pi is not None
 
+    def compiled_products(self, v):
+        """The compiled kernel's cached products for noise ``v`` ((N, 2n, 2n), see ``box``),
+        or None when the fast path does not apply to it (or the kernel is not used)."""
+        if self.impl != "c" or not self._update_v(v):
+            return None
+        return self._qt
+
     def _fast(self, sigma0):
         """Sigma_0..Sigma_N (N + 1, n, n) by X_k Y_k^-1, or None when the direct recursion
         must run (singular Y_k, a non-finite entry or a diagonal < -1e-12)."""

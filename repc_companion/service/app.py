@@ -84,6 +84,9 @@ class CompanionApp:
         self._t_offset = None
         self._t_ap = 0.0     # autopilot clock (its time_usec + time since the sample arrived)
         self._state_new = False   # a state sample arrived since the last cycle
+        self._cycle_here = False  # trigger: state -> the listener runs the cycle
+        self._cycles_here = 0     # cycles the listener ran since the loop last woke
+        self._cycle_error = None  # an exception of a listener-run cycle, for run() to raise
         self._wake = None         # the future the loop waits on (trigger: state)
         self.pub = None
         self.flog = None
@@ -292,16 +295,28 @@ class CompanionApp:
 
     # ------------------------------------------------------------------ state trigger
     def _on_state(self, *_):
-        """A new state sample (link listener): wake the loop now."""
+        """A new state sample (link listener, inside the reader's callback). While the loop
+        runs with ``loop.trigger: state`` the cycle runs right here, before the rest of the
+        datagram and without an event-loop round trip; the loop is then woken for its
+        bookkeeping. An exception of the cycle is kept and raised by the loop (never
+        swallowed by the link's listener guard)."""
         self._state_new = True
+        if self._cycle_here and self._cycle_error is None:
+            self._state_new = False
+            try:
+                self._one_cycle(None, arrival=True)
+            except BaseException as exc:   # re-raised by run(): the daemon stops on a bug
+                self._cycle_error = exc
+            self._cycles_here += 1
         fut = self._wake
         if fut is not None and not fut.done():
             fut.set_result(None)
 
     async def _wait_state(self, fallback_s: float) -> bool:
-        """Until a new sample arrives (True) or the monotonic time ``fallback_s`` (False).
-        One future and one timer handle: no task per cycle, nothing left behind."""
-        if not self._state_new:
+        """Until a state sample arrived (True: its cycle ran in ``_on_state`` or, outside the
+        flight loop, it is pending) or the monotonic time ``fallback_s`` (False). One future
+        and one timer handle: no task per cycle, nothing left behind."""
+        if not self._state_new and not self._cycles_here:
             loop = asyncio.get_running_loop()
             fut = loop.create_future()
             self._wake = fut
@@ -311,7 +326,11 @@ class CompanionApp:
             finally:
                 timer.cancel()
                 self._wake = None
-        arrived, self._state_new = self._state_new, False
+        if self._cycle_error is not None:
+            raise self._cycle_error
+        arrived = self._state_new or self._cycles_here > 0
+        self._state_new = False
+        self._cycles_here = 0
         return arrived
 
     # ------------------------------------------------------------------ run
@@ -350,9 +369,10 @@ class CompanionApp:
         try:
             while not stop.is_set():
                 if s.loop.trigger == "state":
+                    self._cycle_here = True
                     fallback = time.monotonic() + s.loop.state_timeout_s
-                    arrived = await self._wait_state(fallback)
-                    self._one_cycle(None if arrived else fallback, arrival=arrived)
+                    if not await self._wait_state(fallback):
+                        self._one_cycle(fallback)     # no sample in time: the fallback cycle
                 else:
                     delay = deadline - time.monotonic()
                     if delay > 0:
@@ -386,6 +406,7 @@ class CompanionApp:
                     break
                 await asyncio.sleep(0)
         finally:
+            self._cycle_here = False
             await self._shutdown()
         return 0
 

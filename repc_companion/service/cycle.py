@@ -174,11 +174,14 @@ class ControlCycle:
         return self.mission.horizon(mission_t_s, self.dt_s, self.ctrl.s.horizon)
 
     def after_send(self) -> None:
-        """Off the latency path, once the setpoint is out: the learner update for the last
+        """Off the latency path, once the setpoint is out: the last cycle's telemetry payloads
+        (``CycleOutput.state``, ``control``, ``tube``), the learner update for the last
         transition, then the next cycle's mission horizon (one period ahead of this one's)."""
+        self._fill_telemetry()
         if self._to_learn is not None:
             self.adapt.observe(*self._to_learn)
             self._to_learn = None
+        self.ctrl.prepare_next()
         t = self._last_mission_t
         self._last_mission_t = None
         if t is None or self.mission is None:
@@ -251,7 +254,7 @@ class ControlCycle:
         if dec.reset_learners:
             self.adapt.reset()
         out = CycleOutput(None, dec.command, list(dec.events))
-        result = None
+        result = ref = None
         if dec.setpoint == Setpoint.CONTROLLER and finite:
             airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3
             if self._x_prev is not None and self._u_prev is not None and airborne:
@@ -271,17 +274,6 @@ class ControlCycle:
             self._u_prev = result.u_applied
             self._x_prev = x
             self._filter_command(result.u_applied)
-            out.control = {"u_ned_m_s2": result.u_applied,
-                           "controller_index": result.controller_index, "hit": result.hit,
-                           "query_us": result.timings_us.get("query_us", 0.0)
-                           + result.timings_us.get("intermediate_us", 0.0),
-                           "mode": dec.state.value, "status": result.status.value,
-                           "setpoint_pos_ned_m": ref[0, :3], "setpoint_vel_ned_m_s": ref[0, 3:6],
-                           "q_wxyz_cmd": out.setpoint[0], "thrust_norm": out.setpoint[1]}
-            mt = dec.mission_t_s
-            out.lap = (-1 if mt is None or mt < self.takeoff_s
-                       else int(self.base_mission.lap_index(mt - self.takeoff_s)))
-            out.tube = {"delta_x": result.delta_x[:, :6], "delta_u": result.delta_u}
             self.counts["controller"] += 1
         elif dec.setpoint in (Setpoint.HOVER_LEVEL, Setpoint.CONTROLLER):
             out.setpoint = self.hover_setpoint()
@@ -295,19 +287,43 @@ class ControlCycle:
             self.counts["none"] += 1
         if finite:
             self._pos_prev = x[:3].copy()
-            d = np.diag(cov)[:6]
-            out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:6],
-                         "cov_diag": d if np.isfinite(d).all() else np.full(6, np.nan),
-                         "vo_quality_pct": int(odom.quality_pct), "time_usec": int(odom.time_usec),
-                         "q_wxyz": odom.q_wxyz, "age_s": inp.odometry_age_s,
-                         "reset_counter": int(odom.reset_counter)}
         out.result = result
-        if out.control is not None:
-            out.control["cycle_us"] = (time.perf_counter_ns() - t0) / 1e3
+        # The telemetry payloads are built by ``after_send`` (off the latency path).
+        self._tel = (out, dec, ref, odom if finite else None, x, cov, inp.odometry_age_s,
+                     time.perf_counter_ns() - t0)
         return out
 
     _mission_t_hint = None
     _to_learn = None
+    _tel = None
+
+    def _fill_telemetry(self) -> None:
+        """The last cycle's ``state``, ``control`` and ``tube`` payloads (telemetry fields)."""
+        if self._tel is None:
+            return
+        out, dec, ref, odom, x, cov, age_s, cycle_ns = self._tel
+        self._tel = None
+        result = out.result
+        if result is not None:
+            tu = result.timings_us
+            out.control = {"u_ned_m_s2": result.u_applied,
+                           "controller_index": result.controller_index, "hit": result.hit,
+                           "query_us": tu.get("query_us", 0.0) + tu.get("intermediate_us", 0.0),
+                           "mode": dec.state.value, "status": result.status.value,
+                           "setpoint_pos_ned_m": ref[0, :3], "setpoint_vel_ned_m_s": ref[0, 3:6],
+                           "q_wxyz_cmd": out.setpoint[0], "thrust_norm": out.setpoint[1],
+                           "cycle_us": cycle_ns / 1e3}
+            mt = dec.mission_t_s
+            out.lap = (-1 if mt is None or mt < self.takeoff_s
+                       else int(self.base_mission.lap_index(mt - self.takeoff_s)))
+            out.tube = {"delta_x": result.delta_x[:, :6], "delta_u": result.delta_u}
+        if odom is not None:
+            d = np.diag(cov)[:6]
+            out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:6],
+                         "cov_diag": d if np.isfinite(d).all() else np.full(6, np.nan),
+                         "vo_quality_pct": int(odom.quality_pct), "time_usec": int(odom.time_usec),
+                         "q_wxyz": odom.q_wxyz, "age_s": age_s,
+                         "reset_counter": int(odom.reset_counter)}
 
     @property
     def finished(self) -> bool:

@@ -14,6 +14,9 @@ def _bare_app() -> CompanionApp:
     app = CompanionApp.__new__(CompanionApp)      # only the trigger state, no sockets
     app._state_new = False
     app._wake = None
+    app._cycle_here = False
+    app._cycles_here = 0
+    app._cycle_error = None
     return app
 
 
@@ -60,3 +63,47 @@ def test_without_samples_the_fallback_ends_the_wait_and_leaves_no_timer():
     assert pending == []
     app._on_state()                           # a late sample after the fallback: kept
     assert app._state_new is True
+
+
+def test_in_the_flight_loop_the_sample_runs_its_cycle_in_the_listener():
+    """While the loop runs (``_cycle_here``) the listener runs the cycle at once, marked as
+    triggered by the sample, and the wait then returns without a second cycle to run."""
+    app = _bare_app()
+    app._cycle_here = True
+    ran = []
+    app._one_cycle = lambda deadline, arrival=False: ran.append((deadline, arrival))
+
+    async def main():
+        asyncio.get_running_loop().call_later(0.01, app._on_state)
+        return await app._wait_state(time.monotonic() + 5.0)
+
+    assert asyncio.run(main()) is True
+    assert ran == [(None, True)]
+    assert app._state_new is False and app._cycles_here == 0
+
+
+def test_an_exception_of_a_listener_cycle_is_raised_by_the_loop():
+    """A bug in the cycle must stop the daemon (systemd restarts it), not vanish in the link's
+    listener guard; the sample after it runs no further cycle."""
+    app = _bare_app()
+    app._cycle_here = True
+    calls = []
+
+    def broken(deadline, arrival=False):
+        calls.append(arrival)
+        raise ZeroDivisionError("bug in the cycle")
+
+    app._one_cycle = broken
+    app._on_state()
+    app._on_state()
+
+    async def main():
+        return await app._wait_state(time.monotonic() + 5.0)
+
+    try:
+        asyncio.run(main())
+    except ZeroDivisionError as exc:
+        assert "bug in the cycle" in str(exc)
+    else:
+        raise AssertionError("the cycle's exception was swallowed")
+    assert calls == [True]

@@ -1,0 +1,166 @@
+"""The compiled hit path (``control/hit_path.py``, ``_tube_kernel.hit_path``) == the numpy step.
+
+Two controllers with the daemon's configuration (lag model, N = 25, belief propagation, box
+tightening, anchored/monotone/paper tubes) see the same seeded closed loop: one runs the
+compiled path, the other only the numpy step. Every cycle must agree (status, hit, entry,
+command, mu_0, tube, input sequence), the compiled path must have served most cycles, and the
+loop must include projected starts (eq. 19's clip). The cases the kernel hands back (invalid
+covariance, NaN state, a state outside the nominal set, ...) are checked one by one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from repc_companion.config import build_settings
+from repc_companion.control import kernels
+from repc_companion.control.hit_path import HitPath
+from repc_companion.control.robust_epc import Estimate, RobustEPC, Status
+from repc_companion.demo.run import demo_config
+
+pytestmark = pytest.mark.skipif(kernels.compiled is None, reason=kernels.UNAVAILABLE_REASON)
+
+
+@pytest.fixture(autouse=True)
+def _kernel_env(monkeypatch):
+    monkeypatch.delenv(kernels.ENV_VAR, raising=False)
+
+
+def _settings(tmp_path, tube: str):
+    cfg = demo_config("linear_noise", "robust-epc", 5000, 5001, tmp_path, True, "px4",
+                      {"controller": {"tube": tube}})
+    return build_settings(cfg)
+
+
+def _ctrl_settings(settings):
+    """The daemon's controller settings with new controllers solved inline (no worker)."""
+    return dataclasses.replace(settings.controller, solve_mode="inline")
+
+
+def _pair(settings):
+    fast = RobustEPC(settings.model, _ctrl_settings(settings))
+    ref = RobustEPC(settings.model, _ctrl_settings(settings))
+    ref.use_hit_path = False
+    return fast, ref
+
+
+def _assert_same(a, b):
+    assert a.status == b.status and a.hit == b.hit and a.derived == b.derived
+    assert a.controller_index == b.controller_index
+    assert a.saturated == b.saturated
+    np.testing.assert_allclose(a.u_applied, b.u_applied, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.mu0, b.mu0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.delta_x, b.delta_x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a.delta_u, b.delta_u, rtol=1e-12, atol=1e-15)
+    if b.u_sequence is not None:
+        np.testing.assert_allclose(a.u_sequence, b.u_sequence, rtol=0, atol=1e-9)
+
+
+class _Loop:
+    """A seeded closed loop along a line at 95 % of the velocity limit, with a noisy state,
+    a time-varying covariance and two measurement-noise levels."""
+
+    def __init__(self, settings, seed: int):
+        self.rng = np.random.default_rng(seed)
+        self.ctrl = RobustEPC(settings.model, _ctrl_settings(settings))
+        n = self.ctrl.model.n
+        self.vmax = float(settings.controller.state_constraints.g[0])
+        self.x = np.zeros(n)
+        self.x[2], self.x[8] = -1.0, -9.80665
+        self.V = (np.diag([1e-4] * 3 + [4e-4] * 3), np.diag([4e-4] * 3 + [2.5e-3] * 3))
+
+    def sample(self, k: int):
+        """(Estimate, reference (N, n)) of cycle ``k``."""
+        ctrl, x = self.ctrl, self.x
+        n, N, dt = ctrl.model.n, ctrl.s.horizon, ctrl.s.dt_s
+        t = k * dt
+        speed = 0.95 * self.vmax * min(1.0, t / 1.0) * (1 if (t // 3.0) % 2 == 0 else -1)
+        ref = np.zeros((N, n))
+        ref[:, 1] = x[1] + speed * dt * np.arange(1, N + 1)
+        ref[:, 2] = -1.0
+        ref[:, 4] = speed
+        ref[:, 8] = -9.80665
+        s_pos, s_vel = 0.01 + 0.01 * abs(np.sin(0.7 * t)), 0.02 + 0.03 * abs(np.sin(0.3 * t))
+        cov = np.diag([s_pos ** 2] * 3 + [s_vel ** 2] * 3 + [0.09] * (n - 6))
+        return Estimate(x.copy(), cov, self.V[(k // 150) % 2]), ref
+
+    def advance(self, u):
+        self.x = self.ctrl.disc.predict(self.x, u)
+        self.x[:6] += self.rng.normal(0.0, [0.002] * 3 + [0.01] * 3)
+
+
+@pytest.mark.parametrize("tube,seed", [("anchored", 0), ("anchored", 1), ("monotone", 2),
+                                       ("paper", 3)])
+def test_compiled_hit_path_equals_the_numpy_step_in_a_closed_loop(tmp_path, tube, seed):
+    settings = _settings(tmp_path, tube)
+    fast, ref = _pair(settings)
+    assert "no model version" in HitPath.why_not(fast)
+    served = projected = saturated = 0
+    sim = _Loop(settings, seed)
+    for k in range(900):
+        est, r = sim.sample(k)
+        a = fast.step(est, r)
+        b = ref.step(est, r)
+        _assert_same(a, b)
+        served += "hit_path_us" in a.timings_us
+        projected += a.hit and bool(np.any(a.mu0 != est.x))
+        saturated += a.saturated
+        sim.advance(b.u_applied)
+        fast.prepare_next()
+    assert len(fast.db) == len(ref.db) and fast.stats["hits"] == ref.stats["hits"]
+    assert served >= 0.6 * 900, served
+    assert projected > 0            # eq. 19's clip ran in the kernel, not only x0 = mu0
+    assert fast._hit_path is not None
+
+
+def _warm(tmp_path):
+    settings = _settings(tmp_path, "anchored")
+    fast, ref = _pair(settings)
+    sim = _Loop(settings, 7)
+    for k in range(120):
+        est, r = sim.sample(k)
+        fast.step(est, r)
+        sim.advance(ref.step(est, r).u_applied)
+    return fast, ref, est, r
+
+
+@pytest.mark.parametrize("case", ["nan_state", "bad_cov", "outside", "nan_reference",
+                                  "short_reference", "bad_meas_cov", "nan_correction"])
+def test_cases_the_kernel_hands_back_run_the_numpy_step(tmp_path, case):
+    fast, ref, est, r = _warm(tmp_path)
+    x, cov, V = est.x.copy(), est.cov.copy(), est.meas_cov
+    corr = None
+    if case == "nan_state":
+        x[3] = np.nan
+    elif case == "bad_cov":
+        cov[0, 1] = 1.0                         # not symmetric
+    elif case == "outside":
+        x[4] = 10.0                             # far beyond the velocity limit
+    elif case == "nan_reference":
+        r = r.copy()
+        r[3, 1] = np.nan
+    elif case == "short_reference":
+        r = r[:5]
+    elif case == "bad_meas_cov":
+        V = -np.eye(6)
+    else:
+        from repc_companion.control.correction import ModelCorrection
+        corr = ModelCorrection(np.full(x.shape, np.nan), np.zeros(3))
+    e = Estimate(x, cov, V)
+    a, b = fast.step(e, r, corr), ref.step(e, r, corr)
+    assert "hit_path_us" not in a.timings_us
+    _assert_same(a, b)
+    if case == "nan_state":
+        assert a.status == Status.BAD_ESTIMATE
+
+
+def test_why_not_names_the_configurations_it_does_not_cover(tmp_path):
+    cfg = demo_config("linear_noise", "epc", 5000, 5001, tmp_path, True, "px4", {})
+    s = build_settings(cfg)
+    ctrl = RobustEPC(s.model, s.controller)
+    assert "experience/none/box" in HitPath.why_not(ctrl)
+    fast, _ref, _e, _r = _warm(tmp_path)
+    assert HitPath.why_not(fast) is None
