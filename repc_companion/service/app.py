@@ -25,6 +25,7 @@ from repc_companion.link.connection import MavlinkConnection
 from repc_companion.link.state_source import StateSource
 from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.dbstore import DatabaseStore
+from repc_companion.service.gcpacer import GcPacer
 from repc_companion.service.notify import Notifier
 from repc_companion.service.stats import Ring
 from repc_companion.service.supervisor import Command, State
@@ -62,6 +63,7 @@ class CompanionApp:
         self.summary_path = summary_path
         self.worker = SolveWorker(self.ctrl.make_solver())
         self.notifier = Notifier()
+        self.gc = GcPacer()               # garbage collection after the send, not in a cycle
         self.cycle_us = Ring()
         self.state_to_setpoint_us = Ring()   # state datagram seen -> setpoint sent
         # ... and its parts: datagram seen -> cycle start (parse, decode, wake-up), the cycle's
@@ -249,6 +251,7 @@ class CompanionApp:
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
         self._publish(self._t_ap, out)
+        self.gc.after_send()
         self.healthy = True
 
     def _publish(self, now: float, out) -> None:
@@ -360,6 +363,7 @@ class CompanionApp:
         self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
         self.notifier.ready(f"{s.mode} on {s.link.url}")
+        self.gc.start()
         wd_period = Notifier.watchdog_interval_s()
         last_wd = time.monotonic()
         period = 1.0 / s.loop.rate_hz
@@ -407,6 +411,7 @@ class CompanionApp:
                 await asyncio.sleep(0)
         finally:
             self._cycle_here = False
+            self.gc.stop()
             await self._shutdown()
         return 0
 
@@ -455,6 +460,7 @@ class CompanionApp:
                 "state_to_setpoint_parts_us": {k: r.summary() for k, r in
                                                self.parts_us.items()},
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
+                "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected},
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
                 "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,
@@ -472,7 +478,10 @@ def _release(fut: asyncio.Future) -> None:
 def run_daemon(settings: Settings, summary_path: str | None = None) -> int:
     """Run until SIGTERM/SIGINT, the end of the flight, or ``loop.duration_s``."""
     pin_blas_threads()
-    sys.setswitchinterval(0.001)  # background threads hand the GIL back quickly
+    # A background thread (telemetry encoding, flight log, solver worker) holding the GIL when
+    # a state sample arrives hands it over after at most this long (CPython's default is
+    # 5 ms, longer than the whole latency budget).
+    sys.setswitchinterval(0.0002)
     app = CompanionApp(settings, summary_path=summary_path)
 
     async def main():

@@ -89,45 +89,70 @@ class ControlCycle:
 
     # -------------------------------------------------------------- helpers
     def _estimate(self, odom: Odometry):
-        """Controller state [p, v] (6,) or [p, v, a] (9,) with the lag model, its covariance,
-        the measurement noise V (6, 6) and whether the covariance is usable."""
+        """Controller state [p, v] (6,) or [p, v, a] (9,) with the lag model, its covariance
+        (n, n), the measurement noise V (6, 6), whether the covariance is usable and whether
+        the state is finite. Few numpy calls: this runs between the sample and the setpoint."""
         n = self.ctrl.model.n
-        x = np.concatenate([odom.pos_ned_m, odom.vel_ned_m_s, self._thrust_acc(odom)[: n - 6]])
-        cov = np.zeros((n, n))
+        xs = odom.pos_ned_m.tolist() + odom.vel_ned_m_s.tolist()
         if n > 6:
-            cov[6:, 6:] = np.eye(n - 6) * self.A_SIGMA_M_S2 ** 2
+            xs += self._thrust_acc(odom)[: n - 6]
+        x = np.array(xs)
+        finite = all(map(math.isfinite, xs))
         ok = odom.pose_cov is not None and odom.vel_cov is not None
         if ok:
+            cov = self._cov_template.copy()
             cov[:3, :3] = odom.pose_cov[:3, :3]
             cov[3:6, 3:6] = odom.vel_cov[:3, :3]
             ok = odom.pose_cov_info.usable and odom.vel_cov_info.usable
         else:
-            cov[:] = np.nan
+            cov = np.full((n, n), np.nan)
         noise = measurement_noise_from_odometry(odom, self.s.noise)
-        return x, cov, noise.V, ok
+        return x, cov, noise.V, ok, finite
 
     A_SIGMA_M_S2 = 0.3   # uncertainty of the thrust-acceleration estimate (lag model)
 
-    def _thrust_acc(self, odom: Odometry) -> np.ndarray:
-        """Thrust acceleration the vehicle produces now: the magnitude of the lag-filtered
-        command along the measured body -z axis (the commanded vector if no attitude)."""
+    @property
+    def _cov_template(self) -> np.ndarray:
+        """(n, n) zeros with the lag states' variance A_SIGMA_M_S2**2 on their diagonal."""
+        t = self.__dict__.get("_cov_tpl")
+        if t is None:
+            n = self.ctrl.model.n
+            t = np.zeros((n, n))
+            if n > 6:
+                t[6:, 6:] = np.eye(n - 6) * self.A_SIGMA_M_S2 ** 2
+            self._cov_tpl = t
+        return t
+
+    def _thrust_acc(self, odom: Odometry) -> list[float]:
+        """Thrust acceleration the vehicle produces now (3 floats): the magnitude of the
+        lag-filtered command along the measured body -z axis (the commanded vector if no
+        attitude)."""
         a = self._a_filt
         q = odom.q_wxyz
         if q is None:
-            return a.copy()
+            return a.tolist()
         w, x, y, z = q.tolist()
         if not all(math.isfinite(v) for v in (w, x, y, z)):
-            return a.copy()
-        mag = -math.sqrt(float(a @ a))
-        return np.array([mag * 2 * (x * z + w * y), mag * 2 * (y * z - w * x),
-                         mag * (1 - 2 * (x * x + y * y))])
+            return a.tolist()
+        a0, a1, a2 = a.tolist()
+        mag = -math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        return [mag * 2 * (x * z + w * y), mag * 2 * (y * z - w * x),
+                mag * (1 - 2 * (x * x + y * y))]
 
     def _filter_command(self, u: np.ndarray) -> None:
+        """The command just given, for the lag filter of the thrust acceleration: applied by
+        ``after_send`` (or at the next cycle's start), off the latency path."""
+        self._u_filter = u
+
+    def _apply_filter(self) -> None:
+        u, self._u_filter = self._u_filter, None
         lag = getattr(self.ctrl.model, "lag_s", None)
-        if lag is None:
+        if u is None or lag is None:
             return
         k = 1.0 - math.exp(-self.dt_s / lag)
         self._a_filt = self._a_filt + k * (u - self._a_filt)
+
+    _u_filter = None
 
     def _setpoint_level(self, thrust_norm: float):
         return self._q_level, float(thrust_norm)
@@ -178,6 +203,7 @@ class ControlCycle:
         (``CycleOutput.state``, ``control``, ``tube``), the learner update for the last
         transition, then the next cycle's mission horizon (one period ahead of this one's)."""
         self._fill_telemetry()
+        self._apply_filter()
         if self._to_learn is not None:
             self.adapt.observe(*self._to_learn)
             self._to_learn = None
@@ -206,19 +232,22 @@ class ControlCycle:
     # -------------------------------------------------------------- the cycle
     def run(self, now_s: float, inp: CycleInputs) -> CycleOutput:
         t0 = time.perf_counter_ns()
+        if self._u_filter is not None:     # after_send was not called after the last cycle
+            self._apply_filter()
         self.cycles += 1
         odom = inp.odometry
         x = cov = V = None
         finite = cov_ok = False
         if odom is not None:
-            x, cov, V, cov_ok = self._estimate(odom)
-            finite = bool(np.isfinite(x).all())
+            x, cov, V, cov_ok, finite = self._estimate(odom)
         hb = inp.heartbeat
         in_offboard = bool(hb is not None and hb.in_offboard)
         armed = bool(hb is not None and hb.armed)
         landed = True
         if finite and self._ground_z is not None:
-            landed = (x[2] > self._ground_z - 0.15) and float(np.linalg.norm(x[3:6])) < 0.3
+            vn, ve, vd = x[3:6].tolist()
+            landed = (x[2] > self._ground_z - 0.15) and math.sqrt(vn * vn + ve * ve
+                                                                  + vd * vd) < 0.3
         elif finite:
             landed = not armed
         mission_t = None

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from repc_companion.vehicle.frames import quat_to_rotation_matrix, rotation_matrix_to_quat
+from repc_companion.vehicle.frames import quat_to_rotation_matrix, rotation_rows_to_quat
 from repc_companion.vehicle.quadrotor import VehicleParams
 from repc_companion.vehicle.thrust_curve import ThrustCurve
 
@@ -116,6 +116,11 @@ def attitude_from_body_z(
         ``[x_b y_b z_b]`` as columns.
     """
     z_b = z_b_ned if isinstance(z_b_ned, tuple) else np.asarray(z_b_ned, dtype=float).tolist()
+    return np.array(_body_axes(z_b, yaw_rad, zyx_yaw_exact)).T
+
+
+def _body_axes(z_b, yaw_rad: float, zyx_yaw_exact: bool):
+    """(x_b, y_b, z_b) of ``attitude_from_body_z`` as 3-float tuples (the matrix's columns)."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     if zyx_yaw_exact:
         x_b = _unit(_cross((-s, c, 0.0), z_b))
@@ -123,7 +128,7 @@ def attitude_from_body_z(
     else:
         y_b = _unit(_cross(z_b, (c, s, 0.0)))
         x_b = _cross(y_b, z_b)
-    return np.array([x_b, y_b, z_b]).T
+    return x_b, y_b, tuple(z_b)
 
 
 def _cross(a, b) -> tuple[float, float, float]:
@@ -219,8 +224,9 @@ def thrust_vector_to_setpoint(
     u_app, tilt_clamped, thrust_sat, inverted = _limit_thrust_vector(u, params, a_max, a_min)
     mag = math.sqrt(u_app[0] * u_app[0] + u_app[1] * u_app[1] + u_app[2] * u_app[2])
     z_b = (-u_app[0] / mag, -u_app[1] / mag, -u_app[2] / mag)
-    rot = attitude_from_body_z(z_b, yaw_rad, zyx_yaw_exact)
-    q = rotation_matrix_to_quat(rot)
+    x_b, y_b, _z = _body_axes(z_b, yaw_rad, zyx_yaw_exact)
+    # the rotation matrix's rows are (x_b[i], y_b[i], z_b[i]): its columns are the axes
+    q = np.array(rotation_rows_to_quat([(x_b[i], y_b[i], z_b[i]) for i in range(3)]))
     thrust_n = mass * mag
     thrust_norm = curve.throttle(thrust_n)
     realized_n = curve.thrust_n(thrust_norm)

@@ -94,10 +94,15 @@ def rotation_matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     r = np.asarray(rot, dtype=float)
     if r.shape != (3, 3):
         raise ValueError(f"rot must have shape (3, 3), got {r.shape}")
-    r = r.tolist()                 # plain floats: 3x3 scalar arithmetic, every cycle
+    return np.array(rotation_rows_to_quat(r.tolist()))
+
+
+def rotation_rows_to_quat(r) -> list[float]:
+    """``rotation_matrix_to_quat`` on plain floats: ``r`` 3 rows of 3 floats; the unit
+    quaternion (``w >= 0``) as 4 floats. Raises ValueError when it cannot be normalized."""
     trace = r[0][0] + r[1][1] + r[2][2]
     # Pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 as the pivot for numerical stability
-    # (the first of equal ones, as numpy's argmax; NaN input ends in quat_normalize's error).
+    # (the first of equal ones, as numpy's argmax; NaN input ends in the norm's error).
     pivots = (trace, r[0][0], r[1][1], r[2][2])
     k = max(range(4), key=lambda i: (pivots[i], -i)) if trace == trace else 0
     if k == 0:
@@ -112,7 +117,11 @@ def rotation_matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * math.sqrt(max(1.0 + r[2][2] - r[0][0] - r[1][1], 0.0))
         q = [(r[1][0] - r[0][1]) / s, (r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s]
-    return quat_normalize(np.array(q))
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if not math.isfinite(norm) or norm < _EPS_NORM:
+        raise ValueError(f"q_wxyz cannot be normalized: norm={norm!r}")
+    f = -1.0 / norm if q[0] < 0.0 else 1.0 / norm
+    return [q[0] * f, q[1] * f, q[2] * f, q[3] * f]
 
 
 def euler_zyx_to_quat(yaw_rad: float, pitch_rad: float, roll_rad: float) -> np.ndarray:
