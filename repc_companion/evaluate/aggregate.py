@@ -134,6 +134,11 @@ def summarize(entry: dict) -> dict:
         "cross_track_mean_per_lap": [_lap_means(recs, "cross_track_mean_m", i)
                                      for i in range(3)],
         "cross_track_std_per_lap": [_lap_means(recs, "cross_track_std_m", i) for i in range(3)],
+        # per flight, per lap (north, east, down): a claim on each flight, not on the mean
+        "cross_track_mean_by_flight": [[lap["cross_track_mean_m"] for lap in r["details"]["laps"]]
+                                       for r in recs],
+        "cross_track_std_by_flight": [[lap["cross_track_std_m"] for lap in r["details"]["laps"]]
+                                      for r in recs],
         "rows": row_frequencies(recs, alpha),
         "status_steps": _sum_dicts([r["details"].get("status_steps", {}) for r in recs]),
         "query_us": {p: _timing(recs, "query_us", p) for p in ("all", "hit", "intermediate")},

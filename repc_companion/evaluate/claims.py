@@ -14,8 +14,19 @@ FEWER_FACTOR = 5
 #: A fixed-bound flight "tracks" when it completes and its mean tracking error stays below
 #: half the circle's radius (1 m in vertical_circle_noise_low).
 TRACK_MEAN_ERROR_M = 0.5
-#: "near zero-mean": |mean| of the signed cross-track error at most half its spread.
+#: "near zero-mean" (A3, the paper's Fig. 8): the last lap's signed cross-track error has
+#: |mean| at most half its spread, or at most ZERO_MEAN_ABS_M. A lap mean under the plant's
+#: turbulence (crosswind_linear: 0.3 m/s, 0.8 s correlation, against ~4 s laps) scatters by
+#: about 1 cm from lap to lap, so a smaller mean is not resolved by one flight; 2 cm is twice
+#: that. With a 1-cm std the ratio alone would ask for a 5-mm mean. ...
 ZERO_MEAN_RATIO = 0.5
+ZERO_MEAN_ABS_M = 0.02
+#: ... and it is far below the unadapted offset: at most this fraction of the last-lap |mean|
+#: of EPC without adaptation (the fraction the closed-loop tests of tests/adaptation ask for).
+UNADAPTED_FRACTION = 0.1
+#: A2: the plant injects its extra position noise below this altitude
+#: (sim/repc_sim/scenarios/vertical_circle_noise_low.yaml, noise_regions).
+NOISE_BELOW_ALT_M = 1.0
 
 
 def _g(groups, scenario, variant):
@@ -63,7 +74,43 @@ def tracks(g: dict) -> bool:
     return g["completed"] == g["runs"] and max(means) <= TRACK_MEAN_ERROR_M
 
 
-def fixed_bound(groups, scenario="vertical_circle_noise_low") -> dict:
+def _tube_samples(rec: dict) -> dict | None:
+    """The logged tube of one flight joined with the truth at its samples: per tube sample the
+    largest velocity bound over the horizon (T,) and the stage-1 bound (T, 3) in m/s, the true
+    position (T, 3) and velocity (T, 3); None without a tube. Only samples inside the truth."""
+    tube, ser = rec["series"]["tube"], rec["series"]
+    if not tube.get("t_s"):
+        return None
+    tt = np.asarray(ser["t_s"], dtype=float)
+    tq = np.asarray(tube["t_s"], dtype=float)
+    idx = np.clip(np.searchsorted(tt, tq), 0, len(tt) - 1)
+    inside = (tq >= tt[0]) & (tq <= tt[-1])
+    return {"dvel_max": np.asarray(tube["dvel_max"], dtype=float).max(axis=1)[inside],
+            "dvel_stage1": np.asarray(tube["dvel_stage1"], dtype=float)[inside],
+            "pos": np.asarray(ser["pos_ned_m"], dtype=float)[idx][inside],
+            "vel": np.asarray(ser["vel_ned_m_s"], dtype=float)[idx][inside]}
+
+
+def bound_by_region(records, scenario="vertical_circle_noise_low",
+                    below_alt_m=NOISE_BELOW_ALT_M) -> dict:
+    """Robust EPC's largest velocity bound (over the horizon, and at stage 1) inside and
+    outside the noise region, pooled over its flights: does the bound vary at all?"""
+    out = {"noisy": [], "quiet": [], "noisy_stage1": [], "quiet_stage1": []}
+    for r in records:
+        if (r["scenario"], r["variant"]["name"], r["status"]) != (scenario, "robust-epc", "ok"):
+            continue
+        ts = _tube_samples(r)
+        if ts is None:
+            continue
+        noisy = -ts["pos"][:, 2] < below_alt_m
+        for key, sel in (("noisy", noisy), ("quiet", ~noisy)):
+            if sel.any():
+                out[key].append(float(ts["dvel_max"][sel].max()))
+                out[key + "_stage1"].append(float(ts["dvel_stage1"][sel].max()))
+    return {k: max(v) if v else None for k, v in out.items()}
+
+
+def fixed_bound(groups, scenario="vertical_circle_noise_low", records=()) -> dict:
     crit = ("Robust EPC's mean |y| error < the largest fixed-bound variant that tracks "
             f"(completes, mean error norm <= {TRACK_MEAN_ERROR_M} m); the x1.00 variant (the "
             "largest bound Robust EPC applied) does not track or is infeasible (a step with "
@@ -78,6 +125,11 @@ def fixed_bound(groups, scenario="vertical_circle_noise_low") -> dict:
     ry = _mean_axis(r["tracking_abs_mean_m"], 1)
     parts = [f"Robust EPC mean/max |y| error {ry:.3f} / "
              f"{_max_axis(r['tracking_abs_max_m'], 1):.3f} m"]
+    reg = bound_by_region(records, scenario)
+    if reg["noisy"] is not None and reg["quiet"] is not None:
+        parts.append(f"its largest velocity bound below / above {NOISE_BELOW_ALT_M:g} m "
+                     f"altitude {reg['noisy']:.3f} / {reg['quiet']:.3f} m/s (stage 1: "
+                     f"{reg['noisy_stage1']:.3f} / {reg['quiet_stage1']:.3f})")
     best = None
     for name, g in fixed:
         dv = g["fixed_delta_x"][3] if g["fixed_delta_x"] else float("nan")
@@ -99,7 +151,8 @@ def fixed_bound(groups, scenario="vertical_circle_noise_low") -> dict:
                   "true upper bound (0.53 m/s) fails to track; Robust EPC mean/max y error "
                   "0.22 / 0.41 m vs 0.24 / 0.51 m for the fixed 0.40 m/s bound (Fig. 14)",
                   "; ".join(parts), bool(top_fails and beats), crit) | {
-        "best_tracking_fixed": best[0] if best else None, "top_fails": top_fails}
+        "best_tracking_fixed": best[0] if best else None, "top_fails": top_fails,
+        "bound_by_region": reg}
 
 
 def _mean_axis(vals, i):
@@ -112,12 +165,31 @@ def _max_axis(vals, i):
     return float(np.max(xs)) if xs else float("nan")
 
 
+def near_zero_mean(mean_m: float, std_m: float) -> bool:
+    """|mean| <= max(ZERO_MEAN_ABS_M, ZERO_MEAN_RATIO x std) (one flight's lap, one axis)."""
+    return abs(mean_m) <= max(ZERO_MEAN_ABS_M, ZERO_MEAN_RATIO * std_m)
+
+
+def _last_lap(g: dict, axis: int) -> list[tuple[float, float]]:
+    """(mean, std) of the signed cross-track error on ``axis`` in each flight's last lap."""
+    out = []
+    for means, stds in zip(g["cross_track_mean_by_flight"], g["cross_track_std_by_flight"]):
+        if means and means[-1][axis] is not None and stds[-1][axis] is not None:
+            out.append((means[-1][axis], stds[-1][axis]))
+    return out
+
+
 def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
-    crit = (f"for EPC+LWPR and EPC+ISSGPR: signed cross-track error along the wind (north) "
-            f"in the last lap has |mean| < the first lap's and |mean| <= {ZERO_MEAN_RATIO} x "
-            "its standard deviation")
+    crit = ("for EPC+LWPR and EPC+ISSGPR, every flight: the signed cross-track error along "
+            "the wind (north) in the last lap has |mean| <= max("
+            f"{ZERO_MEAN_ABS_M * 100:g} cm, {ZERO_MEAN_RATIO} x its std) and <= "
+            f"{UNADAPTED_FRACTION} x the last-lap |mean| of EPC without adaptation "
+            "(epc-none, must be flown)")
     parts, oks = [], []
-    for v in ("epc-observer", "epc-lwpr", "epc-issgpr", "reactive"):
+    none = _g(groups, scenario, "epc-none")
+    offset = (float(np.mean([abs(mu) for mu, _ in _last_lap(none, axis)]))
+              if none and _last_lap(none, axis) else None)
+    for v in ("epc-none", "epc-observer", "epc-lwpr", "epc-issgpr", "reactive"):
         g = _g(groups, scenario, v)
         if not g:
             continue
@@ -125,8 +197,13 @@ def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
         parts.append(f"{v}: mean per lap " + ", ".join(f"{x * 100:+.1f}" for x in m)
                      + " cm (std last lap " + f"{s[-1] * 100:.1f} cm)")
         if v in ("epc-lwpr", "epc-issgpr"):
-            oks.append(abs(m[-1]) < abs(m[0]) and abs(m[-1]) <= ZERO_MEAN_RATIO * s[-1])
-    ok = all(oks) if len(oks) == 2 else None
+            last = _last_lap(g, axis)
+            oks.append(bool(last) and all(near_zero_mean(mu, sd) for mu, sd in last)
+                       and offset is not None
+                       and all(abs(mu) <= UNADAPTED_FRACTION * offset for mu, _ in last))
+    ok = all(oks) if len(oks) == 2 and offset is not None else None
+    if offset is not None:
+        parts.append(f"unadapted last-lap |mean| {offset * 100:.1f} cm")
     return _claim("A3", f"{scenario}: cross-track error per adaptation strategy",
                   "all three low; LWPR and ISSGPR zero-mean as they accumulate experience "
                   "(Fig. 8)", "; ".join(parts) or "missing flights", ok, crit)
@@ -147,11 +224,15 @@ def fan(groups, scenario="fan_wind_circle") -> dict:
                      f"{means[2][k]:+.3f}/{stds[2][k]:.3f}" for k in range(len(xr)))
     ok_v = max(g["violations"]) <= 1 and max(g["max_violation"]) <= MAX_VIOLATION_M_S
     ok = len(xr) >= 3 and xr[2] < xr[0] and ok_v
+    others = [f"{v} cross-track RMS per lap " + " / ".join(
+        f"{x:.3f}" for x in o["cross_track_rms_per_lap"]) + f" m ({o['runs']} seeds)"
+        for v in ("robust-epc-lwpr", "robust-epc-none") if (o := _g(groups, scenario, v))]
     return _claim("A4", f"{scenario}: tracking over laps, violations",
                   "cross-track error improves by lap 3 on all axes (Table 2: x mean/std 0.029/"
                   "0.089 -> 0.011/0.079 m); one violation of 0.09 m/s (Fig. 19)",
                   f"{g['runs']} seeds; {laps}; violation events per flight {g['violations']}, "
-                  f"max {max(g['max_violation']):.3f} m/s", ok, crit)
+                  f"max {max(g['max_violation']):.3f} m/s"
+                  + "".join(f"; {x}" for x in others), ok, crit)
 
 
 def bound_vs_speed_altitude(records, scenario="hexarotor_vo") -> dict:
@@ -163,17 +244,9 @@ def bound_vs_speed_altitude(records, scenario="hexarotor_vo") -> dict:
     for r in records:
         if (r["scenario"], r["variant"]["name"], r["status"]) != (scenario, "robust-epc", "ok"):
             continue
-        tube, ser = r["series"]["tube"], r["series"]
-        if not tube.get("t_s"):
-            continue
-        tt = np.asarray(ser["t_s"], dtype=float)
-        tq = np.asarray(tube["t_s"], dtype=float)
-        idx = np.clip(np.searchsorted(tt, tq), 0, len(tt) - 1)
-        inside = (tq >= tt[0]) & (tq <= tt[-1])
-        v = np.asarray(ser["vel_ned_m_s"], dtype=float)[idx]
-        p = np.asarray(ser["pos_ned_m"], dtype=float)[idx]
-        d = np.asarray(tube["dvel_stage1"], dtype=float)
-        xs.append(np.c_[d[:, 0], np.abs(v[:, 0]), -p[:, 2]][inside])
+        ts = _tube_samples(r)
+        if ts is not None:
+            xs.append(np.c_[ts["dvel_stage1"][:, 0], np.abs(ts["vel"][:, 0]), -ts["pos"][:, 2]])
     return fit_bound(np.vstack(xs) if xs else np.zeros((0, 3)), stats)
 
 
@@ -235,8 +308,8 @@ def frequency(groups) -> dict:
 
 
 def all_claims(groups, records, min_seeds: int = 10) -> list[dict]:
-    return [ordering(groups, min_seeds=min_seeds), fixed_bound(groups), zero_mean(groups),
-            fan(groups), hexarotor(groups, records), frequency(groups)]
+    return [ordering(groups, min_seeds=min_seeds), fixed_bound(groups, records=records),
+            zero_mean(groups), fan(groups), hexarotor(groups, records), frequency(groups)]
 
 
 #: The control period (100 Hz): R2's real-time bound for a cycle.

@@ -97,9 +97,13 @@ CAMPAIGN: tuple[Scenario, ...] = (
         Entry((_v("epc-observer", "epc", "observer"), _v("epc-lwpr", "epc", "lwpr"),
                _v("epc-issgpr", "epc", "issgpr")), 2, "Fig. 8 adaptation strategies"),
         Entry((REACTIVE,), 1, "Fig. 8 L1 reference"),
+        Entry((_v("epc-none", "epc", "none"),), 1, "A3: the unadapted offset"),
     )),
     Scenario("fan_wind_circle", (
         Entry((_v("robust-epc", "robust-epc", "issgpr"),), 2, "Table 2, Fig. 19"),
+        Entry((_v("robust-epc-lwpr", "robust-epc", "lwpr"),
+               _v("robust-epc-none", "robust-epc", "none")), 2,
+              "A4: the same laps with LWPR and without adaptation"),
         Entry((_v("epc", "epc", "issgpr"),), 1, "non-robust reference"),
     )),
     Scenario("hexarotor_vo", (

@@ -74,4 +74,7 @@ def test_plan_caps_and_overrides():
     assert "adaptation.kind=issgpr" in fan.variant.overrides()
     kinds = {s.variant.adaptation for s in specs if s.scenario == "crosswind_linear"
              and s.variant.controller == "epc"}
-    assert kinds == {"observer", "lwpr", "issgpr"}
+    assert kinds == {"observer", "lwpr", "issgpr", "none"}
+    fan_kinds = {s.variant.adaptation for s in specs if s.scenario == "fan_wind_circle"
+                 and s.variant.controller == "robust-epc"}
+    assert fan_kinds == {"issgpr", "lwpr", "none"}
