@@ -14,13 +14,18 @@ Covariance handling is in :mod:`repc_companion.link.covariance`.
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from dataclasses import dataclass
 
 import numpy as np
 
 from ._mav import mavlink
-from .covariance import CovarianceInfo, unpack_upper_triangle
+from .covariance import (
+    CovarianceInfo,
+    readonly_array,
+    unpack_upper_triangle_square,
+)
 
 COMPANION_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
@@ -74,14 +79,13 @@ def _ro(a) -> np.ndarray:
     return arr
 
 
-def _ro_split(values, *sizes: int) -> tuple[np.ndarray, ...]:
-    """Read-only float64 views of consecutive parts of ``values`` (one array for all)."""
-    arr = _ro(values)
-    out, k = [], 0
-    for n in sizes:
-        out.append(arr[k:k + n])
-        k += n
-    return tuple(out)
+def _square_view(arr: np.ndarray, start: int, square: tuple | None, n: int):
+    """(n, n) view of ``arr[start:start + n * n]`` when ``square`` is not None, and the next
+    start (covariances ride in their message's one array)."""
+    if square is None:
+        return None, start
+    stop = start + n * n
+    return arr[start:stop].reshape(n, n), stop
 
 
 _NAN_QUAT = (math.nan, math.nan, math.nan, math.nan)
@@ -518,15 +522,39 @@ def decode_heartbeat_mode(autopilot: int, custom_mode: int) -> tuple[str, int, i
 # array per dataclass: the vector fields are read-only views of it).
 
 
-def _rotate_velocity_cov(cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """Covariance (6, 6) of (v, w) with v rotated by ``rot`` (3, 3): linear block R S R^T,
-    cross block R S_vw, angular block as is."""
-    c = np.array(cov)
-    c[:3, :3] = rot @ c[:3, :3] @ rot.T
-    c[:3, 3:] = rot @ c[:3, 3:]
-    c[3:, :3] = c[:3, 3:].T
-    c.setflags(write=False)
-    return c
+def _rotate(rows: tuple[float, ...], v) -> tuple[float, float, float]:
+    """``R v`` for the row-major rotation ``rows`` (9,) and ``v`` (3,), plain floats."""
+    x, y, z = v
+    return (rows[0] * x + rows[1] * y + rows[2] * z,
+            rows[3] * x + rows[4] * y + rows[5] * z,
+            rows[6] * x + rows[7] * y + rows[8] * z)
+
+
+def _mat3(a, b) -> tuple[float, ...]:
+    """``A B`` of row-major 3 x 3 ``a``, ``b`` (9,), plain floats."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
+
+
+def _transpose3(a) -> tuple[float, ...]:
+    return a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8]
+
+
+_LINEAR_BLOCK = operator.itemgetter(0, 1, 2, 6, 7, 8, 12, 13, 14)
+_CROSS_BLOCK = operator.itemgetter(3, 4, 5, 9, 10, 11, 15, 16, 17)
+
+
+def _rotate_velocity_cov(square: tuple[float, ...], rows: tuple[float, ...]) -> tuple:
+    """Covariance of (v, w), ``square`` (36,) row-major, with v rotated by ``rows`` (9,):
+    linear block R S R^T, cross blocks R S_vw and its transpose, angular block as is."""
+    c = square
+    lin = _mat3(_mat3(rows, _LINEAR_BLOCK(c)), _transpose3(rows))
+    x = _mat3(rows, _CROSS_BLOCK(c))
+    return (*lin[0:3], *x[0:3], *lin[3:6], *x[3:6], *lin[6:9], *x[6:9],
+            x[0], x[3], x[6], *c[21:24], x[1], x[4], x[7], *c[27:30], x[2], x[5], x[8], *c[33:36])
 
 
 _VELOCITY_FRAMES_AS_SENT = (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0)
@@ -560,33 +588,25 @@ def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel
     if frame_id not in _POSE_FRAMES:
         raise DecodeError(f"ODOMETRY frame_id {frame_id} not LOCAL_NED/LOCAL_FRD")
     q = unit_quat(q_wxyz)
-    vel_cov, vel_info = unpack_upper_triangle(vel_cov_tri, 6)
+    vel_sq, vel_info = unpack_upper_triangle_square(vel_cov_tri, 6)
     if child_frame_id == _BODY_FRD:
-        rot = np.array(_rotation_rows(q)).reshape(3, 3)
-        vel_m_s = (rot @ np.array(vel_m_s, dtype=np.float64)).tolist()
-        if vel_cov is not None:
-            vel_cov = _rotate_velocity_cov(vel_cov, rot)
+        rows = _rotation_rows(q)
+        vel_m_s = _rotate(rows, vel_m_s)
+        if vel_sq is not None:
+            vel_sq = _rotate_velocity_cov(vel_sq, rows)
     elif child_frame_id not in _VELOCITY_FRAMES_AS_SENT:
         raise DecodeError(f"ODOMETRY child_frame_id {child_frame_id} not supported")
-    pose_cov, pose_info = unpack_upper_triangle(pose_cov_tri, 6)
-    pos, q_ro, vel, rates = _ro_split((*pos_m, *q, *vel_m_s, *rates_frd_rad_s), 3, 4, 3, 3)
-    return Odometry(
-        time_usec=int(time_usec),
-        frame_id=int(frame_id),
-        child_frame_id=int(child_frame_id),
-        pos_ned_m=pos,
-        q_wxyz=q_ro,
-        vel_ned_m_s=vel,
-        rates_frd_rad_s=rates,
-        pose_cov=pose_cov,
-        pose_cov_info=pose_info,
-        vel_cov=vel_cov,
-        vel_cov_info=vel_info,
-        reset_counter=int(reset_counter),
-        quality_pct=int(quality),
-        estimator_type=int(estimator_type),
-        src_system=src_system,
-        src_component=src_component,
+    pose_sq, pose_info = unpack_upper_triangle_square(pose_cov_tri, 6)
+    arr = readonly_array((*pos_m, *q, *vel_m_s, *rates_frd_rad_s, *(pose_sq or ()),
+                          *(vel_sq or ())))
+    pose_cov, k = _square_view(arr, 13, pose_sq, 6)
+    vel_cov, _ = _square_view(arr, k, vel_sq, 6)
+    return Odometry(  # positional (cheaper on the latency path): the dataclass's field order
+        int(time_usec), int(frame_id), int(child_frame_id),
+        arr[0:3], arr[3:7], arr[7:10], arr[10:13],  # pos_ned_m, q_wxyz, vel_ned_m_s, rates
+        pose_cov, pose_info, vel_cov, vel_info,
+        int(reset_counter), int(quality), int(estimator_type),  # quality_pct, estimator_type
+        src_system, src_component,
     )
 
 
@@ -595,15 +615,9 @@ def local_position_ned_from_fields(time_boot_ms, pos_ned_m, vel_ned_m_s, src_sys
     """:class:`LocalPositionNed` from LOCAL_POSITION_NED (32): ``pos_ned_m`` (3,) x, y, z and
     ``vel_ned_m_s`` (3,) vx, vy, vz as sent."""
     t_ms = int(time_boot_ms)
-    pos, vel = _ro_split((*pos_ned_m, *vel_ned_m_s), 3, 3)
-    return LocalPositionNed(
-        time_boot_ms=t_ms,
-        time_usec=t_ms * 1000,
-        pos_ned_m=pos,
-        vel_ned_m_s=vel,
-        src_system=src_system,
-        src_component=src_component,
-    )
+    arr = readonly_array((*pos_ned_m, *vel_ned_m_s))
+    # positional (cheaper on the latency path): time_boot_ms, time_usec, pos, vel, src
+    return LocalPositionNed(t_ms, t_ms * 1000, arr[0:3], arr[3:6], src_system, src_component)
 
 
 def local_position_ned_cov_from_fields(time_usec, estimator_type, pos_ned_m, vel_ned_m_s,
@@ -611,14 +625,15 @@ def local_position_ned_cov_from_fields(time_usec, estimator_type, pos_ned_m, vel
                                        src_component=0) -> LocalPositionNedCov:
     """:class:`LocalPositionNedCov` from LOCAL_POSITION_NED_COV (64): vectors (3,) each,
     ``cov_tri`` (45,) the upper triangle of the 9 x 9 covariance."""
-    cov, info = unpack_upper_triangle(cov_tri, 9)
-    pos, vel, acc = _ro_split((*pos_ned_m, *vel_ned_m_s, *acc_ned_m_s2), 3, 3, 3)
+    square, info = unpack_upper_triangle_square(cov_tri, 9)
+    arr = readonly_array((*pos_ned_m, *vel_ned_m_s, *acc_ned_m_s2, *(square or ())))
+    cov, _ = _square_view(arr, 9, square, 9)
     return LocalPositionNedCov(
         time_usec=int(time_usec),
         estimator_type=int(estimator_type),
-        pos_ned_m=pos,
-        vel_ned_m_s=vel,
-        acc_ned_m_s2=acc,
+        pos_ned_m=arr[0:3],
+        vel_ned_m_s=arr[3:6],
+        acc_ned_m_s2=arr[6:9],
         cov=cov,
         cov_info=info,
         src_system=src_system,
@@ -630,14 +645,9 @@ def attitude_quaternion_from_fields(time_boot_ms, q_wxyz, rates_frd_rad_s, src_s
                                     src_component=0) -> AttitudeQuaternion:
     """:class:`AttitudeQuaternion` from ATTITUDE_QUATERNION (31): ``q_wxyz`` (4,) q1..q4 as
     sent (not normalized), ``rates_frd_rad_s`` (3,)."""
-    q, rates = _ro_split((*q_wxyz, *rates_frd_rad_s), 4, 3)
-    return AttitudeQuaternion(
-        time_boot_ms=int(time_boot_ms),
-        q_wxyz=q,
-        rates_frd_rad_s=rates,
-        src_system=src_system,
-        src_component=src_component,
-    )
+    arr = readonly_array((*q_wxyz, *rates_frd_rad_s))
+    # positional (cheaper on the latency path): time_boot_ms, q_wxyz, rates, src
+    return AttitudeQuaternion(int(time_boot_ms), arr[0:4], arr[4:7], src_system, src_component)
 
 
 def ekf_status_from_fields(flags, velocity_variance, pos_horiz_variance, pos_vert_variance,
@@ -830,9 +840,9 @@ def _unit_setpoint_quat(w: float, x: float, y: float, z: float):
 
 
 def _check_q(q_wxyz) -> tuple[float, float, float, float]:
-    """``q_wxyz`` (4,) normalized, plain floats. Lists/tuples of Python floats and float
-    arrays (4,) take the plain path; anything else goes through ``np.asarray`` (the same
-    acceptance and errors).
+    """``q_wxyz`` (4,) normalized, plain floats. Lists, tuples and arrays (4,) of numbers take
+    the plain path; anything else (and whatever ``float`` refuses) goes through
+    ``np.asarray``: the same acceptance and errors as before.
 
     Raises
     ------
@@ -840,15 +850,13 @@ def _check_q(q_wxyz) -> tuple[float, float, float, float]:
         Not 4 finite numbers, or a norm below 1e-6.
     """
     kind = type(q_wxyz)
-    if kind is np.ndarray and q_wxyz.shape == (4,) and q_wxyz.dtype.kind == "f":
-        vals = q_wxyz.tolist()
-    elif (kind is list or kind is tuple) and len(q_wxyz) == 4 \
-            and all(type(v) is float or type(v) is int for v in q_wxyz):
-        vals = q_wxyz
-    else:
+    if not (kind is list or kind is tuple or (kind is np.ndarray and q_wxyz.shape == (4,))):
         return _check_q_numpy(q_wxyz)
-    w, x, y, z = vals
-    w, x, y, z = float(w), float(x), float(y), float(z)
+    try:
+        w, x, y, z = q_wxyz
+        w, x, y, z = float(w), float(x), float(y), float(z)
+    except (TypeError, ValueError):
+        return _check_q_numpy(q_wxyz)
     if w - w != 0.0 or x - x != 0.0 or y - y != 0.0 or z - z != 0.0:  # NaN or inf
         raise ValueError(f"q_wxyz must be 4 finite floats, got {q_wxyz!r}")
     return _unit_setpoint_quat(w, x, y, z)

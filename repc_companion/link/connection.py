@@ -274,6 +274,11 @@ class MavlinkConnection:
             read()
             await asyncio.sleep(self._poll_interval_s)
 
+    def read_now(self) -> None:
+        """Run the reader once, now, as the loop does when the socket is readable (for
+        benchmarks and tests; the registered reader keeps running as well)."""
+        self._reader()()
+
     def _on_datagrams(self) -> None:
         """Reader of the UDP fast path: whole datagrams, framed and decoded by :mod:`.frames`.
 
@@ -304,7 +309,8 @@ class MavlinkConnection:
         """Handle one datagram's frames; returns how many chunks it had."""
         c = self.counters
         chunks = frames.split_frames(data)
-        handed = own = errors = 0  # bytes handed to pymavlink, frames and errors of ours
+        handed = handed_bytes = errors = 0  # frames and bytes for pymavlink, malformed of ours
+        seqs: list[int] = []  # our frames, for the sequence statistics (after the listeners)
         for kind, a, b in chunks:
             if kind == frames.V2:
                 try:
@@ -313,48 +319,52 @@ class MavlinkConnection:
                     c.received += 1
                     c.decode_errors += 1
                     self.last_error = f"decode {frames.message_name(data, a)}: {e!r}"
-                    own += 1
-                    self._count_seq(data, a)
+                    seqs.append(a)
                     continue
                 if status == frames.DECODED:
                     c.received += 1
-                    own += 1
-                    self._count_seq(data, a)
+                    seqs.append(a)
                     self._accept(value, t_rx)
                     continue
                 if status != frames.NOT_HOT:  # bad CRC or incompat flags
                     c.received += 1
                     c.dropped_malformed += 1
-                    own += 1
                     errors += 1
                     continue
             elif kind != frames.V1:  # garbage or a truncated frame
                 c.received += 1
                 c.dropped_malformed += 1
-                own += 1
                 errors += 1
                 continue
-            handed += b - a
+            if seqs:  # in arrival order with what pymavlink counts itself
+                self._count_seqs(data, seqs)
+                seqs = []
+            handed += 1
+            handed_bytes += b - a
             self._hand_over(data[a:b], t_rx)
-        mav = self._file.mav
-        mav.total_bytes_received += len(data) - handed
-        mav.total_packets_received += own
+        if seqs:
+            self._count_seqs(data, seqs)
+        mav = self._file.mav  # pymavlink's receive totals (it counts the handed-over frames)
+        mav.total_bytes_received += len(data) - handed_bytes
+        mav.total_packets_received += len(chunks) - handed
         mav.total_receive_errors += errors
         return len(chunks)
 
-    def _count_seq(self, data: bytes, start: int) -> None:
+    def _count_seqs(self, data: bytes, starts: list[int]) -> None:
         """pymavlink's per-source sequence statistics (``last_seq``, ``mav_loss``,
-        ``mav_count`` of ``mavfile.post_message``) for a frame it does not see."""
+        ``mav_count`` of ``mavfile.post_message``) for frames it does not see."""
         f = self._file
-        src = (data[start + 5], data[start + 6])
-        if src == _RADIO_SOURCE:
-            return
-        seq = data[start + 4]
-        last = f.last_seq.get(src, -1)
-        if last != -1 and seq != (last + 1) % 256:
-            f.mav_loss += (seq - last - 1) % 256
-        f.last_seq[src] = seq
-        f.mav_count += 1
+        last_seq = f.last_seq
+        for a in starts:
+            src = (data[a + 5], data[a + 6])
+            if src == _RADIO_SOURCE:
+                continue
+            seq = data[a + 4]
+            last = last_seq.get(src, -1)
+            if last != -1 and seq != (last + 1) % 256:
+                f.mav_loss += (seq - last - 1) % 256
+            last_seq[src] = seq
+            f.mav_count += 1
 
     def _hand_over(self, frame: bytes, t_rx: float) -> None:
         """A whole frame the fast path does not decode: pymavlink parses (CRC, signature

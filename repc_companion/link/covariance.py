@@ -11,6 +11,10 @@ MAVLink sends a symmetric n x n covariance as its upper triangle, row-major
 
 from __future__ import annotations
 
+import math
+import operator
+import struct
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,15 +65,40 @@ NON_FINITE_DIAGONAL = CovarianceInfo(False, False, False, "non-finite value on t
 NEGATIVE_DIAGONAL = CovarianceInfo(False, False, False, "negative variance on the diagonal")
 
 
+def _tuple_getter(indices: tuple[int, ...]) -> Callable[[Sequence], tuple]:
+    """``itemgetter`` that returns a tuple for any number of indices (0 and 1 included)."""
+    if not indices:
+        return lambda _s: ()
+    if len(indices) == 1:
+        i = indices[0]
+        return lambda s: (s[i],)
+    return operator.itemgetter(*indices)
+
+
+_STRUCTS: dict[int, struct.Struct] = {}
+
+
+def readonly_array(values: Sequence[float]) -> np.ndarray:
+    """Read-only float64 array (k,) of the ``k`` numbers ``values`` (backed by immutable bytes:
+    cheaper than ``np.array`` + ``setflags``; views of it are read-only too)."""
+    k = len(values)
+    packer = _STRUCTS.get(k)
+    if packer is None:
+        packer = _STRUCTS[k] = struct.Struct(f"<{k}d")
+    return np.frombuffer(packer.pack(*values))
+
+
 @dataclass(frozen=True, slots=True)
 class _Layout:
-    """Positions in the n (n + 1) / 2 triangle: of the diagonal, of the off-diagonals, and of
-    each element of the row-major n x n matrix."""
+    """The n (n + 1) / 2 triangle of an n x n matrix: its length, getters of the diagonal and
+    of the off-diagonals, zeros for every off-diagonal, and the getter of the row-major matrix
+    (n * n) out of ``diag + off``."""
 
     length: int
-    diagonal: tuple[int, ...]
-    off_diagonal: tuple[int, ...]
-    square: tuple[int, ...]
+    diagonal: Callable[[Sequence], tuple]
+    off_diagonal: Callable[[Sequence], tuple]
+    zero_off_diagonal: tuple[float, ...]
+    square: Callable[[Sequence], tuple]
 
 
 _LAYOUTS: dict[int, _Layout] = {}
@@ -79,11 +108,14 @@ def _layout(n: int) -> _Layout:
     lay = _LAYOUTS.get(n)
     if lay is None:
         tri = [(i, j) for i in range(n) for j in range(i, n)]
-        index = {ij: k for k, ij in enumerate(tri)}
-        square = tuple(index[min(i, j), max(i, j)] for i in range(n) for j in range(n))
-        diagonal = tuple(index[i, i] for i in range(n))
-        off = tuple(k for k in range(len(tri)) if k not in diagonal)
-        lay = _LAYOUTS[n] = _Layout(len(tri), diagonal, off, square)
+        diagonal = tuple(k for k, (i, j) in enumerate(tri) if i == j)
+        off = tuple(k for k, (i, j) in enumerate(tri) if i != j)
+        # position in diag + off of each (i, j) of the row-major matrix
+        in_off = {tri[k]: n + m for m, k in enumerate(off)}
+        square = tuple(i if i == j else in_off[min(i, j), max(i, j)]
+                       for i in range(n) for j in range(n))
+        lay = _LAYOUTS[n] = _Layout(len(tri), _tuple_getter(diagonal), _tuple_getter(off),
+                                    (0.0,) * len(off), _tuple_getter(square))
     return lay
 
 
@@ -105,21 +137,101 @@ def min_eigenvalue(cov: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(cov)[0])   # raises LinAlgError on non-convergence
 
 
-def _floats(values, length: int) -> list[float]:
-    if type(values) not in (list, tuple):
-        values = np.asarray(values, dtype=np.float64)
-        if values.shape != (length,):
-            raise ValueError(f"expected {length} covariance floats, got {values.shape}")
-        return values.tolist()
-    if len(values) != length:
-        raise ValueError(f"expected {length} covariance floats, got {(len(values),)}")
-    return [float(v) for v in values]
+_mul = operator.mul
+
+
+def has_cholesky(square: Sequence[float], n: int, shift: float) -> bool:
+    """True when the symmetric ``square`` (n * n, row-major) plus ``shift`` I has a Cholesky
+    factor in floating point (every pivot > 0; plain floats, no LAPACK)."""
+    rows: list[list[float]] = []
+    for j in range(n):
+        base = j * n
+        lj: list[float] = []
+        for k in range(j):
+            lk = rows[k]
+            lj.append((square[base + k] - sum(map(_mul, lj, lk))) / lk[k])
+        pivot = square[base + j] + shift - sum(map(_mul, lj, lj))
+        if not pivot > 0.0:  # also NaN (overflow)
+            return False
+        lj.append(math.sqrt(pivot))
+        rows.append(lj)
+    return True
+
+
+def gershgorin_lower_bound(square: Sequence[float], n: int) -> float:
+    """Gershgorin's lower bound min_i (C_ii - sum_j!=i |C_ij|) on the eigenvalues of the
+    symmetric ``square`` (n * n, row-major) whose diagonal is >= 0."""
+    return min([2.0 * square[i * (n + 1)] - sum(map(abs, square[i * n:i * n + n]))
+                for i in range(n)])
+
+
+#: A Gershgorin bound >= -(1 - _CERT_MARGIN) tol or a Cholesky factor of
+#: C + (1 - _CERT_MARGIN) tol I prove min eig(C) > -tol beyond the rounding of these sums and
+#: of LAPACK's eigenvalues (~1e-14 relative for n <= 9, the margin is 1e-11): they never say
+#: PSD where eigvalsh would not.
+_CERT_MARGIN = 1e-2
+
+
+def _numbers(values, length: int) -> Sequence:
+    """``values`` itself when a list/tuple of ``length``; other sequences via numpy."""
+    if type(values) is tuple or type(values) is list:
+        if len(values) != length:
+            raise ValueError(f"expected {length} covariance floats, got {(len(values),)}")
+        return values
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != (length,):
+        raise ValueError(f"expected {length} covariance floats, got {arr.shape}")
+    return arr.tolist()
+
+
+_isfinite = math.isfinite
+
+
+def unpack_upper_triangle_square(values, n: int) -> tuple[tuple[float, ...] | None,
+                                                           CovarianceInfo]:
+    """:func:`unpack_upper_triangle` without the array: the matrix as n * n plain floats,
+    row-major (None when ``info.known`` is False), for callers that build one array of
+    several parts.
+
+    The PSD test (min eigenvalue >= -PSD_RTOL max(1, max diag), only when an off-diagonal is
+    non-zero) first tries a Cholesky factor of the matrix shifted by just under that
+    tolerance, in plain floats; only when there is none do the eigenvalues decide (and give
+    the reason).
+    """
+    lay = _LAYOUTS.get(n) or _layout(n)
+    tri = _numbers(values, lay.length)
+    if tri[0] != tri[0]:  # NaN
+        return None, UNKNOWN_FIRST_NAN
+    diag = lay.diagonal(tri)
+    if not all(map(_isfinite, diag)):
+        return None, NON_FINITE_DIAGONAL
+    if min(diag) < 0.0:
+        return None, NEGATIVE_DIAGONAL
+    off = lay.off_diagonal(tri)
+    full = all(map(_isfinite, off))
+    if full:
+        info = KNOWN_FULL
+    else:  # NaN (or inf) off-diagonals: not reported
+        info = KNOWN_PARTIAL
+        off = (tuple([v if v - v == 0.0 else 0.0 for v in off]) if any(map(_isfinite, off))
+               else lay.zero_off_diagonal)
+    square = lay.square(diag + off)
+    if any(off):  # a diagonal matrix with a non-negative diagonal is PSD: no test
+        tol = PSD_RTOL * max(1.0, max(diag))
+        shift = tol * (1.0 - _CERT_MARGIN)
+        if gershgorin_lower_bound(square, n) < -shift and not has_cholesky(square, n, shift):
+            min_eig = min_eigenvalue(np.array(square).reshape(n, n))
+            if not min_eig >= -tol:
+                info = CovarianceInfo(
+                    True, full, False,
+                    f"not positive semi-definite (min eigenvalue {min_eig:.3g})")
+    return square, info
 
 
 def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, CovarianceInfo]:
     """Rebuild a symmetric (n, n) covariance from its row-major upper triangle.
 
-    Plain floats up to one array (and one eigenvalue call when an off-diagonal is non-zero).
+    Plain floats up to the one array (see :func:`unpack_upper_triangle_square`).
 
     Parameters
     ----------
@@ -134,35 +246,8 @@ def unpack_upper_triangle(values, n: int) -> tuple[np.ndarray | None, Covariance
         None when ``info.known`` is False.
     info : CovarianceInfo
     """
-    lay = _layout(n)
-    tri = _floats(values, lay.length)
-    if tri[0] != tri[0]:  # NaN
-        return None, UNKNOWN_FIRST_NAN
-    diag = [tri[k] for k in lay.diagonal]
-    for v in diag:
-        if v - v != 0.0:  # NaN or inf
-            return None, NON_FINITE_DIAGONAL
-    for v in diag:
-        if v < 0.0:
-            return None, NEGATIVE_DIAGONAL
-    full = True
-    coupled = False  # some off-diagonal is non-zero
-    for k in lay.off_diagonal:
-        v = tri[k]
-        if v - v != 0.0:
-            tri[k] = 0.0
-            full = False
-        elif v != 0.0:
-            coupled = True
-    cov = np.array([tri[k] for k in lay.square]).reshape(n, n)
-    info = KNOWN_FULL if full else KNOWN_PARTIAL
-    if coupled:  # a diagonal matrix with a non-negative diagonal is PSD: no eigenvalues
-        min_eig = min_eigenvalue(cov)
-        if not min_eig >= -PSD_RTOL * max(1.0, max(diag)):
-            info = CovarianceInfo(True, full, False,
-                                  f"not positive semi-definite (min eigenvalue {min_eig:.3g})")
-    cov.setflags(write=False)
-    return cov, info
+    square, info = unpack_upper_triangle_square(values, n)
+    return (None if square is None else readonly_array(square).reshape(n, n)), info
 
 
 def pack_upper_triangle(cov: np.ndarray) -> list[float]:

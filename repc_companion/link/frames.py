@@ -256,8 +256,13 @@ def frame_v2(msg_id: int, crc_extra: bytes, payload: bytes, seq: int, src_system
 
 
 _SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
+_SAT_ID = _SET_ATTITUDE_TARGET.id
 _SAT_CRC_EXTRA = bytes([_SET_ATTITUDE_TARGET.crc_extra])
 _SAT_PAYLOAD = _SET_ATTITUDE_TARGET.unpacker  # "<I4fffffBBB": the order below
+_SAT_LEN = _SAT_PAYLOAD.size
+# header and payload in one go, for the usual frame (type_mask, the last byte, is not zero:
+# nothing to strip; unsigned)
+_SAT_FRAME = struct.Struct(_HEADER_V2.format + _SAT_PAYLOAD.format.lstrip("<"))
 if _SET_ATTITUDE_TARGET.ordered_fieldnames != [
         "time_boot_ms", "q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust",
         "target_system", "target_component", "type_mask"]:  # pragma: no cover
@@ -278,7 +283,12 @@ def set_attitude_target_frame(seq: int, src_system: int, src_component: int,
     """
     w, x, y, z = q_wxyz
     p, q, r = body_rates_frd_rad_s
+    if signature is None and type_mask:
+        frame = _SAT_FRAME.pack(MAGIC_V2, _SAT_LEN, 0, 0, seq, src_system, src_component,
+                                _SAT_ID, 0, time_boot_ms, w, x, y, z, p, q, r, thrust_norm,
+                                target_system, target_component, type_mask)
+        return frame + _CRC.pack(_mcrf4xx(frame[1:] + _SAT_CRC_EXTRA))
     payload = _SAT_PAYLOAD.pack(time_boot_ms, w, x, y, z, p, q, r, thrust_norm, target_system,
                                 target_component, type_mask)
-    return frame_v2(_SET_ATTITUDE_TARGET.id, _SAT_CRC_EXTRA, payload, seq, src_system,
-                    src_component, signature)
+    return frame_v2(_SAT_ID, _SAT_CRC_EXTRA, payload, seq, src_system, src_component,
+                    signature)

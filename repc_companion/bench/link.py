@@ -1,0 +1,225 @@
+"""`python -m repc_companion.bench.link`: the MAVLink edge's share of state -> setpoint.
+
+Cases, each timed paced (sleep to the next 10 ms deadline before every sample, as the 100 Hz
+loop does: work right after a sleep runs several times slower here) and in a tight loop:
+
+* ``read cpu``: one PX4-like state datagram (ATTITUDE_QUATERNION + LOCAL_POSITION_NED +
+  ODOMETRY) to codec dataclasses: pymavlink ``parse_buffer`` + ``codec.decode`` against
+  ``frames.split_frames`` + ``frames.decode_frame``;
+* ``read socket``: the same datagram waiting in a loopback socket, until a
+  ``MavlinkConnection`` calls its ODOMETRY listener (the daemon's "read" part: its cycle runs
+  in that listener; the reader callback is run once): pymavlink's reader
+  (``udp_fast_path=False``) against the fast path;
+* ``pack cpu``: one SET_ATTITUDE_TARGET: ``codec.encode_set_attitude_target`` + pymavlink's
+  ``msg.pack`` against ``frames.set_attitude_target_frame``;
+* ``send socket``: ``MavlinkConnection.send(encode_set_attitude_target(...))`` (pymavlink pack)
+  against ``send_attitude_target`` (checks, pack, sendto to the udpin peer).
+
+``--style`` picks the ODOMETRY: ``px4`` (BODY_FRD velocity, diagonal-only covariances) or
+``plant`` (the bundled plant's: LOCAL_NED velocity, position block with cross terms).
+Figures in microseconds (p50 / p99).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import socket
+import sys
+import time
+
+import numpy as np
+
+from repc_companion.bench.pacing import Pacer
+from repc_companion.link import bench_workloads as wl
+from repc_companion.link import codec
+from repc_companion.link.connection import MavlinkConnection
+
+PERIOD_S = 0.01
+_Q = (0.9961946980917455, 0.0, 0.0, 0.08715574274765817)
+_WARMUP = 20
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--samples", type=int, default=300, help="paced samples per case")
+    parser.add_argument("--tight-samples", type=int, default=2000)
+    parser.add_argument("--style", choices=(*wl.ODOMETRY_STYLES, "both"), default="both")
+    parser.add_argument("--no-socket", action="store_true", help="CPU cases only")
+    parser.add_argument("--no-paced", action="store_true", help="tight loop only")
+    parser.add_argument("--json", action="store_true", help="print a JSON list")
+
+
+def time_calls(fn, n: int, paced: bool, before=None, after=None) -> np.ndarray:
+    """Durations (us) of ``n`` calls of ``fn``; ``before``/``after`` run untimed around each
+    (``before`` ahead of the pacing sleep). When ``fn`` returns a float it is the end of the
+    timed part (a ``time.perf_counter`` taken inside)."""
+    for _ in range(_WARMUP):
+        if before is not None:
+            before()
+        fn()
+        if after is not None:
+            after()
+    pacer = Pacer(paced, PERIOD_S)
+    out = np.empty(n)
+    for i in range(n):
+        if before is not None:
+            before()
+        pacer.wait()
+        t0 = time.perf_counter()
+        end = fn()
+        t1 = time.perf_counter()
+        out[i] = (end if type(end) is float else t1) - t0
+        if after is not None:
+            after()
+    return out * 1e6
+
+
+def _row(case: str, variant: str, args, fn, before=None, after=None) -> dict:
+    row = {"case": case, "variant": variant}
+    runs = [("tight", False, args.tight_samples)]
+    if not args.no_paced:
+        runs.insert(0, ("paced", True, args.samples))
+    for name, paced, n in runs:
+        us = time_calls(fn, n, paced, before, after)
+        row[name] = {"p50": round(float(np.percentile(us, 50)), 1),
+                     "p99": round(float(np.percentile(us, 99)), 1)}
+    return row
+
+
+def cpu_rows(args, style: str) -> list[dict]:
+    datagram = wl.state_datagram(style)
+    rx = wl.pymavlink_parser()
+    ref, fast = wl.read_pymavlink(rx, datagram), wl.read_frames(datagram)
+    assert [type(v) for v in ref] == [type(v) for v in fast], (ref, fast)
+    mav_a, mav_b = wl.setpoint_sender(), wl.setpoint_sender()
+    assert wl.pack_pymavlink(mav_a, _Q, 0.5, 1234) == wl.pack_frames(mav_b, _Q, 0.5, 1234)
+    return [
+        _row(f"read cpu ({style})", "pymavlink parse + codec.decode", args,
+             lambda: wl.read_pymavlink(rx, datagram)),
+        _row(f"read cpu ({style})", "frames", args, lambda: wl.read_frames(datagram)),
+    ]
+
+
+def pack_rows(args) -> list[dict]:
+    mav = wl.setpoint_sender()
+    t = [0]
+
+    def old():
+        t[0] += 10
+        wl.pack_pymavlink(mav, _Q, 0.5, t[0])
+
+    def new():
+        t[0] += 10
+        wl.pack_frames(mav, _Q, 0.5, t[0])
+
+    return [_row("pack cpu", "encode + pymavlink pack", args, old),
+            _row("pack cpu", "frames", args, new)]
+
+
+def _drain(sock: socket.socket) -> None:
+    while True:
+        try:
+            sock.recv(65535)
+        except BlockingIOError:
+            return
+
+
+async def socket_rows(args, styles) -> list[dict]:
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.setblocking(False)
+    conns = {}
+    hearing: dict[bool, list[float]] = {}  # perf_counter when the ODOMETRY listener ran
+    rows = []
+    try:
+        for fast in (False, True):
+            conn = MavlinkConnection("udpin:127.0.0.1:0", source_system=1, heartbeat_hz=0,
+                                     target_system=1, udp_fast_path=fast)
+            conns[fast] = conn
+            await conn.open()
+            heard: list[float] = []
+            hearing[fast] = heard
+            conn.subscribe(codec.Odometry, lambda _v, _t, heard=heard:
+                           heard.append(time.perf_counter()))
+        for style in styles:
+            datagram = wl.state_datagram(style)
+            for fast, conn in conns.items():
+                addr = conn.local_address
+                count0 = [0]
+                heard = hearing[fast]
+
+                def send(conn=conn, addr=addr, datagram=datagram, count0=count0):
+                    peer.sendto(datagram, addr)
+                    slot = conn.latest(codec.Odometry)
+                    count0[0] = 0 if slot is None else slot.count
+
+                def check(conn=conn, count0=count0):
+                    slot = conn.latest(codec.Odometry)
+                    if slot is None or slot.count != count0[0] + 1:
+                        raise RuntimeError("the datagram was not read in one reader call")
+
+                def read(conn=conn, heard=heard):
+                    heard.clear()
+                    conn.read_now()
+                    return heard[0]
+
+                rows.append(_row(f"read socket ({style})",
+                                 "fast path" if fast else "pymavlink reader", args,
+                                 read, before=send, after=check))
+        for fast, conn in conns.items():
+            if fast:
+                def sp(conn=conn):
+                    conn.send_attitude_target(_Q, 0.5, 7)
+            else:
+                def sp(conn=conn):
+                    conn.send(codec.encode_set_attitude_target(
+                        _Q, 0.5, conn.target_system, conn.target_component, 7,
+                        conn.time_boot_ms()))
+            sent0 = conn.counters.sent
+            rows.append(_row("send socket", "send_attitude_target" if fast
+                             else "send(encode_set_attitude_target)", args, sp,
+                             after=lambda peer=peer: _drain(peer)))
+            if conn.counters.sent == sent0:
+                raise RuntimeError("no setpoint was sent")
+    finally:
+        for conn in conns.values():
+            await conn.close()
+        peer.close()
+    return rows
+
+
+def _print(rows: list[dict]) -> None:
+    print(f"{'case':24s} {'variant':34s} {'paced p50':>10s} {'p99':>8s} "
+          f"{'tight p50':>10s} {'p99':>8s}   [us]")
+    for r in rows:
+        paced = r.get("paced", {"p50": float("nan"), "p99": float("nan")})
+        print(f"{r['case']:24s} {r['variant']:34s} {paced['p50']:10.1f} {paced['p99']:8.1f} "
+              f"{r['tight']['p50']:10.1f} {r['tight']['p99']:8.1f}")
+
+
+def run(args) -> int:
+    styles = wl.ODOMETRY_STYLES if args.style == "both" else (args.style,)
+    rows = []
+    for style in styles:
+        rows += cpu_rows(args, style)
+    rows += pack_rows(args)
+    if not args.no_socket:
+        rows += asyncio.run(socket_rows(args, styles))
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        _print(rows)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m repc_companion.bench.link",
+                                     description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
