@@ -119,12 +119,13 @@ def message_name(data: bytes, start: int) -> str:
 
 def wire_index(cls) -> dict[str, int | slice]:
     """Where each field of the pymavlink message class ``cls`` is in its unpacked wire tuple:
-    an index for a scalar, a slice for an array.
+    an index for a scalar, a slice for an array (a char array is one ``bytes`` item, with its
+    trailing NULs: pymavlink strips them).
 
     Raises
     ------
     ValueError
-        ``cls`` has a char array (one ``struct`` item for several bytes): not supported.
+        The field lengths do not add up to the items of ``cls``'s unpacker.
     """
     out: dict[str, int | slice] = {}
     k = 0
@@ -132,7 +133,7 @@ def wire_index(cls) -> dict[str, int | slice]:
         out[name] = k if length == 1 else slice(k, k + length)
         k += length
     if k != len(cls.unpacker.unpack(bytes(cls.unpacker.size))):
-        raise ValueError(f"{cls.msgname}: char arrays are not supported")
+        raise ValueError(f"{cls.msgname}: field lengths do not match its unpacker")
     return out
 
 
