@@ -334,7 +334,37 @@ class ExperienceDatabase:
     # ----------------------------------------------------------------- query
     def query(self, h: np.ndarray, gamma: np.ndarray, now: float,
               try_shifted: bool = True) -> QueryResult:
-        """Find an optimal stored controller for the QP (H, h, Gamma, gamma) (Alg. 1, 8-15)."""
+        """Find an optimal stored controller for the QP (H, h, Gamma, gamma) (Alg. 1, 8-15);
+        a derived set (time-shifted or repaired) is stored and reported as a hit."""
+        kind, what, u, lam, checks, pchecks = self._search(h, gamma, try_shifted)
+        if kind == "entry":
+            return self._hit(self._entries[what], u, lam, now, checks, pchecks)
+        if kind == "derived":
+            new_id, _ = self.add(what, now)
+            res = self._hit(self._entries[new_id], u, lam, now, checks, pchecks)
+            res.derived = True
+            return res
+        return QueryResult(False, dual_checks=checks, primal_checks=pchecks)
+
+    def find_optimal(self, h: np.ndarray, gamma: np.ndarray) -> tuple[int, tuple | None]:
+        """``query`` without its effects (no importance, no hit count, nothing stored): the
+        entry id ``query`` would apply, or (-1, the derived active set it would store), or
+        (-1, None) on a miss. For looking ahead (``RobustEPC.prepare_next``)."""
+        kind, what, *_ = self._search(h, gamma, True)
+        if kind == "entry":
+            return what, None
+        return -1, (what if kind == "derived" else None)
+
+    def _addable(self, key: tuple[int, ...]) -> bool:
+        """``add`` would store this (new) set: its rows exist and are independent."""
+        prob = self._prob
+        return (prob is None or all(0 <= i < prob.rows for i in key)) and \
+            self.is_independent(key)
+
+    def _search(self, h, gamma, try_shifted: bool):
+        """The search of ``query``, side-effect free. Returns (kind, what, u, lam, dual
+        checks, primal checks) with kind "entry" (what: its id), "derived" (what: the active
+        set to store) or "miss"."""
         prob = self._prob
         z = prob.P_unc @ h                      # [u_unc; Gamma u_unc] in one product
         u_unc = z[: prob.nu]
@@ -346,7 +376,7 @@ class ExperienceDatabase:
             checks += 1
             ok, u, lam = self._check_entry(last.id, u_unc, r)
             if ok:
-                return self._hit(last, u, lam, now, checks, 0)
+                return "entry", last.id, u, lam, checks, 0
             if try_shifted:
                 for keep_tail in (True, False):
                     shifted = tuple(int(i) for i in prob.shift_rows(last.active, keep_tail))
@@ -355,15 +385,11 @@ class ExperienceDatabase:
                     if eid >= 0:
                         ok, u, lam = self._check_entry(eid, u_unc, r)
                         if ok:
-                            return self._hit(self._entries[eid], u, lam, now, checks, 0)
+                            return "entry", eid, u, lam, checks, 0
                     else:
                         ok, u, lam = self.check_set(shifted, u_unc, r)
-                        if ok:
-                            new_id, _ = self.add(shifted, now)
-                            if new_id >= 0:
-                                res = self._hit(self._entries[new_id], u, lam, now, checks, 0)
-                                res.derived = True
-                                return res
+                        if ok and self._addable(shifted):
+                            return "derived", shifted, u, lam, checks, 0
         # 2. Batched dual test of every entry; primal tests of the dual-feasible ones, those
         # whose active set covers most of the rows the unconstrained optimum violates first,
         # then in decreasing importance. (The QP is strictly convex: every optimal entry gives
@@ -389,7 +415,7 @@ class ExperienceDatabase:
             else:
                 sel = np.arange(E)
                 parts.append((b, sel, np.zeros((E, 0)), np.full(E, n_viol), b.imp[:E]))
-        dual_checks = len(self._entries)
+        checks += len(self._entries)
         n_cand = sum(p[1].size for p in parts)
         if n_cand:
             unc = np.concatenate([p[3] for p in parts])
@@ -405,22 +431,13 @@ class ExperienceDatabase:
                 idx, _minv, cols, wcols = self._factor(eid)
                 if self._primal_ok(r, idx, cols, lam):
                     u = u_unc - wcols @ lam if idx.size else u_unc.copy()
-                    return self._hit(self._entries[eid], u, lam, now,
-                                     checks + dual_checks, j + 1)
+                    return "entry", eid, u, lam, checks, j + 1
         # 3. Repair: a few active-set steps from the last hit's set (bounded).
         if last is not None and self.repair_iterations > 0:
             fixed = self._repair(last.active, u_unc, r, self.repair_iterations)
-            if fixed is not None:
-                new_id, _ = self.add(fixed[0], now)
-                if new_id >= 0:
-                    res = self._hit(self._entries[new_id], fixed[1], fixed[2], now,
-                                    checks + dual_checks, n_cand)
-                    res.derived = True
-                    return res
-        if n_cand:
-            return QueryResult(False, dual_checks=checks + dual_checks,
-                               primal_checks=min(n_cand, self.max_primal_checks))
-        return QueryResult(False, dual_checks=checks + dual_checks)
+            if fixed is not None and (fixed[0] in self._by_set or self._addable(fixed[0])):
+                return "derived", fixed[0], fixed[1], fixed[2], checks, n_cand
+        return "miss", None, None, None, checks, min(n_cand, self.max_primal_checks)
 
     def _hit(self, e: Entry, u, lam, now, dual_checks, primal_checks) -> QueryResult:
         e.importance = float(now)  # Alg. 1 line 11

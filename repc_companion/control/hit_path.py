@@ -24,6 +24,8 @@ import numpy as np
 from repc_companion.control import kernels
 
 _TUBES = {"paper": 0, "monotone": 1, "anchored": 2}
+# The factors of "no candidate" (the kernel then only forms the QP).
+_NO_CANDIDATE = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros(0))
 
 
 def _box_rows(poly):
@@ -111,21 +113,24 @@ class HitPath:
         qt : (N, 2n, 2n) the belief products for this cycle's V (``BeliefPropagator``)
         x0 : (n,), cov : (n, n), ref : (N, n), rho : (n,), u_comp : (m,), u_star : (m,)
         candidates : [(entry id, (idx, minv, cols, wcols)), ...] in the database's order
+            (may be empty: then only the QP is formed)
         eps : (eps_primal, eps_dual)
 
-        Returns None (the numpy step decides) or (entry id, lam (k,), arrays) with arrays a
-        dict of mu0 (n,), dx (N + 1, n), du (N, m), h (Nm,), gamma (rows,), u_seq (Nm,),
-        u_app (m,), projected, saturated.
+        Returns (code, entry id, lam (k,), arrays): code 0 a candidate is optimal (its id and
+        multipliers), 1 none is (the QP is formed: arrays hold h and gamma), negative a case
+        the numpy step treats (arrays None). ``arrays``: mu0 (n,), dx (N + 1, n),
+        du (N, m), h (Nm,), gamma (rows,), u_seq (Nm,), u_app (m,), projected, saturated.
         """
-        if not candidates:
-            return None
         o = self._offsets
         buf = np.empty(o[-1])
         mu0, dx, du, h, gamma, z, out = (buf[o[i]:o[i + 1]] for i in range(7))
-        eid, (idx, minv, cols, wcols) = candidates[0]
+        if candidates:
+            eid, (idx, minv, cols, wcols) = candidates[0]
+        else:
+            eid, (idx, minv, cols, wcols) = -1, _NO_CANDIDATE
         lam = np.empty(idx.shape[0])
         dims = self._dims
-        dims[8] = idx.shape[0]
+        dims[8] = idx.shape[0] if candidates else -1
         code = kernels.compiled.hit_path(
             dims, self.consts, self.col_x, self.coef_x, self.col_u, self.coef_u, self.gx_lim,
             self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u, self.pcoef_u,
@@ -141,16 +146,17 @@ class HitPath:
                                         out[:nu]):
                     eid, code = cand, self._command(x0, mu0, u_star, out)
                     break
-        if code != 0:
-            return None
-        return eid, lam, {"mu0": mu0, "dx": dx.reshape(self.N + 1, self.n),
-                          "du": du.reshape(self.N, m), "h": h, "gamma": gamma,
-                          "u_seq": out[:nu], "u_app": out[nu:nu + m],
-                          "projected": bool(out[nu + m]), "saturated": bool(out[nu + m + 1])}
+        if code < 0:
+            return code, -1, None, None
+        return code, eid, lam, {
+            "mu0": mu0, "dx": dx.reshape(self.N + 1, self.n), "du": du.reshape(self.N, m),
+            "h": h, "gamma": gamma, "u_seq": out[:nu], "u_app": out[nu:nu + m],
+            "projected": bool(out[nu + m]), "saturated": bool(out[nu + m + 1])}
 
     def _command(self, x0, mu0, u_star, out) -> int:
         """The applied, saturated command of a later candidate (the kernel forms the first
-        one's): u_0 + u* - K_0 (x0 - mu0), clipped to the input box. 0, or 1 if not finite."""
+        one's): u_0 + u* - K_0 (x0 - mu0), clipped to the input box. 0, or -6 (the kernel's
+        code for a non-finite command) if not finite."""
         nu, m = self.nu, self.m
         u = out[:m] + u_star
         if out[nu + m]:
@@ -162,4 +168,4 @@ class HitPath:
             u = uc
         out[nu:nu + m] = u
         out[nu + m + 1] = float(sat)
-        return 0 if np.isfinite(u).all() else 1
+        return 0 if np.isfinite(u).all() else -6

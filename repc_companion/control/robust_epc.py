@@ -153,8 +153,10 @@ class RobustEPC:
         self._hit_path = None          # the compiled hit path of the current model version
         self._cand_key = None          # (last hit, db.changes) of the cached candidate ids
         self._cand_ids: list[int] = []
+        self._pred_id = -1             # looked-ahead entry for the next cycle (prepare_next)
         self.stats = {"hits": 0, "misses": 0, "derived": 0, "added": 0, "rejected": 0,
-                      "solve_failed": 0, "dropped_requests": 0}
+                      "solve_failed": 0, "dropped_requests": 0, "compiled_hits": 0,
+                      "looked_ahead": 0}
 
     # ------------------------------------------------------------ model caches
     def _model_caches(self, x_lin, u_lin):
@@ -404,10 +406,9 @@ class RobustEPC:
                              timings)
 
     # ------------------------------------------------------------ compiled hit path
-    def _fast_step(self, estimate, reference, correction, now, t0) -> ControlResult | None:
-        """The cycle through the compiled hit path (``control.hit_path``) when its inputs are
-        plain float64 arrays of the right shapes and a candidate controller is optimal; None
-        otherwise (the numpy step then runs, from scratch)."""
+    def _fast_inputs(self, estimate, reference, correction):
+        """(hit path, its leading arguments) when the compiled hit path takes this cycle:
+        plain float64 arrays of the right shapes and a valid measurement noise; else None."""
         if not self.use_hit_path:
             return None
         hp = self._hit_path
@@ -439,17 +440,28 @@ class RobustEPC:
         u_star = self.model.nominal_input(x0)
         if not _plain(u_star, (m,)):
             return None
+        return hp, (qt, x0, cov, reference, rho, u_comp, u_star)
+
+    def _fast_step(self, estimate, reference, correction, now, t0) -> ControlResult | None:
+        """The cycle through the compiled hit path (``control.hit_path``) when it takes the
+        inputs and a candidate controller is optimal; None otherwise (the numpy step then
+        runs, from scratch)."""
+        got = self._fast_inputs(estimate, reference, correction)
+        pred, self._pred_id = self._pred_id, -1
+        if got is None:
+            return None
+        hp, args = got
         db = self.db
         t1 = time.perf_counter_ns()
-        res = hp.run(qt, x0, cov, reference, rho, u_comp, u_star, self._hit_candidates(),
-                     (db.eps_primal, db.eps_dual))
-        if res is None:
+        code, eid, lam, a = hp.run(*args, self._hit_candidates(pred),
+                                   (db.eps_primal, db.eps_dual))
+        if code != 0:
             return None
         t2 = time.perf_counter_ns()
-        eid, lam, a = res
-        self._u_star_safe = u_star
+        self._u_star_safe = args[-1]
         db._hit(db.get(eid), a["u_seq"], lam, now, 1, 0)
         self.stats["hits"] += 1
+        self.stats["compiled_hits"] += 1
         self.last_qp = (a["h"], a["gamma"])
         self._after_step()
         return ControlResult(Status.OK, "", a["u_app"], a["mu0"], a["dx"], a["du"], eid, True,
@@ -457,30 +469,68 @@ class RobustEPC:
                              {"hit_path_us": (t2 - t1) / 1e3, "query_us": (t2 - t1) / 1e3,
                               "step_us": (time.perf_counter_ns() - t0) / 1e3})
 
-    def _hit_candidates(self):
+    def _hit_candidates(self, first: int = -1):
         """[(entry id, factors)] the database tries first, in its order: the last hit, then
         its time-shifted sets while they are stored (one that is not stored would be derived,
-        which the numpy step does). Cached per (last hit, table revision)."""
+        which the numpy step does); ``first`` (a looked-ahead entry, see ``prepare_next``)
+        before them. The ids are cached per (last hit, table revision, model version)."""
         db = self.db
         last = db.get(db.last_hit)
-        if last is None:
-            return []
-        key = (last.id, db.changes, self._ver)
-        if key != self._cand_key:
-            ids = [last.id]
-            for keep_tail in (True, False):
-                eid = db.find(self._prob.shift_rows(last.active, keep_tail))
-                if eid < 0:
-                    break
-                ids.append(eid)
-            self._cand_ids, self._cand_key = ids, key
-        return [(eid, db.factors(eid)) for eid in self._cand_ids]
+        ids = []
+        if last is not None:
+            key = (last.id, db.changes, self._ver)
+            if key != self._cand_key:
+                ids = [last.id]
+                for keep_tail in (True, False):
+                    eid = db.find(self._prob.shift_rows(last.active, keep_tail))
+                    if eid < 0:
+                        break
+                    ids.append(eid)
+                self._cand_ids, self._cand_key = ids, key
+            ids = self._cand_ids
+        if first >= 0 and db.get(first) is not None and first not in ids:
+            ids = [first, *ids]
+        return [(eid, db.factors(eid)) for eid in ids]
 
-    def prepare_next(self) -> None:
+    def predict(self, x, u, correction: ModelCorrection | None = None) -> np.ndarray:
+        """The model's (incl. the learned rho^, eq. 2) one-period prediction of x (n,)."""
+        x_next = self.disc.predict(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
+        if correction is not None and correction.rho_hat.shape == x_next.shape:
+            x_next = x_next + correction.rho_hat
+        return x_next
+
+    def prepare_next(self, estimate: Estimate | None = None, reference=None,
+                     correction: ModelCorrection | None = None) -> None:
         """Off the latency path (after the setpoint is sent): the next cycle's candidate
-        controllers and their factors, so that the compiled hit path finds them cached."""
-        if self._hit_path is not None and self._ver is not None:
-            self._hit_candidates()
+        controllers and their factors, cached for the compiled hit path.
+
+        With a prediction of the next cycle (its ``estimate``, e.g. ``predict`` of this one,
+        ``reference`` and ``correction``) it also looks ahead: when none of the candidates is
+        optimal for the predicted QP, the controller the database finds for it (stored now if
+        it is a derived set, as the query would store it) is tried first next cycle. What is
+        applied is always verified against the actual QP; the look-ahead only decides which
+        optimal controller is found without a table scan on the latency path (beyond the
+        paper: the QP is strictly convex, so every optimal set gives the same command).
+        """
+        if self._ver is None or self._hit_path is None:
+            return
+        cands = self._hit_candidates()
+        if estimate is None:
+            return
+        got = self._fast_inputs(estimate, reference, correction)
+        if got is None:
+            return
+        hp, args = got
+        db = self.db
+        code, _eid, _lam, a = hp.run(*args, cands, (db.eps_primal, db.eps_dual))
+        if code != 1:
+            return                  # a candidate covers it, or nothing to look ahead at
+        eid, derived = db.find_optimal(a["h"], a["gamma"])
+        if eid < 0 and derived is not None:
+            eid, _ = db.add(derived, db.clock)
+            self.stats["looked_ahead"] += 1
+            self._hit_candidates()      # the table changed: re-warm the cache
+        self._pred_id = eid
 
     def _reference(self, reference, x0):
         n, N = self.model.n, self.s.horizon

@@ -455,6 +455,7 @@ class CompanionApp:
         st = self.ctrl.stats
         return {"db_size": len(self.ctrl.db), "hits": st["hits"], "misses": st["misses"],
                 "added": st["added"], "derived": st["derived"],
+                "compiled_hits": st["compiled_hits"],
                 "cycle_us": self.cycle_us.summary(), "query_us": self.query_us.summary(),
                 "state_to_setpoint_us": self.state_to_setpoint_us.summary(),
                 "state_to_setpoint_parts_us": {k: r.summary() for k, r in

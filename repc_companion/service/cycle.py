@@ -171,12 +171,19 @@ class ControlCycle:
         compensation u_c (shape (3,)). Their stage weight is zero, but the DARE terminal
         weight is not: a hover-only reference there fights the compensated equilibrium and
         leaves a steady offset (13 % of the unadapted one in a 6 m/s crosswind)."""
+        horizon = None
+        if self.mission is not None and mission_t_s is not None:
+            horizon = self._mission_horizon(mission_t_s)
+        return self._reference_from(horizon, x, u_comp_m_s2)
+
+    def _reference_from(self, horizon, x, u_comp_m_s2):
+        """``_reference`` for a mission horizon (N, 6) (None: hold the position of x)."""
         N, n = self.ctrl.s.horizon, self.ctrl.model.n
         ref = np.zeros((N, n))
-        if self.mission is None or mission_t_s is None:
+        if horizon is None:
             ref[:, :3] = x[:3]
         else:
-            ref[:, :6] = self._mission_horizon(mission_t_s)
+            ref[:, :6] = horizon
             ref[:, :3] += self.offset_ned_m
         if n > 6:
             ref[:, 8] = -GRAVITY_M_S2
@@ -200,21 +207,31 @@ class ControlCycle:
 
     def after_send(self) -> None:
         """Off the latency path, once the setpoint is out: the last cycle's telemetry payloads
-        (``CycleOutput.state``, ``control``, ``tube``), the learner update for the last
-        transition, then the next cycle's mission horizon (one period ahead of this one's)."""
+        (``CycleOutput.state``, ``control``, ``tube``), the lag filter, the learner update for
+        the last transition, the next cycle's mission horizon (one period ahead of this
+        one's), and the controller's look-ahead at the predicted next cycle."""
         self._fill_telemetry()
         self._apply_filter()
         if self._to_learn is not None:
             self.adapt.observe(*self._to_learn)
             self._to_learn = None
-        self.ctrl.prepare_next()
         t = self._last_mission_t
         self._last_mission_t = None
-        if t is None or self.mission is None:
+        if t is not None and self.mission is not None:
+            t_next = t + self.dt_s
+            self._next_horizon = (self.mission, t_next,
+                                  self.mission.horizon(t_next, self.dt_s, self.ctrl.s.horizon))
+        look, self._look = self._look, None
+        if look is None:
+            self.ctrl.prepare_next()
             return
-        t_next = t + self.dt_s
-        self._next_horizon = (self.mission, t_next,
-                              self.mission.horizon(t_next, self.dt_s, self.ctrl.s.horizon))
+        x, u, cov, V, corr, held = look
+        x_pred = self.ctrl.predict(x, u, corr)
+        horizon = None if held or self._next_horizon is None else self._next_horizon[2]
+        self.ctrl.prepare_next(Estimate(x_pred, cov, V),
+                               self._reference_from(horizon, x_pred, corr.u_comp), corr)
+
+    _look = None   # (x, u, cov, V, correction, position held) of the last controller cycle
 
     _next_horizon = None
     _last_mission_t = None
@@ -302,6 +319,8 @@ class ControlCycle:
                 out.setpoint = (sp.q_wxyz, float(sp.thrust_norm))
             self._u_prev = result.u_applied
             self._x_prev = x
+            self._look = (x, result.u_applied, cov, V, corr,
+                          self.mission is None or dec.mission_t_s is None)
             self._filter_command(result.u_applied)
             self.counts["controller"] += 1
         elif dec.setpoint in (Setpoint.HOVER_LEVEL, Setpoint.CONTROLLER):

@@ -167,6 +167,36 @@ def test_time_shifted_last_hit_is_derived_and_stored():
     assert derived >= 1, "the time-shifted set was never used"
 
 
+def test_find_optimal_is_the_query_without_its_effects():
+    """The look-ahead search (``find_optimal``) names what ``query`` would apply (a stored
+    entry, or the derived set it would store, or nothing) and leaves the table, importances,
+    hit counts and the last hit untouched."""
+    prob, a, b, lx, lu = _problem(N=10)
+    db = ExperienceDatabase()
+    db.set_problem(prob)
+    x = np.array([0.0, 0.0])
+    seen = {"entry": 0, "derived": 0, "miss": 0}
+    for t in range(40):
+        h, gamma = _vectors(prob, a, lx, lu, x, 30.0)
+        before = (db.to_dict(), db.last_hit, db.changes)
+        eid, derived = db.find_optimal(h, gamma)
+        assert (db.to_dict(), db.last_hit, db.changes) == before
+        q = db.query(h, gamma, now=float(t))
+        if eid >= 0:
+            seen["entry"] += 1
+            assert q.hit and not q.derived and q.entry_id == eid
+        elif derived is not None:
+            seen["derived"] += 1
+            assert q.hit and q.derived and db.get(q.entry_id).active == derived
+        else:
+            seen["miss"] += 1
+            assert not q.hit
+            db.add(_active(prob, h, gamma), float(t))
+        u_ref = qp_reference(prob.H, h, prob.Gamma, gamma)
+        x = a @ x + b[:, 0] * u_ref[0]
+    assert min(seen.values()) >= 1, seen
+
+
 # ---------------------------------------------------------------- the database file
 def _flown_controller(steps=80, **kw):
     s = quad_settings(**kw)

@@ -74,7 +74,16 @@ class _Loop:
 
     def sample(self, k: int):
         """(Estimate, reference (N, n)) of cycle ``k``."""
-        ctrl, x = self.ctrl, self.x
+        x = self.x
+        return Estimate(x.copy(), self.cov(k), self.V[(k // 150) % 2]), self.reference(k, x)
+
+    def cov(self, k: int):
+        n, t = self.ctrl.model.n, k * self.ctrl.s.dt_s
+        s_pos, s_vel = 0.01 + 0.01 * abs(np.sin(0.7 * t)), 0.02 + 0.03 * abs(np.sin(0.3 * t))
+        return np.diag([s_pos ** 2] * 3 + [s_vel ** 2] * 3 + [0.09] * (n - 6))
+
+    def reference(self, k: int, x):
+        ctrl = self.ctrl
         n, N, dt = ctrl.model.n, ctrl.s.horizon, ctrl.s.dt_s
         t = k * dt
         speed = 0.95 * self.vmax * min(1.0, t / 1.0) * (1 if (t // 3.0) % 2 == 0 else -1)
@@ -83,9 +92,7 @@ class _Loop:
         ref[:, 2] = -1.0
         ref[:, 4] = speed
         ref[:, 8] = -9.80665
-        s_pos, s_vel = 0.01 + 0.01 * abs(np.sin(0.7 * t)), 0.02 + 0.03 * abs(np.sin(0.3 * t))
-        cov = np.diag([s_pos ** 2] * 3 + [s_vel ** 2] * 3 + [0.09] * (n - 6))
-        return Estimate(x.copy(), cov, self.V[(k // 150) % 2]), ref
+        return ref
 
     def advance(self, u):
         self.x = self.ctrl.disc.predict(self.x, u)
@@ -114,6 +121,32 @@ def test_compiled_hit_path_equals_the_numpy_step_in_a_closed_loop(tmp_path, tube
     assert served >= 0.6 * 900, served
     assert projected > 0            # eq. 19's clip ran in the kernel, not only x0 = mu0
     assert fast._hit_path is not None
+
+
+def test_look_ahead_finds_the_next_controller_off_the_latency_path(tmp_path):
+    """``prepare_next`` with the predicted next cycle: more cycles are served by the compiled
+    path (the controller the database would find by a scan or derive is tried first), and
+    every command of a cycle both controllers answer from the database is the same optimum."""
+    settings = _settings(tmp_path, "anchored")
+    look, ref = _pair(settings)
+    plain, _ = _pair(settings)
+    sim = _Loop(settings, 0)
+    both = 0
+    for k in range(900):
+        est, r = sim.sample(k)
+        a, b, c = look.step(est, r), ref.step(est, r), plain.step(est, r)
+        if a.hit and b.hit:
+            both += 1
+            np.testing.assert_allclose(a.u_applied, b.u_applied, rtol=0, atol=1e-9)
+        _assert_same(c, b)
+        x_pred = look.predict(est.x, a.u_applied)
+        look.prepare_next(Estimate(x_pred, sim.cov(k + 1), sim.V[((k + 1) // 150) % 2]),
+                          sim.reference(k + 1, x_pred))
+        plain.prepare_next()
+        sim.advance(b.u_applied)
+    assert both >= 0.9 * 900
+    assert look.stats["compiled_hits"] > plain.stats["compiled_hits"]
+    assert look.stats["hits"] >= ref.stats["hits"]
 
 
 def _warm(tmp_path):
