@@ -315,10 +315,11 @@ class CompanionApp:
         if fut is not None and not fut.done():
             fut.set_result(None)
 
-    async def _wait_state(self, fallback_s: float) -> bool:
-        """Until a state sample arrived (True: its cycle ran in ``_on_state`` or, outside the
-        flight loop, it is pending) or the monotonic time ``fallback_s`` (False). One future
-        and one timer handle: no task per cycle, nothing left behind."""
+    async def _wait_state(self, fallback_s: float) -> str:
+        """Until a state sample arrived or the monotonic time ``fallback_s``: "ran" (its cycle
+        ran in ``_on_state``), "pending" (it came while no cycle runs in the listener, e.g.
+        before the loop started: the caller runs it) or "timeout". One future and one timer
+        handle: no task per cycle, nothing left behind."""
         if not self._state_new and not self._cycles_here:
             loop = asyncio.get_running_loop()
             fut = loop.create_future()
@@ -331,10 +332,11 @@ class CompanionApp:
                 self._wake = None
         if self._cycle_error is not None:
             raise self._cycle_error
-        arrived = self._state_new or self._cycles_here > 0
+        outcome = ("ran" if self._cycles_here else "pending" if self._state_new
+                   else "timeout")
         self._state_new = False
         self._cycles_here = 0
-        return arrived
+        return outcome
 
     # ------------------------------------------------------------------ run
     async def run(self, stop: asyncio.Event) -> int:
@@ -375,7 +377,10 @@ class CompanionApp:
                 if s.loop.trigger == "state":
                     self._cycle_here = True
                     fallback = time.monotonic() + s.loop.state_timeout_s
-                    if not await self._wait_state(fallback):
+                    outcome = await self._wait_state(fallback)
+                    if outcome == "pending":
+                        self._one_cycle(None, arrival=True)
+                    elif outcome == "timeout":
                         self._one_cycle(fallback)     # no sample in time: the fallback cycle
                 else:
                     delay = deadline - time.monotonic()

@@ -31,7 +31,7 @@ def test_a_sample_wakes_the_wait_before_the_fallback():
         return arrived, time.monotonic() - t0
 
     arrived, waited_s = asyncio.run(main())
-    assert arrived is True
+    assert arrived == "pending"
     assert waited_s < 5.0                     # woken by the sample, not by the fallback
     assert app._wake is None and app._state_new is False
 
@@ -43,7 +43,7 @@ def test_a_sample_during_the_cycle_is_taken_without_waiting():
     async def main():
         return await app._wait_state(time.monotonic() + 5.0)
 
-    assert asyncio.run(main()) is True
+    assert asyncio.run(main()) == "pending"
     assert app._state_new is False
 
 
@@ -58,7 +58,7 @@ def test_without_samples_the_fallback_ends_the_wait_and_leaves_no_timer():
         return arrived, time.monotonic() - t0, pending
 
     arrived, waited_s, pending = asyncio.run(main())
-    assert arrived is False
+    assert arrived == "timeout"
     assert waited_s >= 0.015
     assert pending == []
     app._on_state()                           # a late sample after the fallback: kept
@@ -77,7 +77,7 @@ def test_in_the_flight_loop_the_sample_runs_its_cycle_in_the_listener():
         asyncio.get_running_loop().call_later(0.01, app._on_state)
         return await app._wait_state(time.monotonic() + 5.0)
 
-    assert asyncio.run(main()) is True
+    assert asyncio.run(main()) == "ran"
     assert ran == [(None, True)]
     assert app._state_new is False and app._cycles_here == 0
 
