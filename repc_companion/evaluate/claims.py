@@ -187,7 +187,7 @@ def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
             "(epc-none, must be flown)")
     parts, oks = [], []
     none = _g(groups, scenario, "epc-none")
-    offset = (float(np.mean([abs(mu) for mu, _ in _last_lap(none, axis)]))
+    offset_m = (float(np.mean([abs(mu) for mu, _ in _last_lap(none, axis)]))
               if none and _last_lap(none, axis) else None)
     for v in ("epc-none", "epc-observer", "epc-lwpr", "epc-issgpr", "reactive"):
         g = _g(groups, scenario, v)
@@ -199,11 +199,11 @@ def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
         if v in ("epc-lwpr", "epc-issgpr"):
             last = _last_lap(g, axis)
             oks.append(bool(last) and all(near_zero_mean(mu, sd) for mu, sd in last)
-                       and offset is not None
-                       and all(abs(mu) <= UNADAPTED_FRACTION * offset for mu, _ in last))
-    ok = all(oks) if len(oks) == 2 and offset is not None else None
-    if offset is not None:
-        parts.append(f"unadapted last-lap |mean| {offset * 100:.1f} cm")
+                       and offset_m is not None
+                       and all(abs(mu) <= UNADAPTED_FRACTION * offset_m for mu, _ in last))
+    ok = all(oks) if len(oks) == 2 and offset_m is not None else None
+    if offset_m is not None:
+        parts.append(f"unadapted last-lap |mean| {offset_m * 100:.1f} cm")
     return _claim("A3", f"{scenario}: cross-track error per adaptation strategy",
                   "all three low; LWPR and ISSGPR zero-mean as they accumulate experience "
                   "(Fig. 8)", "; ".join(parts) or "missing flights", ok, crit)
