@@ -9,6 +9,11 @@ numbers, the source ids (component 191) and signing belong to the connection's M
 
 Conventions: quaternions (w, x, y, z), body frame FRD, local frame NED, SI units in names.
 Covariance handling is in :mod:`repc_companion.link.covariance`.
+
+The hot messages (ODOMETRY, ATTITUDE_QUATERNION, LOCAL_POSITION_NED(_COV), EKF_STATUS_REPORT,
+HEARTBEAT) are built by ``*_from_fields`` functions from the field values, which both
+:func:`decode` (pymavlink messages) and :mod:`repc_companion.link.frames` (raw frames) call.
+Their vector and matrix fields are read-only float64 views into one array per message.
 """
 
 from __future__ import annotations

@@ -301,7 +301,12 @@ class MavlinkConnection:
             if f.udp_server:  # learn the peer as pymavlink's mavudp.recv does
                 f.clients.add(addr)
                 f.clients_last_alive[addr] = time.time()
-            budget -= self._on_datagram(data, t_wake)
+            try:
+                budget -= self._on_datagram(data, t_wake)
+            except Exception as e:  # a bug of ours must not stop the loop either
+                self.counters.recv_errors += 1
+                self.last_error = f"recv: {e!r}"
+                budget -= 1
         if self._reader_fd is None and self._loop is not None and not self._closed:
             self._loop.call_soon(self._on_datagrams)  # polled link: go on after the others
 
