@@ -18,6 +18,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "repc_companion.bench.adaptation",
         "time the model learners (update + predict per step)",
     ),
+    "bench-link": (
+        "repc_companion.bench.link",
+        "time the MAVLink read (datagram -> state sample) and setpoint send paths",
+    ),
     "report": ("repc_companion.report.command", "plots and summary.md of one flight log"),
     "monitor": ("repc_companion.monitor.command", "live terminal view of a daemon over Zenoh"),
 }

@@ -100,6 +100,9 @@ class ControllerSection(_Section):
     # "monotone": bounds never shrink along the horizon (no credit for future measurements
     # in the state rows; see EPCSettings.tube); "paper": eq. 3 literally.
     tube: Literal["monotone", "anchored", "paper"] = "anchored"
+    # Feed the reference's acceleration forward (the cost is centred on the input that flies
+    # the reference, within the velocity limits) instead of on hover + u_c at every stage.
+    feedforward: bool = True
     process_noise_accel_m_s2: float = Field(0.5, ge=0)
     fixed_delta_x: list[float] | None = None
     capacity: int = Field(300, ge=1, le=10000)
@@ -292,7 +295,7 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
         base = EPCSettings(
             n=n, m=3, state_constraints=xc, input_constraints=uc, q=q, r=c.r,
             horizon=c.horizon, dt_s=dt_s, alpha=c.alpha, tightening=c.tightening,
-            terminal=c.terminal, tube=c.tube,
+            terminal=c.terminal, tube=c.tube, feedforward=c.feedforward,
             process_noise=w, meas_matrix=np.eye(n)[:6],
             meas_noise=np.diag([0.02**2] * 3 + [0.05**2] * 3),
             fixed_delta_x=fixed_dx,

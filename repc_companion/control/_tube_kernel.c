@@ -473,7 +473,7 @@ struct hit_dims {
 struct hit_bufs {
     const long long *col_x, *col_u, *pairs_x, *pairs_u, *idx;
     const double *coef_x, *coef_u, *gx_lim, *gu_lim, *tol_x, *pcoef_x, *pcoef_u, *qt, *gains,
-        *a, *b, *e, *fh, *fgx, *fgu, *punc, *sat, *x0, *cov, *ref, *rho, *u_comp, *u_star,
+        *a, *b, *e, *fh, *fgx, *fgu, *punc, *sat, *x0, *cov, *ref, *rho, *u_ref, *u_star,
         *minv, *cols, *wcols;
     double *mu0, *dx, *du, *h, *gamma, *z, *lam, *u_seq, *u_app, *flags, *work;
     double level, eps_p, eps_d;
@@ -482,7 +482,7 @@ struct hit_bufs {
 static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
 {
     const Py_ssize_t N = d->N, n = d->n, m = d->m, rx = d->rx, ru = d->ru;
-    const Py_ssize_t nu = N * m, rows = N * rx + N * ru, nv = n + N * n + m;
+    const Py_ssize_t nu = N * m, rows = N * rx + N * ru, nv = n + N * n + N * m;
     double *work = b->work;          /* 3 n^2 + n (box) | v (nv) | w (2n) | ra (k) | g0 (rx) */
     double *v = work + 3 * n * n + n, *w = v + nv, *ra = w + 2 * n, *g0 = ra + d->k;
     double *lo = g0 + rx, *hi = lo + n;
@@ -490,7 +490,10 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
         if (!isfinite(b->x0[i]) || !isfinite(b->rho[i]))
             return BAD_INPUT;
     for (Py_ssize_t i = 0; i < m; i++)
-        if (!isfinite(b->u_comp[i]) || !isfinite(b->u_star[i]))
+        if (!isfinite(b->u_star[i]))
+            return BAD_INPUT;
+    for (Py_ssize_t i = 0; i < N * m; i++)
+        if (!isfinite(b->u_ref[i]))
             return BAD_INPUT;
     for (Py_ssize_t i = 0; i < N * n; i++)
         if (!isfinite(b->ref[i]))
@@ -574,12 +577,12 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
             c += b->b[i * m + j] * b->u_star[j];
         ct[i] = (c - b->mu0[i]) + b->rho[i];
     }
-    /* h = Fh [c~; r - mu0; u_c] ; gamma = [g~x - Fgx [mu0; c~]; g~u - Fgu u*] (eqs. 11-12) */
+    /* h = Fh [c~; r - mu0; u_ref] ; gamma = [g~x - Fgx [mu0; c~]; g~u - Fgu u*] (eqs. 11-12) */
     memcpy(v, ct, (size_t)n * sizeof(double));
     for (Py_ssize_t k = 0; k < N; k++)
         for (Py_ssize_t i = 0; i < n; i++)
             v[n + k * n + i] = b->ref[k * n + i] - b->mu0[i];
-    memcpy(v + n + N * n, b->u_comp, (size_t)m * sizeof(double));
+    memcpy(v + n + N * n, b->u_ref, (size_t)(N * m) * sizeof(double));
     matvec(b->fh, v, b->h, nu, nv);
     memcpy(w, b->mu0, (size_t)n * sizeof(double));
     for (Py_ssize_t i = 0; i < N * rx; i++) {
@@ -657,11 +660,12 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
 PyDoc_STRVAR(hit_path_doc,
 "hit_path(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
 "         pcoef_x, pairs_u, pcoef_u, qt, gains, a, b, e, fh, fgx, fgu, p_unc, sat,\n"
-"         x0, cov, ref, rho, u_comp, u_star, idx, minv, cols, wcols,\n"
+"         x0, cov, ref, rho, u_ref, u_star, idx, minv, cols, wcols,\n"
 "         mu0, dx, du, h, gamma, z, lam, out) -> int\n\n"
 "dims int64 (10,): N, n, m, rx, ru, tube (0 paper, 1 monotone, 2 anchored), box pairs of\n"
 "the state and input rows, k (active-set size, -1: none), has_sat. consts float64 (3,):\n"
-"level, eps_primal, eps_dual. Writes mu0 (n), dx (N+1, n), du (N, m), h (Nm), gamma (rows),\n"
+"level, eps_primal, eps_dual. u_ref (N, m): the per-stage input reference (deviation).\n"
+"Writes mu0 (n), dx (N+1, n), du (N, m), h (Nm), gamma (rows),\n"
 "z (Nm + rows) = [u_unc; r], lam (k), out = [u_seq (Nm), u_app (m), projected, saturated].\n"
 "0: the active set is optimal (the command is in out); 1: not optimal (mu0 .. z valid);\n"
 "negative: a case the numpy step treats (nothing valid).");
@@ -687,13 +691,14 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
         PyErr_SetString(PyExc_ValueError, "hit_path: bad dimensions");
         return NULL;
     }
-    const Py_ssize_t nu = N * m, rows = N * (rx + ru), nv = n + N * n + m, k = d.k > 0 ? d.k : 0;
+    const Py_ssize_t nu = N * m, rows = N * (rx + ru), nv = n + N * n + N * m,
+                     k = d.k > 0 ? d.k : 0;
     /* expected sizes; 'i' marks int64 arguments, 'w' writable float64 */
     const Py_ssize_t size[HIT_NARGS] = {
         0, 3, rx, rx, ru, ru, rx, ru, rx, 2 * d.npx, 2 * d.npx, 2 * d.npu, 2 * d.npu,
         N * 4 * n * n, N * m * n, n * n, n * m, n, nu * nv, N * rx * 2 * n, N * ru * m,
         (nu + rows) * nu, d.has_sat ? 2 * m : 0,
-        n, n * n, N * n, n, m, m, k, k * k, rows * k, nu * k,
+        n, n * n, N * n, n, N * m, m, k, k * k, rows * k, nu * k,
         n, (N + 1) * n, N * m, nu, rows, nu + rows, k, nu + m + 2};
     const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwww";
     const void *ptr[HIT_NARGS] = {0};
@@ -811,7 +816,7 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 3
+#define TUBE_KERNEL_API 4
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {

@@ -4,7 +4,7 @@
 per model version and reused; per cycle only the vectors h and gamma are formed (``vectors``).
 
     x = Bc u + c,  c_k = sum_{i<k} A^i c~                                   (eq. 11-12)
-    H = Bc^T Q Bc + R,  h = Bc^T Q (c - r) - R u_c
+    H = Bc^T Q Bc + R,  h = Bc^T Q (c - r) - R u_ref
     Gamma = [Gx Bc; Gu],  gamma = [g~x - Gx c; g~u]
 
 Row layout of Gamma: state rows stage-major (row k*rx + j constrains x_{k+1}), then input rows
@@ -64,9 +64,10 @@ class CondensedProblem:
         bq = np.einsum("knjm,kno->jmko", bc4, qs).reshape(N * m, N * n)
         self.H = bq @ bc + rbar
         self.H = 0.5 * (self.H + self.H.T)
-        # h = Fc c~ - Fr r - Rbar (1_N kron u_c) as one product with [c~; r; u_c].
-        ruc = np.tile(r, (N, 1))
-        self.Fh = np.hstack([bq @ phi, -bq, -ruc])                  # (Nm, n + Nn + m)
+        # h = Fc c~ - Fr r - Rbar u_ref as one product with [c~; r; u_ref]: u_ref (N m) is
+        # the input the cost is centred on per stage, in deviations from u* (the paper's u_c
+        # repeated, or u_c plus a feed-forward of the reference; DESIGN.md 2.7).
+        self.Fh = np.hstack([bq @ phi, -bq, -rbar])                 # (Nm, n + Nn + Nm)
         # gamma_x = g~x - (1_N kron Gx) x* - Gx Phi c~ as one product with [x*; c~].
         gx_phi = np.einsum("rn,knl->krl", gx, phi3).reshape(N * self.rx, n)
         self.Fgx = np.hstack([np.tile(gx, (N, 1)), gx_phi])         # (N rx, 2n)
@@ -109,7 +110,8 @@ class CondensedProblem:
         ----------
         c_tilde : (n,) model constant term incl. rho^
         r_dev : (N, n) reference minus x*
-        u_c : (m,) compensation input (deviation), repeated over the horizon
+        u_c : (m,) input reference (deviation from u*: the compensation input), repeated over
+            the horizon, or (N, m) one per stage (u_0 .. u_{N-1})
         gx_tight : (N, rx) tightened state limits per stage (absolute, for x_1..x_N)
         gu_tight : (N, ru) tightened input limits per stage (absolute, for u_0..u_{N-1})
         x_star : (n,), u_star : (m,)
@@ -120,7 +122,7 @@ class CondensedProblem:
         v = self._v_h                                # [c~; r (N n); u_c]
         v[:n] = c_tilde
         v[n:n + nr] = r_dev.reshape(-1)
-        v[n + nr:] = u_c
+        v[n + nr:].reshape(self.N, self.m)[:] = u_c
         h = self.Fh @ v
         w = self._v_g                                # [x*; c~]
         w[:n] = x_star

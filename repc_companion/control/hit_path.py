@@ -99,19 +99,20 @@ class HitPath:
                                _TUBES[s.tube], self.pairs_x.shape[0] // 2,
                                self.pairs_u.shape[0] // 2, 0, int(sat is not None)],
                               dtype=np.int64)
-        self.zero_rho, self.zero_u = np.zeros(n), np.zeros(m)
+        self.zero_rho, self.zero_u = np.zeros(n), np.zeros(m)   # no correction
         # Output layout of one call: mu0 | dx | du | h | gamma | z | out (u_seq, u_app, flags)
         sizes = (n, (N + 1) * n, N * m, self.nu, self.rows, self.nu + self.rows,
                  self.nu + m + 2)
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
 
-    def run(self, qt, x0, cov, ref, rho, u_comp, u_star, candidates, eps):
+    def run(self, qt, x0, cov, ref, rho, u_ref, u_star, candidates, eps):
         """One cycle for the first optimal candidate.
 
         Parameters
         ----------
         qt : (N, 2n, 2n) the belief products for this cycle's V (``BeliefPropagator``)
-        x0 : (n,), cov : (n, n), ref : (N, n), rho : (n,), u_comp : (m,), u_star : (m,)
+        x0 : (n,), cov : (n, n), ref : (N, n), rho : (n,), u_ref : (N, m) the per-stage input
+        reference in deviations from u* (u_c, plus a feed-forward), u_star : (m,)
         candidates : [(entry id, (idx, minv, cols, wcols)), ...] in the database's order
             (may be empty: then only the QP is formed)
         eps : (eps_primal, eps_dual)
@@ -135,7 +136,7 @@ class HitPath:
             dims, self.consts, self.col_x, self.coef_x, self.col_u, self.coef_u, self.gx_lim,
             self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u, self.pcoef_u,
             qt, self.gains, self.a, self.b, self.e, self.fh, self.fgx, self.fgu, self.p_unc,
-            self.sat, x0, cov, ref, rho, u_comp, u_star, idx, minv, cols, wcols,
+            self.sat, x0, cov, ref, rho, u_ref, u_star, idx, minv, cols, wcols,
             mu0, dx, du, h, gamma, z, lam, out)
         nu, m = self.nu, self.m
         if code == 1:

@@ -273,17 +273,23 @@ class RobustEPC:
         return sol.z, "projected"
 
     # ------------------------------------------------------------ the cycle
-    def step(self, estimate: Estimate, reference, correction: ModelCorrection | None = None
-             ) -> ControlResult:
-        """One control cycle. ``reference``: (N', n) absolute states r_1.. (padded/truncated
-        to N). Never raises on bad numbers."""
+    def step(self, estimate: Estimate, reference, correction: ModelCorrection | None = None,
+             input_reference=None) -> ControlResult:
+        """One control cycle. Never raises on bad numbers.
+
+        ``reference``: (N', n) absolute states r_1.. (padded/truncated to N).
+        ``input_reference``: (N, m) absolute inputs u_0 .. u_{N-1} that carry the model along
+        the reference (a feed-forward, e.g. the path's acceleration); the cost is centred on
+        them plus the learned compensation u_c. None (or ``settings.feedforward`` False): u*
+        at every stage, the paper's cost (DESIGN.md 2.7).
+        """
         t0 = time.perf_counter_ns()
         s = self.s
         n, m, N = self.model.n, self.model.m, s.horizon
         self.step_count += 1
         now = self.db.tick()
         self._merge_ready()
-        fast = self._fast_step(estimate, reference, correction, now, t0)
+        fast = self._fast_step(estimate, reference, correction, input_reference, now, t0)
         if fast is not None:
             return fast
         status, reason = None, ""
@@ -324,6 +330,10 @@ class RobustEPC:
             corr = ModelCorrection.zero(n, m)
         else:
             corr = correction
+        u_ref = self._input_reference(input_reference, u_star, corr.u_comp)
+        if u_ref is None:
+            status, reason = status or Status.BAD_REFERENCE, reason or "input reference invalid"
+            u_ref = np.tile(corr.u_comp, (N, 1))
         # Stage-0 bound -> mu_0 (eq. 19) -> linearize about (mu_0, u*) (sect. 2.3).
         t1 = time.perf_counter_ns()
         if s.uncertainty == "belief":
@@ -344,7 +354,7 @@ class RobustEPC:
         c_tilde = dm.c0 + corr.rho_hat                                # eq. 2
         timings = {"bounds_us": (t2 - t1) / 1e3}
         if s.controller == "reactive":
-            u_dev = corr.u_comp - self._k_inf @ (mu0 - ref[0])
+            u_dev = u_ref[0] - self._k_inf @ (mu0 - ref[0])
             u_seq, idx, hit, derived = None, -1, False, False
             st = Status.REACTIVE
         else:
@@ -354,7 +364,7 @@ class RobustEPC:
                 # Input uncertainty leaves no admissible input: plan within the nominal input
                 # box (the applied command is saturated to it anyway) and report it.
                 gu_t = np.tile(self._gu_lim, (N, 1))
-            h, gamma = prob.vectors(c_tilde, ref - mu0, corr.u_comp, gx_t, gu_t, mu0, u_star)
+            h, gamma = prob.vectors(c_tilde, ref - mu0, u_ref, gx_t, gu_t, mu0, u_star)
             self.last_qp = (h, gamma)
             t3 = time.perf_counter_ns()
             timings["build_us"] = (t3 - t2) / 1e3
@@ -376,7 +386,7 @@ class RobustEPC:
                     self._request(prob, h, gamma)
             if u_seq is None:
                 t4 = time.perf_counter_ns()
-                u_seq, relaxed = self._soft_solve(c_tilde, ref, corr, gx_t, gu_t, mu0, u_star,
+                u_seq, relaxed = self._soft_solve(c_tilde, ref, u_ref, gx_t, gu_t, mu0, u_star,
                                                   h, gamma, where in ("inside", "projected")
                                                   and not empty)
                 empty = empty or relaxed
@@ -406,7 +416,7 @@ class RobustEPC:
                              timings)
 
     # ------------------------------------------------------------ compiled hit path
-    def _fast_inputs(self, estimate, reference, correction):
+    def _fast_inputs(self, estimate, reference, correction, input_reference):
         """(hit path, its leading arguments) when the compiled hit path takes this cycle:
         plain float64 arrays of the right shapes and a valid measurement noise; else None."""
         if not self.use_hit_path:
@@ -440,13 +450,20 @@ class RobustEPC:
         u_star = self.model.nominal_input(x0)
         if not _plain(u_star, (m,)):
             return None
-        return hp, (qt, x0, cov, reference, rho, u_comp, u_star)
+        if input_reference is None or not self.s.feedforward:
+            u_ref = np.tile(u_comp, (N, 1))
+        elif _plain(input_reference, (N, m)):
+            u_ref = input_reference - u_star + u_comp   # finiteness: checked by the kernel
+        else:
+            return None
+        return hp, (qt, x0, cov, reference, rho, u_ref, u_star)
 
-    def _fast_step(self, estimate, reference, correction, now, t0) -> ControlResult | None:
+    def _fast_step(self, estimate, reference, correction, input_reference, now, t0
+                   ) -> ControlResult | None:
         """The cycle through the compiled hit path (``control.hit_path``) when it takes the
         inputs and a candidate controller is optimal; None otherwise (the numpy step then
         runs, from scratch)."""
-        got = self._fast_inputs(estimate, reference, correction)
+        got = self._fast_inputs(estimate, reference, correction, input_reference)
         pred, self._pred_id = self._pred_id, -1
         if got is None:
             return None
@@ -500,14 +517,15 @@ class RobustEPC:
         return x_next
 
     def prepare_next(self, estimate: Estimate | None = None, reference=None,
-                     correction: ModelCorrection | None = None) -> None:
+                     correction: ModelCorrection | None = None, input_reference=None) -> None:
         """Off the latency path (after the setpoint is sent): the next cycle's candidate
         controllers and their factors, cached for the compiled hit path.
 
         With a prediction of the next cycle (its ``estimate``, e.g. ``predict`` of this one,
-        ``reference`` and ``correction``) it also looks ahead: when none of the candidates is
-        optimal for the predicted QP, the controller the database finds for it (stored now if
-        it is a derived set, as the query would store it) is tried first next cycle. What is
+        ``reference``, ``correction`` and ``input_reference``) it also looks ahead: when none
+        of the candidates is optimal for the predicted QP, the controller the database finds
+        for it (stored now if it is a derived set, as the query would store it) is tried
+        first next cycle. What is
         applied is always verified against the actual QP; the look-ahead only decides which
         optimal controller is found without a table scan on the latency path (beyond the
         paper: the QP is strictly convex, so every optimal set gives the same command).
@@ -517,7 +535,7 @@ class RobustEPC:
         cands = self._hit_candidates()
         if estimate is None:
             return
-        got = self._fast_inputs(estimate, reference, correction)
+        got = self._fast_inputs(estimate, reference, correction, input_reference)
         if got is None:
             return
         hp, args = got
@@ -548,6 +566,21 @@ class RobustEPC:
             ref = np.vstack([ref, np.repeat(ref[-1:], N - ref.shape[0], axis=0)])
         return ref[:N]
 
+    def _input_reference(self, input_reference, u_star, u_comp):
+        """(N, m) per-stage input reference in deviations from u* (the feed-forward minus u*,
+        plus the compensation u_c), or None when ``input_reference`` is not a finite (N, m)
+        array."""
+        N, m = self.s.horizon, self.model.m
+        if input_reference is None or not self.s.feedforward:
+            return np.tile(u_comp, (N, 1))
+        try:
+            u = np.asarray(input_reference, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if u.shape != (N, m) or not np.isfinite(u).all():
+            return None
+        return u - u_star + u_comp
+
     @staticmethod
     def _width_matrix(poly):
         """(rows, pairs) matrix D with (limits @ D)_p = upper_p - lower_p for box pairs."""
@@ -567,7 +600,7 @@ class RobustEPC:
                 return True
         return False
 
-    def _soft_solve(self, c_tilde, ref, corr, gx_t, gu_t, mu0, u_star, h_full, gam_full,
+    def _soft_solve(self, c_tilde, ref, u_ref, gx_t, gu_t, mu0, u_star, h_full, gam_full,
                     hard_first: bool):
         """R-MPC's online solve or the intermediate controller (Alg. 1 line 17).
 
@@ -585,7 +618,7 @@ class RobustEPC:
         if s.controller == "online-qp":
             h, gamma = h_full, gam_full
         else:
-            h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, corr.u_comp, gx_t[:ni], gu_t[:ni],
+            h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, u_ref[:ni], gx_t[:ni], gu_t[:ni],
                                     mu0, u_star)
             if hard_first:
                 self._hard_i.setup(prob.H, prob.Gamma, key=("hard", self._ver))
@@ -595,7 +628,7 @@ class RobustEPC:
         nxr = prob.N * prob.rx
         for relaxed in (False, True):
             if relaxed:
-                h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, corr.u_comp, gx_t[:ni],
+                h, gamma = prob.vectors(c_tilde, ref[:ni] - mu0, u_ref[:ni], gx_t[:ni],
                                         np.tile(self._gu_lim, (ni, 1)), mu0, u_star)
             sol = self._online.solve(np.concatenate([h, self._slack_h]),
                                      np.concatenate([gamma, np.zeros(nxr)]))

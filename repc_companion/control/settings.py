@@ -89,6 +89,9 @@ class EPCSettings:
     solve_delay_steps: int = 0
     max_pending: int = 1
     active_tol: float = 1e-9
+    # Honour a per-stage input reference passed to step() (a feed-forward of the reference's
+    # acceleration); False: u* + u_c at every stage whatever is passed (the paper's cost).
+    feedforward: bool = True
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):

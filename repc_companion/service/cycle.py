@@ -166,30 +166,47 @@ class ControlCycle:
         return self._setpoint_level(0.0)
 
     def _reference(self, mission_t_s, x, u_comp_m_s2=None):
-        """(N, n) reference: the mission's [p, v] (held position if none), and for the lag
-        model's thrust-acceleration states the input that holds it: hover plus the learned
-        compensation u_c (shape (3,)). Their stage weight is zero, but the DARE terminal
-        weight is not: a hover-only reference there fights the compensated equilibrium and
-        leaves a steady offset (13 % of the unadapted one in a 6 m/s crosswind)."""
-        horizon = None
-        if self.mission is not None and mission_t_s is not None:
-            horizon = self._mission_horizon(mission_t_s)
-        return self._reference_from(horizon, x, u_comp_m_s2)
+        """(reference (N, n), input reference (N, m) or None) for the controller.
 
-    def _reference_from(self, horizon, x, u_comp_m_s2):
-        """``_reference`` for a mission horizon (N, 6) (None: hold the position of x)."""
+        The reference is the mission's [p, v] (the held position if none). The input
+        reference feeds the path's acceleration forward (``model.reference_thrust``: thrust
+        acceleration incl. drag and gravity per stage), so that flying a curve is not
+        penalized as control effort; without it the plan under-turns and a 1.5 m circle at
+        2 m/s is flown 0.1-0.3 m wide (beyond the paper's cost, DESIGN.md 2.7). For the lag
+        model's thrust-acceleration states the reference is the same feed-forward plus the
+        learned compensation u_c (shape (3,)): their stage weight is zero, but the DARE
+        terminal weight is not, and a hover-only reference there fights the compensated
+        equilibrium (a steady offset of 13 % of the unadapted one in a 6 m/s crosswind)."""
+        rows = None
+        if self.mission is not None and mission_t_s is not None:
+            rows = self._mission_horizon(mission_t_s)
+        return self._reference_from(rows, x, u_comp_m_s2)
+
+    def _reference_from(self, rows, x, u_comp_m_s2):
+        """``_reference`` for mission states r_0 .. r_N (N + 1, 6) (None: hold x's position)."""
         N, n = self.ctrl.s.horizon, self.ctrl.model.n
         ref = np.zeros((N, n))
-        if horizon is None:
+        u_ff = None
+        if rows is None:
             ref[:, :3] = x[:3]
         else:
-            ref[:, :6] = horizon
+            ref[:, :6] = rows[1:]
             ref[:, :3] += self.offset_ned_m
+            thrust = getattr(self.ctrl.model, "reference_thrust", None)
+            if thrust is not None:
+                # Only the part of the reference the vehicle may fly is fed forward: past a
+                # velocity limit it stays at the limit (a reference above it, e.g. linear_noise's
+                # 2.7 m/s peak on a 2 m/s limit, would otherwise ask for its deceleration while
+                # the vehicle is still catching up at the limit).
+                lo, hi = self._vel_box
+                u_ff = thrust(np.clip(rows[:, 3:6], lo, hi), self.dt_s)
         if n > 6:
-            ref[:, 8] = -GRAVITY_M_S2
+            # x_{k+1}'s thrust acceleration acts during step k + 1
+            ref[:, 6:9] = (np.array([0.0, 0.0, -GRAVITY_M_S2]) if u_ff is None else
+                           np.vstack([u_ff[1:], u_ff[-1:]]))
             if u_comp_m_s2 is not None and np.isfinite(u_comp_m_s2).all():
                 ref[:, 6:9] += u_comp_m_s2
-        return ref
+        return ref, u_ff
 
     # A cycle triggered by a sample evaluates the mission at the sample's time, one period
     # after the previous one: ``after_send`` computes that horizon after the setpoint is
@@ -197,13 +214,17 @@ class ControlCycle:
     _HORIZON_MATCH_S = 1e-6
 
     def _mission_horizon(self, mission_t_s: float) -> np.ndarray:
-        """``mission.horizon(mission_t_s, dt, N)`` (N, 6), precomputed when it was foreseen."""
+        """The mission's states r_0 .. r_N at ``mission_t_s`` + k dt (N + 1, 6), precomputed
+        when it was foreseen."""
         pre = self._next_horizon
         self._last_mission_t = mission_t_s
         if pre is not None and pre[0] is self.mission and \
                 abs(pre[1] - mission_t_s) < self._HORIZON_MATCH_S:
             return pre[2]
-        return self.mission.horizon(mission_t_s, self.dt_s, self.ctrl.s.horizon)
+        return self._mission_rows(mission_t_s)
+
+    def _mission_rows(self, mission_t_s: float) -> np.ndarray:
+        return self.mission.horizon(mission_t_s - self.dt_s, self.dt_s, self.ctrl.s.horizon + 1)
 
     def after_send(self) -> None:
         """Off the latency path, once the setpoint is out: the last cycle's telemetry payloads
@@ -219,17 +240,16 @@ class ControlCycle:
         self._last_mission_t = None
         if t is not None and self.mission is not None:
             t_next = t + self.dt_s
-            self._next_horizon = (self.mission, t_next,
-                                  self.mission.horizon(t_next, self.dt_s, self.ctrl.s.horizon))
+            self._next_horizon = (self.mission, t_next, self._mission_rows(t_next))
         look, self._look = self._look, None
         if look is None:
             self.ctrl.prepare_next()
             return
         x, u, cov, V, corr, held = look
         x_pred = self.ctrl.predict(x, u, corr)
-        horizon = None if held or self._next_horizon is None else self._next_horizon[2]
-        self.ctrl.prepare_next(Estimate(x_pred, cov, V),
-                               self._reference_from(horizon, x_pred, corr.u_comp), corr)
+        rows = None if held or self._next_horizon is None else self._next_horizon[2]
+        ref, u_ff = self._reference_from(rows, x_pred, corr.u_comp)
+        self.ctrl.prepare_next(Estimate(x_pred, cov, V), ref, corr, u_ff)
 
     _look = None   # (x, u, cov, V, correction, position held) of the last controller cycle
 
@@ -309,8 +329,8 @@ class ControlCycle:
             u_prev = self._u_prev if self._u_prev is not None else \
                 np.array([0.0, 0.0, -GRAVITY_M_S2])
             corr = self.adapt.correction(x, u_prev)
-            ref = self._reference(dec.mission_t_s, x, corr.u_comp)
-            result = self.ctrl.step(Estimate(x, cov, V), ref, corr)
+            ref, u_ff = self._reference(dec.mission_t_s, x, corr.u_comp)
+            result = self.ctrl.step(Estimate(x, cov, V), ref, corr, u_ff)
             self.last_result = result
             sp = thrust_vector_to_setpoint(result.u_applied, self.yaw, self.params, self.curve)
             if dec.controller_degraded:
@@ -344,6 +364,18 @@ class ControlCycle:
     _mission_t_hint = None
     _to_learn = None
     _tel = None
+
+    @property
+    def _vel_box(self):
+        """(lo (3,), hi (3,)) of the velocity constraints (+-inf where there are none)."""
+        box = self.__dict__.get("_vel_box_")
+        if box is None:
+            sc = self.ctrl.s.state_constraints
+            b = sc.box_bounds() if sc.is_box() else None
+            box = (b[0][3:6], b[1][3:6]) if b is not None else (np.full(3, -np.inf),
+                                                                np.full(3, np.inf))
+            self._vel_box_ = box
+        return box
 
     def _fill_telemetry(self) -> None:
         """The last cycle's ``state``, ``control`` and ``tube`` payloads (telemetry fields)."""

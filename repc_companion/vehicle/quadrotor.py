@@ -190,6 +190,34 @@ class QuadrotorTranslational(AffineModel):
         """Hover ``u* = [0, 0, -g]`` (m/s^2, NED), shape (3,), independent of x."""
         return np.array([0.0, 0.0, -self.gravity_m_s2])
 
+    def reference_thrust(self, vel_ned_m_s: np.ndarray, dt_s: float) -> np.ndarray:
+        """Thrust accelerations that carry the model along a velocity reference.
+
+        Parameters
+        ----------
+        vel_ned_m_s : ndarray, shape (K + 1, 3)
+            Reference velocities v_0 .. v_K, one period ``dt_s`` apart.
+        dt_s : float
+
+        Returns
+        -------
+        ndarray, shape (K, 3)
+            a_k with ``v_{k+1} = e^{-c dt} v_k + (1 - e^{-c dt}) / c (a_k + g e_z)``, the exact
+            step of ``v_dot = a + g e_z - c v`` (c = k_drag) under a constant a_k:
+            ``a_k = c (v_{k+1} - e^{-c dt} v_k) / (1 - e^{-c dt}) - g e_z``, and
+            ``(v_{k+1} - v_k) / dt - g e_z`` without drag. The path's acceleration, the drag
+            and gravity fed forward; hover for a constant zero velocity.
+        """
+        v = np.asarray(vel_ned_m_s, dtype=float)
+        c = self.drag_per_s
+        if c * dt_s > 1e-9:
+            decay = math.exp(-c * dt_s)
+            a = c * (v[1:] - decay * v[:-1]) / (1.0 - decay)
+        else:
+            a = (v[1:] - v[:-1]) / dt_s
+        a[:, 2] -= self.gravity_m_s2
+        return a
+
 
 class QuadrotorTranslationalLag(QuadrotorTranslational):
     """The translational model with the autopilot's attitude/thrust response as a first-order

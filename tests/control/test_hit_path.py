@@ -99,9 +99,17 @@ class _Loop:
         self.x[:6] += self.rng.normal(0.0, [0.002] * 3 + [0.01] * 3)
 
 
-@pytest.mark.parametrize("tube,seed", [("anchored", 0), ("anchored", 1), ("monotone", 2),
-                                       ("paper", 3)])
-def test_compiled_hit_path_equals_the_numpy_step_in_a_closed_loop(tmp_path, tube, seed):
+def _feedforward(ctrl, r):
+    """(N, m) input reference of a reference r (N, n): the model's thrust along its velocity
+    (the first stage's velocity repeated as v_0)."""
+    vel = np.vstack([r[:1, 3:6], r[:, 3:6]])
+    vel[:, 0] += 0.3 * np.sin(np.arange(vel.shape[0]) * 0.2)     # a curved reference
+    return ctrl.model.reference_thrust(vel, ctrl.s.dt_s)
+
+
+@pytest.mark.parametrize("tube,seed,ff", [("anchored", 0, False), ("anchored", 1, True),
+                                          ("monotone", 2, True), ("paper", 3, False)])
+def test_compiled_hit_path_equals_the_numpy_step_in_a_closed_loop(tmp_path, tube, seed, ff):
     settings = _settings(tmp_path, tube)
     fast, ref = _pair(settings)
     assert "no model version" in HitPath.why_not(fast)
@@ -109,8 +117,9 @@ def test_compiled_hit_path_equals_the_numpy_step_in_a_closed_loop(tmp_path, tube
     sim = _Loop(settings, seed)
     for k in range(900):
         est, r = sim.sample(k)
-        a = fast.step(est, r)
-        b = ref.step(est, r)
+        u_ff = _feedforward(fast, r) if ff else None
+        a = fast.step(est, r, None, u_ff)
+        b = ref.step(est, r, None, u_ff)
         _assert_same(a, b)
         served += "hit_path_us" in a.timings_us
         projected += a.hit and bool(np.any(a.mu0 != est.x))
@@ -161,11 +170,12 @@ def _warm(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["nan_state", "bad_cov", "outside", "nan_reference",
-                                  "short_reference", "bad_meas_cov", "nan_correction"])
+                                  "short_reference", "bad_meas_cov", "nan_correction",
+                                  "nan_input_reference", "short_input_reference"])
 def test_cases_the_kernel_hands_back_run_the_numpy_step(tmp_path, case):
     fast, ref, est, r = _warm(tmp_path)
     x, cov, V = est.x.copy(), est.cov.copy(), est.meas_cov
-    corr = None
+    corr = u_ff = None
     if case == "nan_state":
         x[3] = np.nan
     elif case == "bad_cov":
@@ -179,15 +189,22 @@ def test_cases_the_kernel_hands_back_run_the_numpy_step(tmp_path, case):
         r = r[:5]
     elif case == "bad_meas_cov":
         V = -np.eye(6)
+    elif case == "nan_input_reference":
+        u_ff = _feedforward(fast, r)
+        u_ff[2, 1] = np.nan
+    elif case == "short_input_reference":
+        u_ff = _feedforward(fast, r)[:4]
     else:
         from repc_companion.control.correction import ModelCorrection
         corr = ModelCorrection(np.full(x.shape, np.nan), np.zeros(3))
     e = Estimate(x, cov, V)
-    a, b = fast.step(e, r, corr), ref.step(e, r, corr)
+    a, b = fast.step(e, r, corr, u_ff), ref.step(e, r, corr, u_ff)
     assert "hit_path_us" not in a.timings_us
     _assert_same(a, b)
     if case == "nan_state":
         assert a.status == Status.BAD_ESTIMATE
+    if case.endswith("input_reference"):
+        assert a.status == Status.BAD_REFERENCE and "input reference" in a.reason
 
 
 def test_why_not_names_the_configurations_it_does_not_cover(tmp_path):
@@ -197,3 +214,22 @@ def test_why_not_names_the_configurations_it_does_not_cover(tmp_path):
     assert "experience/none/box" in HitPath.why_not(ctrl)
     fast, _ref, _e, _r = _warm(tmp_path)
     assert HitPath.why_not(fast) is None
+
+
+def test_feedforward_off_ignores_the_input_reference(tmp_path):
+    """settings.feedforward False: the paper's cost (u* + u_c at every stage) whatever input
+    reference is passed, on the compiled and the numpy path alike."""
+    settings = _settings(tmp_path, "anchored")
+    ctrl_s = dataclasses.replace(_ctrl_settings(settings), feedforward=False)
+    off = [RobustEPC(settings.model, ctrl_s) for _ in range(2)]
+    off[1].use_hit_path = False
+    plain, _ = _pair(settings)
+    sim = _Loop(settings, 5)
+    for k in range(200):
+        est, r = sim.sample(k)
+        u_ff = _feedforward(plain, r)
+        a, b, c = off[0].step(est, r, None, u_ff), off[1].step(est, r, None, u_ff), \
+            plain.step(est, r)
+        _assert_same(a, c)
+        _assert_same(b, c)
+        sim.advance(c.u_applied)

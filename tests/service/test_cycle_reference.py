@@ -1,7 +1,8 @@
 """ControlCycle's reference for the lag model: [p, v] from the mission, and for the thrust-
 acceleration states the input that holds it, hover plus the learned compensation u_c (the
 DARE terminal weight weights those states; tests/adaptation/test_closed_loop.py shows the
-offset a hover-only reference leaves)."""
+offset a hover-only reference leaves); along a curve, the path's acceleration fed forward
+(input reference and lag states)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ def test_lag_states_reference_the_compensated_hover(tmp_path):
     x = np.zeros(9)
     x[:3] = [0.1, -1.8, -1.0]
     u_c = np.array([-1.9, 0.05, 0.2])
-    ref = cyc._reference(None, x, u_c)
+    ref, u_ff = cyc._reference(None, x, u_c)
+    assert u_ff is None                       # holding a position: no feed-forward
     np.testing.assert_allclose(ref[:, 6:9], np.tile([-1.9, 0.05, -GRAVITY_M_S2 + 0.2],
                                                     (ref.shape[0], 1)))
     np.testing.assert_array_equal(ref[:, :3], np.tile(x[:3], (ref.shape[0], 1)))
@@ -35,6 +37,34 @@ def test_no_or_non_finite_compensation_leaves_hover(tmp_path):
     cyc = _cycle(tmp_path)
     x = np.zeros(9)
     for u_c in (None, np.array([np.nan, 0.0, 0.0])):
-        ref = cyc._reference(None, x, u_c)
+        ref, _u_ff = cyc._reference(None, x, u_c)
         np.testing.assert_array_equal(ref[:, 6:9],
                                       np.tile([0.0, 0.0, -GRAVITY_M_S2], (ref.shape[0], 1)))
+
+
+def test_a_circle_feeds_its_centripetal_acceleration_forward(tmp_path):
+    """fan_wind_circle: r = 1.5 m at 2 m/s. Past the ramp the input reference is hover plus
+    the centripetal acceleration v^2 / r towards the centre plus the drag of the reference
+    velocity; the lag states reference the same one stage later, plus u_c."""
+    cfg = demo_config("fan_wind_circle", "robust-epc", 14550, 17447, tmp_path, False, "px4",
+                      {})
+    cyc = ControlCycle(build_settings(cfg))
+    x = np.zeros(9)
+    x[:3] = [1.5, 0.0, 0.0]                   # on the ground below the circle's start
+    cyc._start_mission(x)
+    t = cyc.takeoff_s + 3.0                   # well inside the first lap (ramp 1 s)
+    u_c = np.array([0.3, -0.2, 0.1])
+    ref, u_ff = cyc._reference(t, x, u_c)
+    N = cyc.ctrl.s.horizon
+    assert ref.shape == (N, 9) and u_ff.shape == (N, 3)
+    rows = cyc.mission.horizon(t - cyc.dt_s, cyc.dt_s, N + 1)
+    np.testing.assert_allclose(ref[:, :6], rows[1:] + np.r_[cyc.offset_ned_m, np.zeros(3)])
+    centre = np.array([0.0, 0.0])
+    pos, vel = rows[:-1, :2], rows[:-1, 3:5]
+    drag = cyc.ctrl.model.drag_per_s
+    inward = (centre - pos) / np.linalg.norm(centre - pos, axis=1)[:, None]
+    expect = 2.0 ** 2 / 1.5 * inward + drag * vel
+    np.testing.assert_allclose(u_ff[:, :2], expect, atol=0.05)   # the discrete step's error
+    np.testing.assert_allclose(u_ff[:, 2], -GRAVITY_M_S2, atol=1e-9)
+    np.testing.assert_allclose(ref[:-1, 6:9], u_ff[1:] + u_c)
+    np.testing.assert_allclose(ref[-1, 6:9], u_ff[-1] + u_c)

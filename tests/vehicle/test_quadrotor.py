@@ -177,3 +177,32 @@ def test_lag_model_hover_equilibrium_and_step_response():
     assert abs(x[6] - (1.0 - np.exp(-1.0))) < 1e-9
     with pytest.raises(ValueError, match="lag_s"):
         QuadrotorTranslationalLag(QUADROTOR_0_79KG, lag_s=0.0)
+
+
+@pytest.mark.parametrize("drag", [0.0, 0.35])
+def test_reference_thrust_is_the_exact_zoh_input_of_the_velocity_steps(drag):
+    """reference_thrust(v, dt) gives a_k such that one exact ZOH step of
+    v_dot = a + g e_z - c v from v_k under a_k lands on v_{k+1}: the model flies the reference
+    velocity (here a seeded random one) with these inputs."""
+    from repc_companion.control.discretize import Discretizer
+
+    model = QuadrotorTranslational(QUADROTOR_0_79KG, drag_per_s=drag)
+    dt = 0.01
+    rng = np.random.default_rng(3)
+    v = np.cumsum(rng.normal(0.0, 0.05, (26, 3)), axis=0)
+    a = model.reference_thrust(v, dt)
+    assert a.shape == (25, 3)
+    disc = Discretizer(model, dt)
+    for k in range(25):
+        x = np.r_[np.zeros(3), v[k]]
+        np.testing.assert_allclose(disc.predict(x, a[k])[3:], v[k + 1], atol=1e-12)
+
+
+def test_reference_thrust_of_hover_and_of_cruise():
+    model = QuadrotorTranslational(QUADROTOR_0_79KG, drag_per_s=0.2)
+    g = QUADROTOR_0_79KG.gravity_m_s2
+    np.testing.assert_allclose(model.reference_thrust(np.zeros((4, 3)), 0.01),
+                               np.tile([0.0, 0.0, -g], (3, 1)), atol=1e-12)
+    cruise = np.tile([1.5, -0.5, 0.0], (4, 1))       # constant velocity: only drag to hold
+    np.testing.assert_allclose(model.reference_thrust(cruise, 0.01),
+                               np.tile([0.3, -0.1, -g], (3, 1)), atol=1e-9)
