@@ -102,4 +102,5 @@ loop:
   trigger: deadline
   start: on_arm                # nothing is commanded until the pilot arms (safe at boot)
   deadline_miss_ms: 5.0
+  realtime_priority: 0         # 0: the unit's CPUSchedulingPolicy=fifo applies; 1-49 outside systemd
   exit_when_done: true

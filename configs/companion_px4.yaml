@@ -66,4 +66,5 @@ loop:
   state_timeout_s: 0.015       # no sample for 1.5 periods: the cycle runs anyway (fallback)
   start: on_arm                # nothing is commanded until the pilot arms (safe at boot)
   deadline_miss_ms: 5.0
+  realtime_priority: 0         # 0: the unit's CPUSchedulingPolicy=fifo applies; 1-49 outside systemd
   exit_when_done: true         # the unit's Restart=on-failure does not restart a clean exit

@@ -163,6 +163,12 @@ class LoopSection(_Section):
     # "on_arm": nothing is commanded until the pilot arms the vehicle (on the ground, in a
     # manual mode); then the daemon streams setpoints, requests the offboard mode and flies.
     start: Literal["auto", "on_arm"] = "auto"
+    # SCHED_FIFO priority of the control loop's thread (1-99; keep it below the kernel's IRQ
+    # threads at 50). 0: leave the scheduling as the process was started (systemd's
+    # CPUSchedulingPolicy=fifo in systemd/repc-companion.service already makes it real-time).
+    # Without the right (root, CAP_SYS_NICE or an RLIMIT_RTPRIO) the loop runs as before and
+    # says so in an event.
+    realtime_priority: int = Field(0, ge=0, le=99)
 
 
 class _Root(_Section):

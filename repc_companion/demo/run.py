@@ -71,7 +71,10 @@ def demo_config(scenario: str, controller: str, port: int, zenoh_port: int, work
         "log": {"path": str(workdir / "daemon.mcap")},
         # One cycle per state sample. Real time: a fallback cycle 1.5 periods after the last
         # when samples stop; lockstep: every setpoint advances the plant, so only after 0.25 s.
-        "loop": {"trigger": "state", "state_timeout_s": 0.015 if realtime else 0.25},
+        "loop": {"trigger": "state", "state_timeout_s": 0.015 if realtime else 0.25,
+                 # real time: the loop's thread at SCHED_FIFO when allowed (an event says
+                 # when not); lockstep has no deadline to keep
+                 "realtime_priority": 20 if realtime else 0},
         # A flight that cannot end (heartbeat lost, hand-back done, flight refused) exits a few
         # seconds after the supervisor stopped, with the reason in its summary, instead of
         # waiting for --timeout. Lockstep: the plant's 1 Hz heartbeat follows simulated time,

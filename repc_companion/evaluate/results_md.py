@@ -94,16 +94,19 @@ def _timing_cell(t: dict) -> str:
             f"{t['max']:.0f}")
 
 
-def _compute(groups: dict) -> list[str]:
+def _compute(groups: dict, jobs=()) -> list[str]:
+    """``jobs``: the --jobs values of the invocations that flew (campaign_time)."""
     rows = [[sc, var, _timing_cell(g["query_us"]["hit"]),
              _timing_cell(g["query_us"]["intermediate"]), _timing_cell(g["cycle_us"]["all"])]
             for (sc, var), g in groups.items() if g["runs"]]
+    parallel = (f"{' or '.join(str(j) for j in jobs)} flight(s) at a time" if jobs
+                else "flights in parallel as recorded")
     return _section(
         "Compute time (Table 1)",
-        "Microseconds per control cycle on this machine (lockstep, two flights in parallel "
-        "with other engineers' test suites): database query on hits, the intermediate "
-        "controller on misses (query + online solve), and the whole cycle (state in -> "
-        "setpoint out). n: mean ± std, p50 / p99 (median over seeds), max.",
+        f"Microseconds per control cycle on this machine (lockstep, {parallel}, sharing the "
+        "cores with whatever else ran: see the load average above): database query on hits, "
+        "the intermediate controller on misses (query + online solve), and the whole cycle "
+        "(state in -> setpoint out). n: mean ± std, p50 / p99 (median over seeds), max.",
         ["scenario", "variant", "query (hit)", "intermediate", "cycle"], rows)
 
 
@@ -137,7 +140,8 @@ def write_results(path: Path, groups: dict, claims: list[dict], history: list[di
         lines += _claims("The paper's claims", paper)
     lines += _claims("Acceptance (issue 6)", claims)
     lines += ["Criteria: `repc_companion/evaluate/claims.py`.", ""]
-    lines += _flights(groups) + _frequency(groups) + _compute(groups) + _cross_track(groups)
+    lines += _flights(groups) + _frequency(groups) + _compute(groups, ct["jobs"])
+    lines += _cross_track(groups)
     if figures:
         lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})"
                                        for p in figures] + [""]

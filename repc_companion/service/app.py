@@ -144,6 +144,21 @@ class CompanionApp:
             values[name] = None if pv is None else pv.value(sup.autopilot)
         self.cycle.sup.set_param_check(values)
 
+    # ------------------------------------------------------------------ scheduling
+    def _set_realtime(self, priority: int) -> None:
+        """SCHED_FIFO at ``priority`` for this (the loop's) thread; the threads started before
+        (telemetry, flight log, solver worker) keep theirs, so none of them preempts a cycle."""
+        if priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:   # no right, or no such policy here
+            self._event(self._t_ap, "realtime_unavailable",
+                        f"loop.realtime_priority {priority}: SCHED_FIFO refused ({exc}); the "
+                        "loop runs with the default scheduling", "warning")
+            return
+        self._event(self._t_ap, "realtime", f"control loop thread at SCHED_FIFO {priority}")
+
     # ------------------------------------------------------------------ clock
     def _on_heartbeat(self, _hb, t_rx: float) -> None:
         """Autopilot-clock time of a heartbeat: the newest state sample's time plus the wall
@@ -365,6 +380,7 @@ class CompanionApp:
         self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
         self.notifier.ready(f"{s.mode} on {s.link.url}")
+        self._set_realtime(s.loop.realtime_priority)
         self.gc.start()
         wd_period = Notifier.watchdog_interval_s()
         last_wd = time.monotonic()

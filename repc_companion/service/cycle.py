@@ -242,14 +242,25 @@ class ControlCycle:
             t_next = t + self.dt_s
             self._next_horizon = (self.mission, t_next, self._mission_rows(t_next))
         look, self._look = self._look, None
+        self._pre = None
         if look is None:
             self.ctrl.prepare_next()
             return
-        x, u, cov, V, corr, held = look
-        x_pred = self.ctrl.predict(x, u, corr)
+        # The next cycle, predicted by the model from this one: its learned correction and
+        # reference are formed now, and the controller looks ahead at its QP. The learner is
+        # queried at the predicted state instead of the measured one (they differ by the
+        # prediction error, millimetres; the correction is low-pass filtered at a few Hz).
+        x, u, cov, V, held = look
+        x_pred = self.ctrl.predict(x, u, self._corr_now)
+        corr_next = self.adapt.correction(x_pred, u)
         rows = None if held or self._next_horizon is None else self._next_horizon[2]
-        ref, u_ff = self._reference_from(rows, x_pred, corr.u_comp)
-        self.ctrl.prepare_next(Estimate(x_pred, cov, V), ref, corr, u_ff)
+        ref, u_ff = self._reference_from(rows, x_pred, corr_next.u_comp)
+        if rows is not None:
+            self._pre = (u, self._next_horizon[1], self.offset_ned_m, corr_next, ref, u_ff)
+        self.ctrl.prepare_next(Estimate(x_pred, cov, V), ref, corr_next, u_ff)
+
+    _pre = None    # (u_prev, mission time, offset, correction, reference, input reference)
+    _corr_now = None
 
     _look = None   # (x, u, cov, V, correction, position held) of the last controller cycle
 
@@ -328,8 +339,17 @@ class ControlCycle:
                 self._to_learn = (x, self._u_prev, self._x_prev)
             u_prev = self._u_prev if self._u_prev is not None else \
                 np.array([0.0, 0.0, -GRAVITY_M_S2])
-            corr = self.adapt.correction(x, u_prev)
-            ref, u_ff = self._reference(dec.mission_t_s, x, corr.u_comp)
+            pre, self._pre = self._pre, None
+            mt = dec.mission_t_s
+            if (pre is not None and pre[0] is u_prev and mt is not None
+                    and abs(pre[1] - mt) < self._HORIZON_MATCH_S
+                    and pre[2] is self.offset_ned_m and not dec.reset_learners):
+                corr, ref, u_ff = pre[3], pre[4], pre[5]     # formed by after_send
+                self._last_mission_t = mt
+            else:
+                corr = self.adapt.correction(x, u_prev)
+                ref, u_ff = self._reference(mt, x, corr.u_comp)
+            self._corr_now = corr
             result = self.ctrl.step(Estimate(x, cov, V), ref, corr, u_ff)
             self.last_result = result
             sp = thrust_vector_to_setpoint(result.u_applied, self.yaw, self.params, self.curve)
@@ -339,7 +359,7 @@ class ControlCycle:
                 out.setpoint = (sp.q_wxyz, float(sp.thrust_norm))
             self._u_prev = result.u_applied
             self._x_prev = x
-            self._look = (x, result.u_applied, cov, V, corr,
+            self._look = (x, result.u_applied, cov, V,
                           self.mission is None or dec.mission_t_s is None)
             self._filter_command(result.u_applied)
             self.counts["controller"] += 1
