@@ -229,6 +229,7 @@ class BeliefPropagator:
             self._top = np.concatenate([acl, np.einsum("ij,kjl->kil", w, ainv_t)], axis=2)
             self._ainv_t = ainv_t
         self._v_key = None
+        self._v_obj = None
         self._pi = None
 
     def _products(self, v):
@@ -261,6 +262,9 @@ class BeliefPropagator:
         """Refresh the cached products for noise ``v``; True when the fast path applies."""
         if not self.ok:
             return False
+        if v is self._v_obj and not v.flags.writeable:
+            return self._pi is not None      # the very same read-only V as last time
+        self._v_obj = v
         key = v.tobytes()
         if key != self._v_key:
             self._pi = self._products(v)

@@ -96,9 +96,20 @@ def measurement_noise(
                           m.sigma_pos_worst_m, m.exponent)
     vel, vel_src = _block(vel_cov, vel_cov_usable, quality_pct, m.sigma_vel_best_m_s,
                           m.sigma_vel_worst_m_s, m.exponent)
-    V = np.diag(pos + vel)
-    V.setflags(write=False)
+    key = tuple(pos + vel)
+    last = _LAST_V[0]
+    if last is not None and last[0] == key:
+        V = last[1]              # the same read-only V as last cycle (its products are cached)
+    else:
+        V = np.diag(pos + vel)
+        V.setflags(write=False)
+        _LAST_V[0] = (key, V)
     return MeasurementNoise(V, pos_src, vel_src)
+
+
+# The last V built and its six variances: consecutive samples mostly repeat it (floored
+# variances), and one shared read-only array lets the controller skip re-keying its cache.
+_LAST_V: list = [None]
 
 
 def measurement_noise_from_odometry(odom, mapping: NoiseMapping) -> MeasurementNoise:
