@@ -4,6 +4,11 @@ A variant is a directory name under ``runs/<scenario>/`` plus the demo options t
 (``--controller`` and ``--set`` overrides). Fixed-bound variants depend on the scenario's
 Robust EPC flights: their bound is a fraction of the largest bound Robust EPC applied, read
 from those flights' tube channel when they are finished.
+
+The paper's comparisons fly the paper's cost (``controller.feedforward=false``: every
+controller centred on hover + the learned compensation, as the paper's baselines are). The
+daemon's default, the reference feed-forward, is flown as separate ``-ff`` variants and
+reported beside them, not in the paper's claims.
 """
 
 from __future__ import annotations
@@ -17,6 +22,9 @@ RMPC_HORIZON = 10
 EPC_HORIZON = 25
 #: Fixed-bound variants: fractions of the largest bound Robust EPC applied in the scenario.
 FIXED_SCALES = (1.0, 0.75, 0.5)
+#: The paper's cost for its comparisons; a variant's own ``sets`` come after and may undo it.
+PAPER_COST = "controller.feedforward=false"
+FEEDFORWARD = ("controller.feedforward=true",)
 
 
 @dataclass(frozen=True)
@@ -32,7 +40,7 @@ class Variant:
     def overrides(self) -> list[str]:
         horizon = {"rmpc": f"controller.intermediate_horizon={RMPC_HORIZON}"}.get(
             self.controller, f"controller.horizon={EPC_HORIZON}")
-        return [horizon, f"adaptation.kind={self.adaptation}", *self.sets]
+        return [horizon, f"adaptation.kind={self.adaptation}", PAPER_COST, *self.sets]
 
 
 @dataclass(frozen=True)
@@ -88,6 +96,9 @@ CAMPAIGN: tuple[Scenario, ...] = (
         Entry((REACTIVE,), 2, "Fig. 12a (L1 reactive baseline)"),
         Entry((_v("epc-observer", "epc", "observer"), _v("epc-issgpr", "epc", "issgpr")), 1,
               "Fig. 9 (EPC violates with every adaptation strategy)"),
+        Entry((_v("robust-epc-ff", "robust-epc", sets=FEEDFORWARD),
+               _v("epc-ff", "epc", sets=FEEDFORWARD), _v("rmpc-ff", "rmpc", sets=FEEDFORWARD)),
+              2, "beyond the paper: the daemon's default cost (reference feed-forward)"),
     )),
     Scenario("vertical_circle_noise_low", (
         Entry((ROBUST,), 2, "Fig. 14 belief propagation"),
@@ -105,9 +116,14 @@ CAMPAIGN: tuple[Scenario, ...] = (
                _v("robust-epc-none", "robust-epc", "none")), 2,
               "A4: the same laps with LWPR and without adaptation"),
         Entry((_v("epc", "epc", "issgpr"),), 1, "non-robust reference"),
+        Entry((_v("robust-epc-ff", "robust-epc", "issgpr", sets=FEEDFORWARD),
+               _v("robust-epc-none-ff", "robust-epc", "none", sets=FEEDFORWARD)), 2,
+              "beyond the paper: the daemon's default cost (reference feed-forward)"),
     )),
     Scenario("hexarotor_vo", (
         Entry((ROBUST, EPC), 2, "Figs. 28-30"),
+        Entry((_v("robust-epc-ff", "robust-epc", sets=FEEDFORWARD),), 1,
+              "beyond the paper: the daemon's default cost (reference feed-forward)"),
     )),
     Scenario("aggressive_linear", (
         Entry((ROBUST,), 1, "Fig. 16"),
