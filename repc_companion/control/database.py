@@ -202,6 +202,17 @@ class ExperienceDatabase:
             b.repad(rows)
             b.dirty = True
 
+    def prepare(self) -> None:
+        """Compute every entry's factors for the current problem now (after a load or a
+        model change) instead of in the first queries."""
+        if self._prob is None:
+            return
+        for b in self._buckets.values():
+            if b.dirty:
+                self._rebuild(b)
+        for eid in self._entries:
+            self._factor(eid)
+
     def _bucket_remove(self, entry: Entry) -> None:
         self._buckets[_bucket_size(len(entry.active))].remove(entry.id)
 

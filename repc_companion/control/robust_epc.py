@@ -661,6 +661,35 @@ class RobustEPC:
         self._pending.append(SolveRequest(self.step_count, self._ver, prob.H, prob.Gamma,
                                           h.copy(), gamma.copy(), prob))
 
+    def warm_up(self, x: np.ndarray, cov: np.ndarray, meas_cov=None) -> list[SolveRequest]:
+        """Before flying: what the first cycles would otherwise build on the latency path (the
+        model caches: LQR, DARE, condensed QPs, belief products; the compiled hit path; the
+        QP backends' first solve; the loaded database's factors), by one cycle at state ``x``
+        (n,) holding its position, flown against a scratch database. Nothing of it is
+        kept but the caches: the database, statistics and pending solves are as before.
+        Returns that cycle's solve requests (to warm a worker's solver with)."""
+        keep = (self.db, dict(self.stats), self.step_count, self.last_qp, self._u_star_safe)
+        self.db = ExperienceDatabase(self.s.capacity, self.s.eps_primal, self.s.eps_dual,
+                                     max_primal_checks=self.s.max_primal_checks,
+                                     repair_iterations=self.s.repair_iterations)
+        requests = []
+        try:
+            x = np.asarray(x, dtype=float)
+            self.step(Estimate(x, cov, meas_cov), np.tile(x, (self.s.horizon, 1)))
+            requests = self.take_requests()
+            if requests:
+                self._solver.solve(requests[0])
+        finally:
+            self.db, self.stats, self.step_count, self.last_qp, self._u_star_safe = keep
+            self._pending.clear()
+            self._cand_key, self._pred_id = None, -1
+        if self._ver is not None:
+            self.db.set_problem(self._prob)
+            self.db.prepare()
+            if self.use_hit_path and HitPath.why_not(self) is None:
+                self._hit_path = HitPath(self)
+        return requests
+
     def take_requests(self) -> list[SolveRequest]:
         """Hand the pending solves to a worker (solve_mode='worker')."""
         out = list(self._pending)

@@ -172,6 +172,7 @@ class MavlinkConnection:
         self._slots: dict[type, Slot] = {}
         self._slots_by_src: dict[tuple[type, int, int], Slot] = {}
         self._listeners: dict[type, list[Listener]] = {}
+        self._read_done_cbs: list[Callable[[], None]] = []
         self._autopilot_waiters: list[asyncio.Future] = []
         self._ack_queues: dict[int, list[asyncio.Queue]] = {}
         self._badsig_seen = 0
@@ -280,6 +281,13 @@ class MavlinkConnection:
         self._reader()()
 
     def _on_datagrams(self) -> None:
+        """The UDP fast-path reader, then the read-done callbacks."""
+        try:
+            self._read_datagrams()
+        finally:
+            self._read_done()
+
+    def _read_datagrams(self) -> None:
         """Reader of the UDP fast path: whole datagrams, framed and decoded by :mod:`.frames`.
 
         At most ``max_msgs_per_wakeup`` frames per wake-up (a datagram is always finished);
@@ -392,6 +400,28 @@ class MavlinkConnection:
             self._handle(msg, t_rx)
 
     def _on_readable(self) -> None:
+        """The pymavlink stream reader (TCP, serial, signed UDP), then the read-done
+        callbacks."""
+        try:
+            self._read_stream()
+        finally:
+            self._read_done()
+
+    def _read_done(self) -> None:
+        """After a reader wake-up handled everything it read (``subscribe_read_done``)."""
+        for cb in self._read_done_cbs:
+            try:
+                cb()
+            except Exception as e:
+                self.counters.listener_errors += 1
+                self.last_error = f"read-done listener: {e!r}"
+
+    def subscribe_read_done(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` in the loop after every reader wake-up, once all messages it
+        read are handled: e.g. act on the newest state sample only when several queued."""
+        self._read_done_cbs.append(callback)
+
+    def _read_stream(self) -> None:
         f = self._file
         # Every message of this wake-up is stamped with the wake-up time: the moment the
         # datagram was seen at the socket, before pymavlink parses it (state-in latency).

@@ -72,6 +72,7 @@ class CompanionApp:
         self.query_us = Ring()
         self.late_ms = Ring()
         self.deadline_misses = 0
+        self.fallback_cycles = 0          # trigger: state, cycles run without a new sample
         self._acked: set = set()
         self._rejected: set = set()
         self._cmd_ids: dict[int, set] = {}   # MAV_CMD id -> supervisor commands sent with it
@@ -89,6 +90,8 @@ class CompanionApp:
         self._cycle_here = False  # trigger: state -> the listener runs the cycle
         self._cycles_here = 0     # cycles the listener ran since the loop last woke
         self._cycle_error = None  # an exception of a listener-run cycle, for run() to raise
+        self._state_pending = False  # a sample arrived in this reader wake-up (trigger: state)
+        self.stale_skipped = 0    # queued samples superseded by a newer one before a cycle
         self._wake = None         # the future the loop waits on (trigger: state)
         self.pub = None
         self.flog = None
@@ -143,6 +146,17 @@ class CompanionApp:
                                             retries=sup.param_retries)
             values[name] = None if pv is None else pv.value(sup.autopilot)
         self.cycle.sup.set_param_check(values)
+
+    # ------------------------------------------------------------------ start-up
+    def _warm_up(self) -> None:
+        """Build the controller's caches and the solvers' first solves before flying (they
+        took 20-150 ms in the first controlled cycles: deadline misses at take-off)."""
+        t0 = time.monotonic()
+        x, cov = self.cycle.warm_up_state()
+        reqs = self.ctrl.warm_up(x, cov, self.s.controller.meas_noise)
+        if reqs:
+            self.worker.warm_up(reqs[0])
+        log.info("controller warmed up in %.0f ms", (time.monotonic() - t0) * 1e3)
 
     # ------------------------------------------------------------------ scheduling
     def _set_realtime(self, priority: int) -> None:
@@ -254,10 +268,15 @@ class CompanionApp:
         for res in self.worker.results():
             self.ctrl.merge(res)
         if out.control is not None and odom_slot is not None:
-            cyc = (t_sent - odom_slot.t_rx_s) * 1e6 if self.s.loop.trigger == "state" \
-                else (t_sent - t_start) * 1e6
-            self.cycle_us.add(cyc)
-            self.state_to_setpoint_us.add((t_sent - odom_slot.t_rx_s) * 1e6)
+            state_mode = self.s.loop.trigger == "state"
+            cyc = (t_sent - odom_slot.t_rx_s) * 1e6 if state_mode else (t_sent - t_start) * 1e6
+            if state_mode and not arrival:
+                # A fallback cycle: no sample came within loop.state_timeout_s (the source
+                # is late), so there is no state-in -> setpoint-out; counted on its own.
+                self.fallback_cycles += 1
+            else:
+                self.cycle_us.add(cyc)
+                self.state_to_setpoint_us.add((t_sent - odom_slot.t_rx_s) * 1e6)
             if arrival:
                 parts = self.parts_us
                 parts["read"].add((t_start - odom_slot.t_rx_s) * 1e6)
@@ -265,6 +284,8 @@ class CompanionApp:
                 parts["send"].add((t_sent - t_out) * 1e6)
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
+            # repc.v1 extension: where this cycle's latency went, and when (monotonic s)
+            out.extra = {"read_us": (t_start - odom_slot.t_rx_s) * 1e6, "t_mono_s": t_start}
         self._publish(self._t_ap, out)
         self.gc.after_send()
         self.healthy = True
@@ -282,6 +303,7 @@ class CompanionApp:
         if out.control is not None:
             cm = schema.control_message(now, **out.control)
             cm["lap"] = out.lap          # repc.v1 extension: mission lap (-1 during takeoff)
+            cm.update(getattr(out, "extra", None) or {})
             self.pub.publish_control(cm)
             if self.flog is not None:
                 self.flog.write("control", cm)
@@ -313,19 +335,35 @@ class CompanionApp:
 
     # ------------------------------------------------------------------ state trigger
     def _on_state(self, *_):
-        """A new state sample (link listener, inside the reader's callback). While the loop
-        runs with ``loop.trigger: state`` the cycle runs right here, before the rest of the
-        datagram and without an event-loop round trip; the loop is then woken for its
-        bookkeeping. An exception of the cycle is kept and raised by the loop (never
-        swallowed by the link's listener guard)."""
+        """A new state sample (link listener). While the loop runs with ``loop.trigger:
+        state`` its cycle runs when the reader's wake-up is done (``_on_read_done``): right
+        after this datagram, and once for the newest sample when several were queued."""
+        if self._cycle_here:
+            if self._state_pending:
+                self.stale_skipped += 1     # a newer sample came before the cycle ran
+            self._state_pending = True
+            return
         self._state_new = True
+        self._wake_loop()
+
+    def _on_read_done(self) -> None:
+        """After a reader wake-up: the cycle of its newest state sample, without an
+        event-loop round trip. An exception of the cycle is kept and raised by the loop
+        (never swallowed by the link's listener guard)."""
+        if not self._state_pending:
+            return
+        self._state_pending = False
         if self._cycle_here and self._cycle_error is None:
-            self._state_new = False
             try:
                 self._one_cycle(None, arrival=True)
             except BaseException as exc:   # re-raised by run(): the daemon stops on a bug
                 self._cycle_error = exc
             self._cycles_here += 1
+        else:
+            self._state_new = True
+        self._wake_loop()
+
+    def _wake_loop(self) -> None:
         fut = self._wake
         if fut is not None and not fut.done():
             fut.set_result(None)
@@ -379,6 +417,8 @@ class CompanionApp:
         self.conn.subscribe(codec.CommandAck, self._on_ack)
         self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
+        self.conn.subscribe_read_done(self._on_read_done)
+        self._warm_up()
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         self._set_realtime(s.loop.realtime_priority)
         self.gc.start()
@@ -482,7 +522,9 @@ class CompanionApp:
                 "state_to_setpoint_parts_us": {k: r.summary() for k, r in
                                                self.parts_us.items()},
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
-                "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected},
+                "fallback_cycles": self.fallback_cycles, "stale_skipped": self.stale_skipped,
+                "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected,
+                       "max_pass_ms": [round(v, 3) for v in self.gc.max_pass_ms]},
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
                 "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,

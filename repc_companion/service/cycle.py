@@ -123,6 +123,18 @@ class ControlCycle:
             self._cov_tpl = t
         return t
 
+    def warm_up_state(self):
+        """(x (n,), cov (n, n)) for ``RobustEPC.warm_up``: hovering at the origin (the lag
+        states at hover thrust) with the estimator's best-case covariance."""
+        n = self.ctrl.model.n
+        x = np.zeros(n)
+        if n > 6:
+            x[8] = -GRAVITY_M_S2
+        m = self.s.noise
+        cov = self._cov_template.copy()
+        cov[:6, :6] = np.diag([m.sigma_pos_best_m ** 2] * 3 + [m.sigma_vel_best_m_s ** 2] * 3)
+        return x, cov
+
     def _thrust_acc(self, odom: Odometry) -> list[float]:
         """Thrust acceleration the vehicle produces now (3 floats): the magnitude of the
         lag-filtered command along the measured body -z axis (the commanded vector if no

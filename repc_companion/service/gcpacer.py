@@ -13,6 +13,7 @@ for the next pass).
 from __future__ import annotations
 
 import gc
+import time
 
 
 class GcPacer:
@@ -24,6 +25,7 @@ class GcPacer:
         self.full_every = full_every
         self.cycles = 0
         self.collected = 0     # unreachable objects found by the paced passes
+        self.max_pass_ms = [0.0, 0.0, 0.0]   # the longest pass per generation
         self._was_enabled = None
 
     def start(self) -> None:
@@ -43,7 +45,11 @@ class GcPacer:
         self.cycles += 1
         gen = (2 if self.cycles % self.full_every == 0 else
                1 if self.cycles % self.middle_every == 0 else 0)
+        t0 = time.perf_counter()
         self.collected += gc.collect(gen)
+        ms = (time.perf_counter() - t0) * 1e3
+        if ms > self.max_pass_ms[gen]:
+            self.max_pass_ms[gen] = ms
 
     def stop(self) -> None:
         """Give collection back to CPython (shutdown, tests)."""

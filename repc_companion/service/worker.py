@@ -24,6 +24,14 @@ class SolveWorker:
         self._thread = threading.Thread(target=self._run, name="repc-solver", daemon=True)
         self._thread.start()
 
+    def warm_up(self, request) -> None:
+        """Solve ``request`` once in the caller's thread (before the worker is busy): the
+        solver's first call builds its workspace; the result is dropped."""
+        try:
+            self._solver.solve(request)
+        except Exception:  # a warm-up failure is not a flight failure
+            pass
+
     def submit(self, request) -> None:
         while True:
             try:

@@ -11,6 +11,7 @@ Real time: one control period per 10 ms of the monotonic clock; setpoints apply 
 
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 import time
@@ -137,6 +138,10 @@ class SimPlant:
         duration = self.scenario.duration_s if duration_s is None else duration_s
         self._log(self.describe())
         n_steps = round(duration / self.world.dt_s)
+        # What start-up allocated is never garbage: keep the cyclic collector's full passes
+        # (tens of ms on this heap, a gap in the 100 Hz state stream) to what the run adds.
+        gc.collect()
+        gc.freeze()
         wall0 = time.monotonic()
         cpu0 = time.process_time()
         try:

@@ -233,3 +233,21 @@ def test_feedforward_off_ignores_the_input_reference(tmp_path):
         _assert_same(a, c)
         _assert_same(b, c)
         sim.advance(c.u_applied)
+
+
+def test_warm_up_builds_the_caches_and_leaves_the_controller_as_it_was(tmp_path):
+    """RobustEPC.warm_up (the daemon calls it before flying): the model caches, the compiled
+    hit path and the database's factors exist afterwards; the database, the statistics, the
+    step count and the pending solves are unchanged; the warm-up cycle's solve request comes
+    back (to warm a worker's solver)."""
+    fast, _ref, est, _r = _warm(tmp_path)
+    fresh = RobustEPC(fast.model, dataclasses.replace(fast.s, solve_mode="worker"))
+    fresh.db.load_dict(fast.db.to_dict())
+    before = (fresh.db.to_dict(), dict(fresh.stats), fresh.step_count, fresh.db.changes)
+    reqs = fresh.warm_up(est.x, est.cov, est.meas_cov)
+    assert (fresh.db.to_dict(), dict(fresh.stats), fresh.step_count, fresh.db.changes) == before
+    assert fresh.take_requests() == []
+    assert len(reqs) == 1                         # the scratch database missed
+    assert fresh._ver is not None and fresh._hit_path is not None
+    assert all(b.dirty is False for b in fresh.db._buckets.values())
+    assert set(fresh.db._fac) == set(e.id for e in fresh.db.entries())

@@ -41,6 +41,9 @@ def test_realtime_60s_flight_timing(tmp_path, trigger):
           f"  lateness ms {d['lateness_ms']}"
           f"\n  cycle_us (compute) {d['cycle_us']}"
           f"\n  state_to_setpoint_us {d.get('state_to_setpoint_us')}"
+          f"\n  parts (read / compute / send) {d.get('state_to_setpoint_parts_us')}"
+          f"\n  compiled hits {d.get('compiled_hits')} of {d['hits']} hits, {d['misses']} misses"
+          f"\n  gc {d.get('gc')}"
           f"\n  query_us {d['query_us']}"
           f"\n  daemon CPU {d['cpu_s']:.1f} s = {100 * share:.0f} % of one core")
     assert s["final_state"] == "done"

@@ -17,6 +17,8 @@ def _bare_app() -> CompanionApp:
     app._cycle_here = False
     app._cycles_here = 0
     app._cycle_error = None
+    app._state_pending = False
+    app.stale_skipped = 0
     return app
 
 
@@ -73,13 +75,32 @@ def test_in_the_flight_loop_the_sample_runs_its_cycle_in_the_listener():
     ran = []
     app._one_cycle = lambda deadline, arrival=False: ran.append((deadline, arrival))
 
+    def datagram():          # one reader wake-up with one sample, as the link does it
+        app._on_state()
+        app._on_read_done()
+
     async def main():
-        asyncio.get_running_loop().call_later(0.01, app._on_state)
+        asyncio.get_running_loop().call_later(0.01, datagram)
         return await app._wait_state(time.monotonic() + 5.0)
 
     assert asyncio.run(main()) == "ran"
     assert ran == [(None, True)]
     assert app._state_new is False and app._cycles_here == 0
+
+
+def test_samples_queued_in_one_wake_up_run_one_cycle_for_the_newest():
+    """A burst (the source caught up after a stall) is not flown sample by sample: the reader
+    drains the socket, then one cycle runs for the newest; the superseded ones are counted."""
+    app = _bare_app()
+    app._cycle_here = True
+    ran = []
+    app._one_cycle = lambda deadline, arrival=False: ran.append(arrival)
+    for _ in range(5):
+        app._on_state()
+    app._on_read_done()
+    assert ran == [True] and app.stale_skipped == 4
+    app._on_read_done()                    # a wake-up without a sample: no cycle
+    assert ran == [True]
 
 
 def test_an_exception_of_a_listener_cycle_is_raised_by_the_loop():
@@ -95,7 +116,9 @@ def test_an_exception_of_a_listener_cycle_is_raised_by_the_loop():
 
     app._one_cycle = broken
     app._on_state()
+    app._on_read_done()
     app._on_state()
+    app._on_read_done()
 
     async def main():
         return await app._wait_state(time.monotonic() + 5.0)
