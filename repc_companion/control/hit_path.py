@@ -94,6 +94,7 @@ class HitPath:
         sat = ctrl._sat
         self.sat = (np.ascontiguousarray(np.concatenate(sat), dtype=float) if sat is not None
                     else np.zeros(0))
+        self._saturate = ctrl._saturate      # the numpy step's rule, for later candidates
         self.consts = np.array([ctrl.level_sq, ctrl.db.eps_primal, ctrl.db.eps_dual])
         self._dims = np.array([N, n, m, self.col_x.shape[0], self.col_u.shape[0],
                                _TUBES[s.tube], self.pairs_x.shape[0] // 2,
@@ -162,11 +163,7 @@ class HitPath:
         u = out[:m] + u_star
         if out[nu + m]:
             u = u - self.gains[0] @ (x0 - mu0)
-        sat = False
-        if self.sat.shape[0]:
-            uc = np.minimum(np.maximum(u, self.sat[:m]), self.sat[m:])
-            sat = bool((uc != u).any())
-            u = uc
+        u, sat = self._saturate(u)
         out[nu:nu + m] = u
         out[nu + m + 1] = float(sat)
         return 0 if np.isfinite(u).all() else -6

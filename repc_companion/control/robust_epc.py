@@ -113,10 +113,7 @@ class RobustEPC:
         self.model = model
         self.s = settings
         self.disc = Discretizer(model, settings.dt_s)
-        self.db = database or ExperienceDatabase(settings.capacity, settings.eps_primal,
-                                                 settings.eps_dual,
-                                                 max_primal_checks=settings.max_primal_checks,
-                                                 repair_iterations=settings.repair_iterations)
+        self.db = database or self._new_database()
         self.level = (chi2_quantile(settings.alpha, model.n)
                       if settings.tightening == "box" else normal_quantile(settings.alpha))
         # delta = scale * sigma per axis: sqrt(chi2) for the box (eq. 7), z for marginal rows.
@@ -450,12 +447,9 @@ class RobustEPC:
         u_star = self.model.nominal_input(x0)
         if not _plain(u_star, (m,)):
             return None
-        if input_reference is None or not self.s.feedforward:
-            u_ref = np.tile(u_comp, (N, 1))
-        elif _plain(input_reference, (N, m)):
-            u_ref = input_reference - u_star + u_comp   # finiteness: checked by the kernel
-        else:
+        if input_reference is not None and not _plain(input_reference, (N, m)):
             return None
+        u_ref = self._input_reference(input_reference, u_star, u_comp, check=False)
         return hp, (qt, x0, cov, reference, rho, u_ref, u_star)
 
     def _fast_step(self, estimate, reference, correction, input_reference, now, t0
@@ -566,13 +560,16 @@ class RobustEPC:
             ref = np.vstack([ref, np.repeat(ref[-1:], N - ref.shape[0], axis=0)])
         return ref[:N]
 
-    def _input_reference(self, input_reference, u_star, u_comp):
+    def _input_reference(self, input_reference, u_star, u_comp, check: bool = True):
         """(N, m) per-stage input reference in deviations from u* (the feed-forward minus u*,
         plus the compensation u_c), or None when ``input_reference`` is not a finite (N, m)
-        array."""
+        array. ``check`` False: the caller vouches for a plain (N, m) array (the compiled
+        path, whose kernel tests finiteness)."""
         N, m = self.s.horizon, self.model.m
         if input_reference is None or not self.s.feedforward:
             return np.tile(u_comp, (N, 1))
+        if not check:
+            return input_reference - u_star + u_comp
         try:
             u = np.asarray(input_reference, dtype=float)
         except (TypeError, ValueError):
@@ -661,6 +658,12 @@ class RobustEPC:
         self._pending.append(SolveRequest(self.step_count, self._ver, prob.H, prob.Gamma,
                                           h.copy(), gamma.copy(), prob))
 
+    def _new_database(self) -> ExperienceDatabase:
+        s = self.s
+        return ExperienceDatabase(s.capacity, s.eps_primal, s.eps_dual,
+                                  max_primal_checks=s.max_primal_checks,
+                                  repair_iterations=s.repair_iterations)
+
     def warm_up(self, x: np.ndarray, cov: np.ndarray, meas_cov=None) -> list[SolveRequest]:
         """Before flying: what the first cycles would otherwise build on the latency path (the
         model caches: LQR, DARE, condensed QPs, belief products; the compiled hit path; the
@@ -669,9 +672,7 @@ class RobustEPC:
         kept but the caches: the database, statistics and pending solves are as before.
         Returns that cycle's solve requests (to warm a worker's solver with)."""
         keep = (self.db, dict(self.stats), self.step_count, self.last_qp, self._u_star_safe)
-        self.db = ExperienceDatabase(self.s.capacity, self.s.eps_primal, self.s.eps_dual,
-                                     max_primal_checks=self.s.max_primal_checks,
-                                     repair_iterations=self.s.repair_iterations)
+        self.db = self._new_database()
         requests = []
         try:
             x = np.asarray(x, dtype=float)

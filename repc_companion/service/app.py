@@ -303,7 +303,7 @@ class CompanionApp:
         if out.control is not None:
             cm = schema.control_message(now, **out.control)
             cm["lap"] = out.lap          # repc.v1 extension: mission lap (-1 during takeoff)
-            cm.update(getattr(out, "extra", None) or {})
+            cm.update(out.extra or {})
             self.pub.publish_control(cm)
             if self.flog is not None:
                 self.flog.write("control", cm)

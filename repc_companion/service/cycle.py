@@ -57,6 +57,7 @@ class CycleOutput:
     tube: dict | None = None
     result: object = None                           # ControlResult or None
     lap: int = -1                                   # mission lap (-1: takeoff / none)
+    extra: dict | None = None                       # control-payload extension (the app's)
 
 
 class ControlCycle:
@@ -86,6 +87,16 @@ class ControlCycle:
         self.cycles = 0
         self.state = State.IDLE
         self.counts = {"controller": 0, "hover": 0, "neutral": 0, "none": 0}
+        n = self.ctrl.model.n
+        # (n, n) zeros with the lag states' variance A_SIGMA_M_S2**2 on their diagonal
+        self._cov_template = np.zeros((n, n))
+        if n > 6:
+            self._cov_template[6:, 6:] = np.eye(n - 6) * self.A_SIGMA_M_S2 ** 2
+        # (lo (3,), hi (3,)) of the velocity constraints (+-inf where there are none)
+        sc = self.ctrl.s.state_constraints
+        box = sc.box_bounds() if sc.is_box() else None
+        self._vel_box = ((box[0][3:6], box[1][3:6]) if box is not None
+                         else (np.full(3, -np.inf), np.full(3, np.inf)))
 
     # -------------------------------------------------------------- helpers
     def _estimate(self, odom: Odometry):
@@ -110,18 +121,6 @@ class ControlCycle:
         return x, cov, noise.V, ok, finite
 
     A_SIGMA_M_S2 = 0.3   # uncertainty of the thrust-acceleration estimate (lag model)
-
-    @property
-    def _cov_template(self) -> np.ndarray:
-        """(n, n) zeros with the lag states' variance A_SIGMA_M_S2**2 on their diagonal."""
-        t = self.__dict__.get("_cov_tpl")
-        if t is None:
-            n = self.ctrl.model.n
-            t = np.zeros((n, n))
-            if n > 6:
-                t[6:, 6:] = np.eye(n - 6) * self.A_SIGMA_M_S2 ** 2
-            self._cov_tpl = t
-        return t
 
     def warm_up_state(self):
         """(x (n,), cov (n, n)) for ``RobustEPC.warm_up``: hovering at the origin (the lag
@@ -396,18 +395,6 @@ class ControlCycle:
     _mission_t_hint = None
     _to_learn = None
     _tel = None
-
-    @property
-    def _vel_box(self):
-        """(lo (3,), hi (3,)) of the velocity constraints (+-inf where there are none)."""
-        box = self.__dict__.get("_vel_box_")
-        if box is None:
-            sc = self.ctrl.s.state_constraints
-            b = sc.box_bounds() if sc.is_box() else None
-            box = (b[0][3:6], b[1][3:6]) if b is not None else (np.full(3, -np.inf),
-                                                                np.full(3, np.inf))
-            self._vel_box_ = box
-        return box
 
     def _fill_telemetry(self) -> None:
         """The last cycle's ``state``, ``control`` and ``tube`` payloads (telemetry fields)."""
