@@ -403,15 +403,16 @@ static int kkt_check(const double *restrict r, const double *restrict u_unc,
     return 1;
 }
 
-/* y (rows) = M (rows, cols) v, four rows per pass with two accumulators each (a single
- * reduction variable makes the compiler keep it in memory: a store-to-load chain). */
-static void matvec(const double *restrict M, const double *restrict v, double *restrict y,
-                   Py_ssize_t rows, Py_ssize_t cols)
+/* y (rows) = M (rows, cols) v, row i of M at M + i ld (ld >= cols: a block of columns of a
+ * wider matrix), four rows per pass with two accumulators each (a single reduction variable
+ * makes the compiler keep it in memory: a store-to-load chain). */
+static void matvec_ld(const double *restrict M, Py_ssize_t ld, const double *restrict v,
+                      double *restrict y, Py_ssize_t rows, Py_ssize_t cols)
 {
     Py_ssize_t i = 0;
     for (; i + 4 <= rows; i += 4) {
-        const double *restrict r0 = M + i * cols, *restrict r1 = r0 + cols,
-                               *restrict r2 = r1 + cols, *restrict r3 = r2 + cols;
+        const double *restrict r0 = M + i * ld, *restrict r1 = r0 + ld,
+                               *restrict r2 = r1 + ld, *restrict r3 = r2 + ld;
         double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0, b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
         Py_ssize_t j = 0;
         for (; j + 2 <= cols; j += 2) {
@@ -437,7 +438,7 @@ static void matvec(const double *restrict M, const double *restrict v, double *r
         y[i + 3] = a3 + b3;
     }
     for (; i < rows; i++) {
-        const double *restrict row = M + i * cols;
+        const double *restrict row = M + i * ld;
         double a = 0.0, b = 0.0;
         Py_ssize_t j = 0;
         for (; j + 2 <= cols; j += 2) {
@@ -448,6 +449,12 @@ static void matvec(const double *restrict M, const double *restrict v, double *r
             a += row[j] * v[j];
         y[i] = a + b;
     }
+}
+
+static void matvec(const double *restrict M, const double *restrict v, double *restrict y,
+                   Py_ssize_t rows, Py_ssize_t cols)
+{
+    matvec_ld(M, cols, v, y, rows, cols);
 }
 
 /* Box pairs: the tightened upper limit over the coefficient minus the lower one's, per pair
@@ -476,6 +483,8 @@ struct hit_bufs {
         *a, *b, *e, *fh, *fgx, *fgu, *punc, *sat, *x0, *cov, *ref, *rho, *u_ref, *u_star,
         *minv, *cols, *wcols;
     double *mu0, *dx, *du, *h, *gamma, *z, *lam, *u_seq, *u_app, *flags, *work;
+    const double *fhx, *pzx;
+    double *ext;
     double level, eps_p, eps_d;
 };
 
@@ -577,14 +586,28 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
             c += b->b[i * m + j] * b->u_star[j];
         ct[i] = (c - b->mu0[i]) + b->rho[i];
     }
-    /* h = Fh [c~; r - mu0; u_ref] ; gamma = [g~x - Fgx [mu0; c~]; g~u - Fgu u*] (eqs. 11-12) */
-    memcpy(v, ct, (size_t)n * sizeof(double));
-    for (Py_ssize_t k = 0; k < N; k++)
-        for (Py_ssize_t i = 0; i < n; i++)
-            v[n + k * n + i] = b->ref[k * n + i] - b->mu0[i];
-    memcpy(v + n + N * n, b->u_ref, (size_t)(N * m) * sizeof(double));
-    matvec(b->fh, v, b->h, nu, nv);
+    /* h = Fh [c~; r - mu0; u_ref] ; gamma = [g~x - Fgx [mu0; c~]; g~u - Fgu u*] (eqs. 11-12)
+     * and z = P_unc h, split by linearity: h = h_ext + Fhx [mu0; c~] with h_ext = Fh [0; r;
+     * u_ref] and Fhx = [-sum_k Fh_r,k | Fh_c], z = z_ext + (P_unc Fhx) [mu0; c~]. The
+     * reference part (h_ext, z_ext: the two big products) is cached in ext = [valid, r,
+     * u_ref, h_ext, z_ext] and redone only when r or u_ref differ from the cached ones (the
+     * look-ahead forms them after the previous send). */
+    double *ref_c = b->ext + 1, *uref_c = ref_c + N * n, *h_ext = uref_c + N * m,
+           *z_ext = h_ext + nu;
+    if (b->ext[0] != 1.0 || memcmp(ref_c, b->ref, (size_t)(N * n) * sizeof(double)) != 0
+        || memcmp(uref_c, b->u_ref, (size_t)(N * m) * sizeof(double)) != 0) {
+        memcpy(v, b->ref, (size_t)(N * n) * sizeof(double));
+        memcpy(v + N * n, b->u_ref, (size_t)(N * m) * sizeof(double));
+        matvec_ld(b->fh + n, nv, v, h_ext, nu, nv - n);
+        matvec(b->punc, h_ext, z_ext, nu + rows, nu);
+        memcpy(ref_c, b->ref, (size_t)(N * n) * sizeof(double));
+        memcpy(uref_c, b->u_ref, (size_t)(N * m) * sizeof(double));
+        b->ext[0] = 1.0;
+    }
     memcpy(w, b->mu0, (size_t)n * sizeof(double));
+    matvec(b->fhx, w, b->h, nu, 2 * n);
+    for (Py_ssize_t i = 0; i < nu; i++)
+        b->h[i] += h_ext[i];
     for (Py_ssize_t i = 0; i < N * rx; i++) {
         const double *restrict row = b->fgx + i * 2 * n;
         double acc = 0.0;
@@ -600,7 +623,9 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
         gu_t[i] -= acc;
     }
     /* z = P_unc h = [u_unc; Gamma u_unc]; r = Gamma u_unc - gamma, kept in z[nu:] */
-    matvec(b->punc, b->h, b->z, nu + rows, nu);
+    matvec(b->pzx, w, b->z, nu + rows, 2 * n);
+    for (Py_ssize_t i = 0; i < nu + rows; i++)
+        b->z[i] += z_ext[i];
     double *r = b->z + nu;
     for (Py_ssize_t i = 0; i < rows; i++)
         r[i] -= b->gamma[i];
@@ -655,26 +680,29 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
     return 0;
 }
 
-#define HIT_NARGS 41
+#define HIT_NARGS 44
 
 PyDoc_STRVAR(hit_path_doc,
 "hit_path(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
 "         pcoef_x, pairs_u, pcoef_u, qt, gains, a, b, e, fh, fgx, fgu, p_unc, sat,\n"
 "         x0, cov, ref, rho, u_ref, u_star, idx, minv, cols, wcols,\n"
-"         mu0, dx, du, h, gamma, z, lam, out) -> int\n\n"
+"         mu0, dx, du, h, gamma, z, lam, out, fhx, pzx, ext) -> int\n\n"
 "dims int64 (10,): N, n, m, rx, ru, tube (0 paper, 1 monotone, 2 anchored), box pairs of\n"
 "the state and input rows, k (active-set size, -1: none), has_sat. consts float64 (3,):\n"
 "level, eps_primal, eps_dual. u_ref (N, m): the per-stage input reference (deviation).\n"
 "Writes mu0 (n), dx (N+1, n), du (N, m), h (Nm), gamma (rows),\n"
 "z (Nm + rows) = [u_unc; r], lam (k), out = [u_seq (Nm), u_app (m), projected, saturated].\n"
 "0: the active set is optimal (the command is in out); 1: not optimal (mu0 .. z valid);\n"
-"negative: a case the numpy step treats (nothing valid).");
+"negative: a case the numpy step treats (nothing valid).\n"
+"fhx (Nm, 2n) = [-sum_k Fh_r,k | Fh_c], pzx (Nm + rows, 2n) = p_unc fhx; ext (writable,\n"
+"1 + Nn + Nm + Nm + Nm + rows) = [valid, ref, u_ref, h_ext, z_ext]: the reference part of\n"
+"h and z, reused while ref and u_ref are the cached ones (bit for bit).");
 
 static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
     if (nargs != HIT_NARGS) {
-        PyErr_SetString(PyExc_TypeError, "hit_path takes 41 arguments");
+        PyErr_SetString(PyExc_TypeError, "hit_path takes 44 arguments");
         return NULL;
     }
     Py_buffer bd, bufs[HIT_NARGS];
@@ -699,8 +727,9 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
         N * 4 * n * n, N * m * n, n * n, n * m, n, nu * nv, N * rx * 2 * n, N * ru * m,
         (nu + rows) * nu, d.has_sat ? 2 * m : 0,
         n, n * n, N * n, n, N * m, m, k, k * k, rows * k, nu * k,
-        n, (N + 1) * n, N * m, nu, rows, nu + rows, k, nu + m + 2};
-    const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwww";
+        n, (N + 1) * n, N * m, nu, rows, nu + rows, k, nu + m + 2,
+        nu * 2 * n, (nu + rows) * 2 * n, 1 + N * n + N * m + nu + nu + rows};
+    const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwwwffw";
     const void *ptr[HIT_NARGS] = {0};
     for (int i = 1; i < HIT_NARGS; i++) {
         int ok = kind[i] == 'i' ? get_i64(args[i], &bufs[i], size[i], "int64 argument")
@@ -726,7 +755,7 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
         ptr[23], ptr[24], ptr[25], ptr[26], ptr[27], ptr[28], ptr[30], ptr[31], ptr[32],
         (double *)ptr[33], (double *)ptr[34], (double *)ptr[35], (double *)ptr[36],
         (double *)ptr[37], (double *)ptr[38], (double *)ptr[39], out, out + nu,
-        out + nu + m, work, cs[0], cs[1], cs[2]};
+        out + nu + m, work, ptr[41], ptr[42], (double *)ptr[43], cs[0], cs[1], cs[2]};
     rc = hit_kernel(&d, &b);
     if (rc == BAD_COMMAND + 1)
         rc = hit_command(&d, &b);
@@ -816,7 +845,7 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 4
+#define TUBE_KERNEL_API 5
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {

@@ -91,6 +91,13 @@ class HitPath:
         self.fgx = np.ascontiguousarray(prob.Fgx)
         self.fgu = np.ascontiguousarray(prob.Fgu)
         self.p_unc = np.ascontiguousarray(prob.P_unc)
+        # h and z split by linearity (the kernel's ext cache): the part of the state,
+        # [mu0; c~] -> h: [-sum_k Fh_r,k | Fh_c], and its image under P_unc
+        fh_r = self.fh[:, n:n + N * n].reshape(self.nu, N, n)
+        self.fhx = np.ascontiguousarray(np.hstack([-fh_r.sum(axis=1), self.fh[:, :n]]))
+        self.pzx = np.ascontiguousarray(self.p_unc @ self.fhx)
+        # [valid, ref (N n), u_ref (N m), h_ext (Nm), z_ext (Nm + rows)]
+        self.ext = np.zeros(1 + N * n + N * m + self.nu + self.nu + self.rows)
         sat = ctrl._sat
         self.sat = (np.ascontiguousarray(np.concatenate(sat), dtype=float) if sat is not None
                     else np.zeros(0))
@@ -138,7 +145,7 @@ class HitPath:
             self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u, self.pcoef_u,
             qt, self.gains, self.a, self.b, self.e, self.fh, self.fgx, self.fgu, self.p_unc,
             self.sat, x0, cov, ref, rho, u_ref, u_star, idx, minv, cols, wcols,
-            mu0, dx, du, h, gamma, z, lam, out)
+            mu0, dx, du, h, gamma, z, lam, out, self.fhx, self.pzx, self.ext)
         nu, m = self.nu, self.m
         if code == 1:
             # The next candidates against the same QP: only their KKT test is left.

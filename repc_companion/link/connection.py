@@ -181,6 +181,21 @@ class MavlinkConnection:
         self._udp_port: socket.socket | None = None  # UDP socket we send on
         self._datagram_port: socket.socket | None = None  # UDP socket we read (fast path)
         self._closed = False
+        self._defer_ids: frozenset[int] = frozenset()  # hot ids built after read-done
+        self._deferred: list[tuple] = []  # (builder, arguments, datagram, start, t_rx)
+
+    def set_eager(self, classes) -> None:
+        """Decode only these codec classes (plus HEARTBEAT) before the read-done callbacks;
+        the other hot messages of a wake-up (e.g. ATTITUDE_QUATERNION next to the state
+        sample) are checked and unpacked in arrival order as always, but their dataclass is
+        built, stored and handed to the listeners right after the callbacks, in the same
+        wake-up: off the state-in -> setpoint-out path. ``None``: everything eager (the
+        default). Counters, slots and sequence statistics are the same either way."""
+        if classes is None:
+            self._defer_ids = frozenset()
+            return
+        self._defer_ids = frames.HOT_MESSAGE_IDS - frames.hot_ids(
+            {*classes, codec.Heartbeat})
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -286,6 +301,21 @@ class MavlinkConnection:
             self._read_datagrams()
         finally:
             self._read_done()
+            if self._deferred:
+                self._build_deferred()
+
+    def _build_deferred(self) -> None:
+        """The deferred hot messages of this wake-up (``set_eager``), in arrival order."""
+        todo, self._deferred = self._deferred, []
+        c = self.counters
+        for build, args, data, a, t_rx in todo:
+            try:
+                value = build(*args)
+            except Exception as e:  # DecodeError or a broken field: never into the loop
+                c.decode_errors += 1
+                self.last_error = f"decode {frames.message_name(data, a)}: {e!r}"
+                continue
+            self._accept(value, t_rx)
 
     def _read_datagrams(self) -> None:
         """Reader of the UDP fast path: whole datagrams, framed and decoded by :mod:`.frames`.
@@ -327,7 +357,7 @@ class MavlinkConnection:
         for kind, a, b in chunks:
             if kind == frames.V2:
                 try:
-                    status, value = frames.decode_frame(data, a)
+                    status, value = frames.decode_frame(data, a, self._defer_ids)
                 except Exception as e:  # DecodeError or a broken field: never into the loop
                     c.received += 1
                     c.decode_errors += 1
@@ -338,6 +368,11 @@ class MavlinkConnection:
                     c.received += 1
                     seqs.append(a)
                     self._accept(value, t_rx)
+                    continue
+                if status == frames.DEFERRED:
+                    c.received += 1
+                    seqs.append(a)
+                    self._deferred.append((*value, data, a, t_rx))
                     continue
                 if status != frames.NOT_HOT:  # bad CRC or incompat flags
                     c.received += 1

@@ -48,7 +48,7 @@ IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED  # 1
 # split_frames kinds
 V2, V1, GARBAGE, TRUNCATED = range(4)
 # decode_frame statuses
-DECODED, NOT_HOT, BAD_CRC, BAD_FLAGS = range(4)
+DECODED, NOT_HOT, BAD_CRC, BAD_FLAGS, DEFERRED = range(5)
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -159,62 +159,81 @@ def field_getter(cls, *fields) -> Callable[[tuple], tuple]:
     return operator.itemgetter(*keys)
 
 
-def _hot(cls, build: Callable, *fields) -> tuple[int, tuple]:
+def _hot(cls, value_cls: type, build: Callable, *fields) -> tuple[int, tuple]:
     """(message id, spec): spec = (CRC_EXTRA byte, payload size, unpacker, field getter,
-    builder). The builder takes the getter's values, then the source system and component."""
+    builder, the codec class it builds). The builder takes the getter's values, then the
+    source system and component."""
     return cls.id, (bytes([cls.crc_extra]), cls.unpacker.size, cls.unpacker,
-                    field_getter(cls, *fields), build)
+                    field_getter(cls, *fields), build, value_cls)
 
 
 _XYZ, _VXYZ = ("x", "y", "z"), ("vx", "vy", "vz")
 _RATES = ("rollspeed", "pitchspeed", "yawspeed")
 
 _HOT: dict[int, tuple] = dict((
-    _hot(mavlink.MAVLink_odometry_message, codec.odometry_from_fields,
+    _hot(mavlink.MAVLink_odometry_message, codec.Odometry, codec.odometry_from_fields,
          "time_usec", "frame_id", "child_frame_id", _XYZ, "q", _VXYZ, _RATES,
          "pose_covariance", "velocity_covariance", "reset_counter", "estimator_type",
          "quality"),
-    _hot(mavlink.MAVLink_attitude_quaternion_message, codec.attitude_quaternion_from_fields,
+    _hot(mavlink.MAVLink_attitude_quaternion_message, codec.AttitudeQuaternion,
+         codec.attitude_quaternion_from_fields,
          "time_boot_ms", ("q1", "q2", "q3", "q4"), _RATES),
-    _hot(mavlink.MAVLink_local_position_ned_message, codec.local_position_ned_from_fields,
+    _hot(mavlink.MAVLink_local_position_ned_message, codec.LocalPositionNed,
+         codec.local_position_ned_from_fields,
          "time_boot_ms", _XYZ, _VXYZ),
-    _hot(mavlink.MAVLink_local_position_ned_cov_message,
+    _hot(mavlink.MAVLink_local_position_ned_cov_message, codec.LocalPositionNedCov,
          codec.local_position_ned_cov_from_fields,
          "time_usec", "estimator_type", _XYZ, _VXYZ, ("ax", "ay", "az"), "covariance"),
-    _hot(mavlink.MAVLink_ekf_status_report_message, codec.ekf_status_from_fields,
+    _hot(mavlink.MAVLink_ekf_status_report_message, codec.EkfStatusReport,
+         codec.ekf_status_from_fields,
          "flags", "velocity_variance", "pos_horiz_variance", "pos_vert_variance",
          "compass_variance", "terrain_alt_variance", "airspeed_variance"),
-    _hot(mavlink.MAVLink_heartbeat_message, codec.heartbeat_from_fields,
+    _hot(mavlink.MAVLink_heartbeat_message, codec.Heartbeat, codec.heartbeat_from_fields,
          "type", "autopilot", "base_mode", "custom_mode", "system_status", "mavlink_version"),
 ))
 
 #: Message ids :func:`decode_frame` decodes itself.
 HOT_MESSAGE_IDS = frozenset(_HOT)
+#: The codec class of each hot message id.
+HOT_CLASSES: dict[int, type] = {mid: spec[5] for mid, spec in _HOT.items()}
 
 
-def decode_frame(data: bytes, start: int) -> tuple[int, object]:
+def hot_ids(classes) -> frozenset[int]:
+    """The hot message ids whose codec class is one of ``classes``."""
+    classes = set(classes)
+    return frozenset(mid for mid, cls in HOT_CLASSES.items() if cls in classes)
+
+
+def decode_frame(data: bytes, start: int, defer: frozenset[int] = frozenset()
+                 ) -> tuple[int, object]:
     """Decode the MAVLink 2 frame at ``data[start]`` (a :data:`V2` chunk of
     :func:`split_frames`) when it is a hot message.
+
+    ``defer``: hot message ids whose dataclass is built later (the expensive part): their
+    frame is checked (flags, CRC) and unpacked now, and :data:`DEFERRED` hands back the
+    builder and its arguments.
 
     Returns
     -------
     status : int
-        :data:`DECODED`, :data:`NOT_HOT` (another message id: pymavlink's), :data:`BAD_CRC`
-        or :data:`BAD_FLAGS` (an incompat flag other than SIGNED).
-    value : codec dataclass or None
-        The message (source ids from the header) when DECODED.
+        :data:`DECODED`, :data:`DEFERRED`, :data:`NOT_HOT` (another message id: pymavlink's),
+        :data:`BAD_CRC` or :data:`BAD_FLAGS` (an incompat flag other than SIGNED).
+    value : codec dataclass, (builder, arguments tuple) or None
+        The message (source ids from the header) when DECODED; ``builder(*arguments)`` is
+        it when DEFERRED (and may raise as DECODED's building does).
 
     Raises
     ------
     codec.DecodeError
         A hot message whose content cannot be represented (e.g. an unsupported frame).
     """
-    spec = _HOT.get(data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16)
+    mid = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+    spec = _HOT.get(mid)
     if spec is None:
         return NOT_HOT, None
     if data[start + 2] & ~IFLAG_SIGNED:
         return BAD_FLAGS, None
-    crc_extra, size, unpacker, get, build = spec
+    crc_extra, size, unpacker, get, build, _cls = spec
     mlen = data[start + 1]
     stop = start + HEADER_LEN_V2 + mlen
     if _mcrf4xx(data[start + 1:stop] + crc_extra) != data[stop] | data[stop + 1] << 8:
@@ -223,6 +242,8 @@ def decode_frame(data: bytes, start: int) -> tuple[int, object]:
         t = unpacker.unpack_from(data, start + HEADER_LEN_V2)
     else:  # trailing zeros were stripped by the sender
         t = unpacker.unpack(data[start + HEADER_LEN_V2:stop] + bytes(size - mlen))
+    if mid in defer:
+        return DEFERRED, (build, (*get(t), data[start + 5], data[start + 6]))
     return DECODED, build(*get(t), data[start + 5], data[start + 6])
 
 

@@ -361,6 +361,15 @@ class StateSource:
         return out
 
     @property
+    def eager_classes(self) -> tuple[type, ...]:
+        """The codec classes a cycle reads (``MavlinkConnection.set_eager``): the others of a
+        datagram are built after the cycle."""
+        if self.kind == "odometry":
+            return (codec.Odometry,)
+        return (codec.LocalPositionNed, codec.AttitudeQuaternion, codec.EkfStatusReport,
+                codec.LocalPositionNedCov)
+
+    @property
     def cov_source(self) -> str:
         """Where the last sample's covariance came from (telemetry ``cov_source``)."""
         return "odometry" if self.kind == "odometry" else self.assembler.last_cov_source

@@ -418,6 +418,7 @@ class CompanionApp:
         self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
         self.conn.subscribe_read_done(self._on_read_done)
+        self.conn.set_eager(self.source.eager_classes)   # the rest is built after the cycle
         self._warm_up()
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         self._set_realtime(s.loop.realtime_priority)

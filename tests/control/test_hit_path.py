@@ -158,6 +158,37 @@ def test_look_ahead_finds_the_next_controller_off_the_latency_path(tmp_path):
     assert look.stats["hits"] >= ref.stats["hits"]
 
 
+def test_the_reference_part_of_the_qp_is_reused_only_for_the_same_reference(tmp_path):
+    """The kernel's ext cache (h_ext, z_ext of the reference and input reference): cycles
+    with the reference of the cycle before reuse it, a reference or input reference that
+    differs in one element redoes it; the commands equal the numpy step's either way."""
+    settings = _settings(tmp_path, "anchored")
+    fast, ref = _pair(settings)
+    sim = _Loop(settings, 4)
+    N, n = fast.s.horizon, fast.model.n
+    reused = redone = 0
+    r = u_ff = None
+    for k in range(600):
+        est, r_k = sim.sample(k)
+        if r is None or k % 5 == 0:                 # a new reference every fifth cycle
+            r, u_ff = r_k, _feedforward(fast, r_k)
+        elif k % 5 == 3:                            # one element of the input reference
+            u_ff = u_ff.copy()
+            u_ff[7, 0] += 1e-3
+        hp = fast._hit_path
+        cached = None if hp is None or hp.ext[0] != 1.0 else hp.ext[1:1 + N * n].copy()
+        a, b = fast.step(est, r, None, u_ff), ref.step(est, r, None, u_ff)
+        _assert_same(a, b)
+        if "hit_path_us" in a.timings_us and cached is not None:
+            same = np.array_equal(cached, r.reshape(-1))
+            reused += same
+            redone += not same
+            np.testing.assert_array_equal(fast._hit_path.ext[1:1 + N * n], r.reshape(-1))
+        sim.advance(b.u_applied)
+        fast.prepare_next()
+    assert reused >= 300 and redone >= 60, (reused, redone)
+
+
 def _warm(tmp_path):
     settings = _settings(tmp_path, "anchored")
     fast, ref = _pair(settings)

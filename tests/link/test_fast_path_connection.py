@@ -169,6 +169,60 @@ def test_fast_path_equals_pymavlink_reader_on_mixed_datagrams():
     run(main())
 
 
+def test_deferred_decoding_gives_the_same_counters_slots_and_statistics():
+    """set_eager({Odometry}): the other hot messages are built after the read-done callbacks,
+    with the same end result as decoding everything at once (a broken one included)."""
+    async def main():
+        async with pair() as (lazy, eager):
+            lazy.set_eager((codec.Odometry,))
+            assert lazy._defer_ids == frames.HOT_MESSAGE_IDS - {331, 0}
+            for conn in (lazy, eager):
+                peer, vo = Peer(), Peer(compid=197)
+                for data in datagrams(peer, vo):
+                    deliver(conn, peer, data)
+                peer.close()
+                vo.close()
+            assert not lazy._deferred
+            assert lazy.counters.as_dict() == eager.counters.as_dict()
+            assert lazy.counters.decoded > 10
+            assert lazy._slots_by_src.keys() == eager._slots_by_src.keys()
+            for key, slot in lazy._slots_by_src.items():
+                assert slot.count == eager._slots_by_src[key].count, key
+                assert_same(slot.value, eager._slots_by_src[key].value)
+            assert _pymavlink_stats(lazy)[:6] == _pymavlink_stats(eager)[:6]
+    run(main())
+
+
+def test_read_done_callbacks_see_the_eager_messages_before_the_deferred_ones():
+    async def main():
+        conn = MavlinkConnection("udpin:127.0.0.1:0", source_system=1, heartbeat_hz=0)
+        peer = Peer()
+        seen = []
+        try:
+            await conn.open()
+            conn.set_eager((codec.Odometry,))
+            conn.subscribe(codec.AttitudeQuaternion, lambda v, t: seen.append("att"))
+            conn.subscribe_read_done(lambda: seen.append(
+                ("done", conn.latest(codec.Odometry) is not None,
+                 conn.latest(codec.Heartbeat) is not None,
+                 conn.latest(codec.AttitudeQuaternion) is not None)))
+            att = mavlink.MAVLink_attitude_quaternion_message(5, 1, 0, 0, 0, 0, 0, 0, [0] * 4)
+            deliver(conn, peer, peer.pack(att) + peer.pack(heartbeat())
+                    + peer.pack(odometry(1)))
+            # the state sample and the heartbeat before the callback, the attitude after it
+            assert seen == [("done", True, True, False), "att"]
+            t = {conn.latest(cls).t_rx_s for cls in (codec.AttitudeQuaternion, codec.Odometry)}
+            assert len(t) == 1                 # still the wake-up's time
+            conn.set_eager(None)
+            seen.clear()
+            deliver(conn, peer, peer.pack(att) + peer.pack(odometry(2)))
+            assert seen == ["att", ("done", True, True, True)]
+        finally:
+            peer.close()
+            await conn.close()
+    run(main())
+
+
 def test_every_message_of_a_datagram_gets_the_wake_up_time():
     ticks = iter(range(1, 10**6))
 
