@@ -169,6 +169,11 @@ class LoopSection(_Section):
     # Without the right (root, CAP_SYS_NICE or an RLIMIT_RTPRIO) the loop runs as before and
     # says so in an event.
     realtime_priority: int = Field(0, ge=0, le=99)
+    # The quiet window (service/quiet.py): the telemetry and flight-log threads start no new
+    # item from this long before the next state sample (or deadline) is due until the
+    # setpoint is out, so that the cycle never waits for them to hand back the interpreter.
+    # 0: no window.
+    quiet_guard_ms: float = Field(1.5, ge=0, le=20)
 
 
 class _Root(_Section):

@@ -483,8 +483,8 @@ struct hit_bufs {
         *a, *b, *e, *fh, *fgx, *fgu, *punc, *sat, *x0, *cov, *ref, *rho, *u_ref, *u_star,
         *minv, *cols, *wcols;
     double *mu0, *dx, *du, *h, *gamma, *z, *lam, *u_seq, *u_app, *flags, *work;
-    const double *fhx, *pzx;
-    double *ext;
+    const double *fhx, *pzx, *shift, *u_comp;
+    double *ext, *u_ref_w;
     double level, eps_p, eps_d;
 };
 
@@ -493,7 +493,8 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
     const Py_ssize_t N = d->N, n = d->n, m = d->m, rx = d->rx, ru = d->ru;
     const Py_ssize_t nu = N * m, rows = N * rx + N * ru, nv = n + N * n + N * m;
     double *work = b->work;          /* 3 n^2 + n (box) | v (nv) | w (2n) | ra (k) | g0 (rx) */
-    double *v = work + 3 * n * n + n, *w = v + nv, *ra = w + 2 * n, *g0 = ra + d->k;
+    double *v = work + 3 * n * n + n, *w = v + nv, *ra = w + 2 * n,
+           *g0 = ra + (d->k > 0 ? d->k : 0);
     double *lo = g0 + rx, *hi = lo + n;
     for (Py_ssize_t i = 0; i < n; i++)
         if (!isfinite(b->x0[i]) || !isfinite(b->rho[i]))
@@ -501,8 +502,14 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
     for (Py_ssize_t i = 0; i < m; i++)
         if (!isfinite(b->u_star[i]))
             return BAD_INPUT;
+    /* the per-stage input reference in deviations: u_ref = (u_ff - shift) + u_c (shift: u*
+     * with the feed-forward, zeros without it: then u_ref = u_c at every stage) */
+    double *u_ref = b->u_ref_w;
+    for (Py_ssize_t k = 0; k < N; k++)
+        for (Py_ssize_t i = 0; i < m; i++)
+            u_ref[k * m + i] = (b->u_ref[k * m + i] - b->shift[i]) + b->u_comp[i];
     for (Py_ssize_t i = 0; i < N * m; i++)
-        if (!isfinite(b->u_ref[i]))
+        if (!isfinite(u_ref[i]))
             return BAD_INPUT;
     for (Py_ssize_t i = 0; i < N * n; i++)
         if (!isfinite(b->ref[i]))
@@ -595,13 +602,13 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
     double *ref_c = b->ext + 1, *uref_c = ref_c + N * n, *h_ext = uref_c + N * m,
            *z_ext = h_ext + nu;
     if (b->ext[0] != 1.0 || memcmp(ref_c, b->ref, (size_t)(N * n) * sizeof(double)) != 0
-        || memcmp(uref_c, b->u_ref, (size_t)(N * m) * sizeof(double)) != 0) {
+        || memcmp(uref_c, u_ref, (size_t)(N * m) * sizeof(double)) != 0) {
         memcpy(v, b->ref, (size_t)(N * n) * sizeof(double));
-        memcpy(v + N * n, b->u_ref, (size_t)(N * m) * sizeof(double));
+        memcpy(v + N * n, u_ref, (size_t)(N * m) * sizeof(double));
         matvec_ld(b->fh + n, nv, v, h_ext, nu, nv - n);
         matvec(b->punc, h_ext, z_ext, nu + rows, nu);
         memcpy(ref_c, b->ref, (size_t)(N * n) * sizeof(double));
-        memcpy(uref_c, b->u_ref, (size_t)(N * m) * sizeof(double));
+        memcpy(uref_c, u_ref, (size_t)(N * m) * sizeof(double));
         b->ext[0] = 1.0;
     }
     memcpy(w, b->mu0, (size_t)n * sizeof(double));
@@ -680,16 +687,17 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
     return 0;
 }
 
-#define HIT_NARGS 44
+#define HIT_NARGS 46
 
 PyDoc_STRVAR(hit_path_doc,
 "hit_path(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
 "         pcoef_x, pairs_u, pcoef_u, qt, gains, a, b, e, fh, fgx, fgu, p_unc, sat,\n"
-"         x0, cov, ref, rho, u_ref, u_star, idx, minv, cols, wcols,\n"
-"         mu0, dx, du, h, gamma, z, lam, out, fhx, pzx, ext) -> int\n\n"
+"         x0, cov, ref, rho, u_ff, u_star, idx, minv, cols, wcols,\n"
+"         mu0, dx, du, h, gamma, z, lam, out, fhx, pzx, ext, shift, u_comp) -> int\n\n"
 "dims int64 (10,): N, n, m, rx, ru, tube (0 paper, 1 monotone, 2 anchored), box pairs of\n"
 "the state and input rows, k (active-set size, -1: none), has_sat. consts float64 (3,):\n"
-"level, eps_primal, eps_dual. u_ref (N, m): the per-stage input reference (deviation).\n"
+"level, eps_primal, eps_dual. The per-stage input reference in deviations from u* is\n"
+"u_ref = (u_ff - shift) + u_comp (u_ff (N, m), shift (m,), u_comp (m,)).\n"
 "Writes mu0 (n), dx (N+1, n), du (N, m), h (Nm), gamma (rows),\n"
 "z (Nm + rows) = [u_unc; r], lam (k), out = [u_seq (Nm), u_app (m), projected, saturated].\n"
 "0: the active set is optimal (the command is in out); 1: not optimal (mu0 .. z valid);\n"
@@ -702,7 +710,7 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
 {
     (void)self;
     if (nargs != HIT_NARGS) {
-        PyErr_SetString(PyExc_TypeError, "hit_path takes 44 arguments");
+        PyErr_SetString(PyExc_TypeError, "hit_path takes 46 arguments");
         return NULL;
     }
     Py_buffer bd, bufs[HIT_NARGS];
@@ -728,8 +736,8 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
         (nu + rows) * nu, d.has_sat ? 2 * m : 0,
         n, n * n, N * n, n, N * m, m, k, k * k, rows * k, nu * k,
         n, (N + 1) * n, N * m, nu, rows, nu + rows, k, nu + m + 2,
-        nu * 2 * n, (nu + rows) * 2 * n, 1 + N * n + N * m + nu + nu + rows};
-    const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwwwffw";
+        nu * 2 * n, (nu + rows) * 2 * n, 1 + N * n + N * m + nu + nu + rows, m, m};
+    const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwwwffwff";
     const void *ptr[HIT_NARGS] = {0};
     for (int i = 1; i < HIT_NARGS; i++) {
         int ok = kind[i] == 'i' ? get_i64(args[i], &bufs[i], size[i], "int64 argument")
@@ -742,7 +750,8 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
         held = i;
         ptr[i] = bufs[i].buf;
     }
-    work = malloc((size_t)(3 * n * n + n + nv + 2 * n + k + rx + 2 * n) * sizeof(double));
+    work = malloc((size_t)(3 * n * n + n + nv + 2 * n + k + rx + 2 * n + N * m)
+                  * sizeof(double));
     if (work == NULL) {
         PyErr_NoMemory();
         goto done;
@@ -755,7 +764,8 @@ static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t narg
         ptr[23], ptr[24], ptr[25], ptr[26], ptr[27], ptr[28], ptr[30], ptr[31], ptr[32],
         (double *)ptr[33], (double *)ptr[34], (double *)ptr[35], (double *)ptr[36],
         (double *)ptr[37], (double *)ptr[38], (double *)ptr[39], out, out + nu,
-        out + nu + m, work, ptr[41], ptr[42], (double *)ptr[43], cs[0], cs[1], cs[2]};
+        out + nu + m, work, ptr[41], ptr[42], ptr[44], ptr[45], (double *)ptr[43],
+        work + 3 * n * n + n + nv + 2 * n + k + rx + 2 * n, cs[0], cs[1], cs[2]};
     rc = hit_kernel(&d, &b);
     if (rc == BAD_COMMAND + 1)
         rc = hit_command(&d, &b);
@@ -845,7 +855,7 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 5
+#define TUBE_KERNEL_API 6
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {

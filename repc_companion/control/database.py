@@ -451,13 +451,18 @@ class ExperienceDatabase:
         return "miss", None, None, None, checks, min(n_cand, self.max_primal_checks)
 
     def _hit(self, e: Entry, u, lam, now, dual_checks, primal_checks) -> QueryResult:
+        self.touch(e, now)
+        return QueryResult(True, e.id, u, lam, dual_checks=dual_checks,
+                           primal_checks=primal_checks)
+
+    def touch(self, e: Entry, now) -> None:
+        """Book a hit of ``e`` at ``now``: its importance (Alg. 1 line 11), hit count and the
+        last hit (the compiled hit path calls this; ``_hit`` also forms the query result)."""
         e.importance = float(now)  # Alg. 1 line 11
         b = self._buckets[_bucket_size(len(e.active))]
         b.imp[b.pos[e.id]] = e.importance
         e.hits += 1
         self.last_hit = e.id
-        return QueryResult(True, e.id, u, lam, dual_checks=dual_checks,
-                           primal_checks=primal_checks)
 
     # ----------------------------------------------------------------- insertion
     def independent_subset(self, active, lam=None) -> tuple[int, ...]:

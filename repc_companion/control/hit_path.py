@@ -108,19 +108,22 @@ class HitPath:
                                self.pairs_u.shape[0] // 2, 0, int(sat is not None)],
                               dtype=np.int64)
         self.zero_rho, self.zero_u = np.zeros(n), np.zeros(m)   # no correction
+        self.zero_ff = np.zeros((N, m))                          # no feed-forward
         # Output layout of one call: mu0 | dx | du | h | gamma | z | out (u_seq, u_app, flags)
         sizes = (n, (N + 1) * n, N * m, self.nu, self.rows, self.nu + self.rows,
                  self.nu + m + 2)
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
 
-    def run(self, qt, x0, cov, ref, rho, u_ref, u_star, candidates, eps):
+    def run(self, qt, x0, cov, ref, rho, u_ff, shift, u_comp, u_star, candidates, eps):
         """One cycle for the first optimal candidate.
 
         Parameters
         ----------
         qt : (N, 2n, 2n) the belief products for this cycle's V (``BeliefPropagator``)
-        x0 : (n,), cov : (n, n), ref : (N, n), rho : (n,), u_ref : (N, m) the per-stage input
-        reference in deviations from u* (u_c, plus a feed-forward), u_star : (m,)
+        x0 : (n,), cov : (n, n), ref : (N, n), rho : (n,), u_star : (m,)
+        u_ff : (N, m), shift : (m,), u_comp : (m,)
+            The per-stage input reference in deviations from u* is (u_ff - shift) + u_comp:
+            the feed-forward u_ff with shift u*, or zeros (both) for u_c at every stage.
         candidates : [(entry id, (idx, minv, cols, wcols)), ...] in the database's order
             (may be empty: then only the QP is formed)
         eps : (eps_primal, eps_dual)
@@ -144,8 +147,8 @@ class HitPath:
             dims, self.consts, self.col_x, self.coef_x, self.col_u, self.coef_u, self.gx_lim,
             self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u, self.pcoef_u,
             qt, self.gains, self.a, self.b, self.e, self.fh, self.fgx, self.fgu, self.p_unc,
-            self.sat, x0, cov, ref, rho, u_ref, u_star, idx, minv, cols, wcols,
-            mu0, dx, du, h, gamma, z, lam, out, self.fhx, self.pzx, self.ext)
+            self.sat, x0, cov, ref, rho, u_ff, u_star, idx, minv, cols, wcols,
+            mu0, dx, du, h, gamma, z, lam, out, self.fhx, self.pzx, self.ext, shift, u_comp)
         nu, m = self.nu, self.m
         if code == 1:
             # The next candidates against the same QP: only their KKT test is left.

@@ -430,11 +430,13 @@ class RobustEPC:
         v = estimate.meas_cov
         if v is None:
             v = self.s.meas_noise
-        else:
+        elif v is not self._v_checked:
             p = self.s.meas_matrix.shape[0]
             if not _plain(v, (p, p)) or kernels.compiled.covariance_check(v, p, 1e-9,
                                                                           1e-12) != 0:
                 return None
+            if not v.flags.writeable:     # a read-only V cannot change: checked once
+                self._v_checked = v
         qt = self._belief.compiled_products(v)
         if qt is None:
             return None
@@ -447,10 +449,15 @@ class RobustEPC:
         u_star = self.model.nominal_input(x0)
         if not _plain(u_star, (m,)):
             return None
-        if input_reference is not None and not _plain(input_reference, (N, m)):
+        if input_reference is None or not self.s.feedforward:
+            u_ff, shift = hp.zero_ff, hp.zero_u       # u_c at every stage
+        elif _plain(input_reference, (N, m)):
+            u_ff, shift = input_reference, u_star     # the kernel forms u_ff - u* + u_c
+        else:
             return None
-        u_ref = self._input_reference(input_reference, u_star, u_comp, check=False)
-        return hp, (qt, x0, cov, reference, rho, u_ref, u_star)
+        return hp, (qt, x0, cov, reference, rho, u_ff, shift, u_comp, u_star)
+
+    _v_checked = None   # the last read-only measurement noise V that passed the check
 
     def _fast_step(self, estimate, reference, correction, input_reference, now, t0
                    ) -> ControlResult | None:
@@ -464,13 +471,13 @@ class RobustEPC:
         hp, args = got
         db = self.db
         t1 = time.perf_counter_ns()
-        code, eid, lam, a = hp.run(*args, self._hit_candidates(pred),
+        code, eid, _lam, a = hp.run(*args, self._hit_candidates(pred),
                                    (db.eps_primal, db.eps_dual))
         if code != 0:
             return None
         t2 = time.perf_counter_ns()
         self._u_star_safe = args[-1]
-        db._hit(db.get(eid), a["u_seq"], lam, now, 1, 0)
+        db.touch(db.get(eid), now)
         self.stats["hits"] += 1
         self.stats["compiled_hits"] += 1
         self.last_qp = (a["h"], a["gamma"])
@@ -560,16 +567,13 @@ class RobustEPC:
             ref = np.vstack([ref, np.repeat(ref[-1:], N - ref.shape[0], axis=0)])
         return ref[:N]
 
-    def _input_reference(self, input_reference, u_star, u_comp, check: bool = True):
+    def _input_reference(self, input_reference, u_star, u_comp):
         """(N, m) per-stage input reference in deviations from u* (the feed-forward minus u*,
         plus the compensation u_c), or None when ``input_reference`` is not a finite (N, m)
-        array. ``check`` False: the caller vouches for a plain (N, m) array (the compiled
-        path, whose kernel tests finiteness)."""
+        array. The compiled hit path forms the same in its kernel."""
         N, m = self.s.horizon, self.model.m
         if input_reference is None or not self.s.feedforward:
             return np.tile(u_comp, (N, 1))
-        if not check:
-            return input_reference - u_star + u_comp
         try:
             u = np.asarray(input_reference, dtype=float)
         except (TypeError, ValueError):

@@ -27,6 +27,7 @@ from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.dbstore import DatabaseStore
 from repc_companion.service.gcpacer import GcPacer
 from repc_companion.service.notify import Notifier
+from repc_companion.service.quiet import QuietWindow
 from repc_companion.service.stats import Ring
 from repc_companion.service.supervisor import Command, State
 from repc_companion.service.worker import SolveWorker
@@ -64,6 +65,8 @@ class CompanionApp:
         self.worker = SolveWorker(self.ctrl.make_solver())
         self.notifier = Notifier()
         self.gc = GcPacer()               # garbage collection after the send, not in a cycle
+        # the telemetry and flight-log threads keep off the interpreter near the next sample
+        self.quiet = QuietWindow() if settings.loop.quiet_guard_ms > 0 else None
         self.cycle_us = Ring()
         self.state_to_setpoint_us = Ring()   # state datagram seen -> setpoint sent
         # ... and its parts: datagram seen -> cycle start (parse, decode, wake-up), the cycle's
@@ -253,6 +256,8 @@ class CompanionApp:
             # plant advance while we do not command (an autopilot ignores it).
             conn.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=_TICK_MASK)
         t_sent = time.monotonic()
+        if self.quiet is not None:
+            self._open_quiet(deadline, odom_slot if arrival else None, t_sent)
         self.cycle.after_send()
         if out.command is not None:
             self._send_command(out.command)
@@ -289,6 +294,15 @@ class CompanionApp:
         self._publish(self._t_ap, out)
         self.gc.after_send()
         self.healthy = True
+
+    def _open_quiet(self, deadline, arrived, t_sent: float) -> None:
+        """The helpers' window after this cycle: until the next sample (its arrival one
+        period after this one's) or deadline is due, less loop.quiet_guard_ms; a fallback
+        cycle (no sample came) opens one period from now."""
+        period = 1.0 / self.s.loop.rate_hz
+        base = arrived.t_rx_s if arrived is not None else (
+            deadline if self.s.loop.trigger != "state" and deadline is not None else t_sent)
+        self.quiet.open_until(base + period - self.s.loop.quiet_guard_ms * 1e-3)
 
     def _publish(self, now: float, out) -> None:
         if not self._degraded_reported and self.pub.state == "degraded":
@@ -396,9 +410,11 @@ class CompanionApp:
         s = self.s
         _n, msg = self.store.load_into(self.ctrl.db) if s.persistence.load else (0, "not loaded")
         self.pub = TelemetryPublisher(s.telemetry)
+        self.pub.gate = self.quiet
         if s.log.path:
             Path(s.log.path).parent.mkdir(parents=True, exist_ok=True)
             self.flog = FlightLog(s.log.path, s.vehicle.id)
+            self.flog.gate = self.quiet
         self._event(0.0, "startup", msg)
         self.conn = MavlinkConnection(s.link.url, s.link.source_system,
                                       source_component=s.link.source_component,
@@ -480,6 +496,8 @@ class CompanionApp:
     async def _shutdown(self) -> None:
         """Neutral setpoint, hand the vehicle back, save the experience, close everything."""
         self.notifier.stopping()
+        if self.quiet is not None:
+            self.quiet.open()          # the helpers flush freely from now on
         if self._param_task is not None:
             self._param_task.cancel()
         conn = self.conn
@@ -526,6 +544,9 @@ class CompanionApp:
                 "fallback_cycles": self.fallback_cycles, "stale_skipped": self.stale_skipped,
                 "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected,
                        "max_pass_ms": [round(v, 3) for v in self.gc.max_pass_ms]},
+                "quiet_window": ({"helper_waits": self.quiet.waits,
+                                  "helper_timeouts": self.quiet.timeouts}
+                                 if self.quiet is not None else None),
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
                 "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,

@@ -72,6 +72,7 @@ class FlightLog:
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = False
+        self.gate = None  # an object with wait(): called before each item (QuietWindow)
         self.enqueued = 0
         self.written = 0
         self.dropped = 0
@@ -168,6 +169,10 @@ class FlightLog:
     def _flush(self) -> None:
         q = self._queue
         while q:
+            # Keep out of the control loop's latency path (``gate``: its quiet window).
+            gate = self.gate
+            if gate is not None:
+                gate.wait()
             with self._lock:
                 if not q:
                     break

@@ -62,6 +62,7 @@ class TelemetryPublisher:
         self._wake = threading.Event()
         self._ready = threading.Event()
         self._stop = False
+        self.gate = None  # an object with wait(): called before each item (QuietWindow)
         self._state = DISABLED if not settings.enabled else STARTING
         self._error = ""
         self._snapshot: Mapping | None = None
@@ -291,6 +292,10 @@ class TelemetryPublisher:
     def _flush(self, pubs) -> None:
         q = self._queue
         while q:
+            # Keep out of the control loop's latency path (``gate``: its quiet window).
+            gate = self.gate
+            if gate is not None:
+                gate.wait()
             with self._lock:
                 if not q:
                     break
