@@ -41,8 +41,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
 import logging
 import socket
+import termios
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -183,6 +185,7 @@ class MavlinkConnection:
         self._closed = False
         self._defer_ids: frozenset[int] = frozenset()  # hot ids built after read-done
         self._deferred: list[tuple] = []  # (builder, arguments, datagram, start, t_rx)
+        self._fionread = bytearray(4)  # FIONREAD's answer (_datagram_waiting)
 
     def set_eager(self, classes) -> None:
         """Decode only these codec classes (plus HEARTBEAT) before the read-done callbacks;
@@ -321,12 +324,15 @@ class MavlinkConnection:
         """Reader of the UDP fast path: whole datagrams, framed and decoded by :mod:`.frames`.
 
         At most ``max_msgs_per_wakeup`` frames per wake-up (a datagram is always finished);
-        what is left stays in the socket, which wakes the selector again.
+        what is left stays in the socket, which wakes the selector again. With a selector,
+        FIONREAD says whether another datagram waits (a zero-length one is read at the next
+        wake-up): no failing ``recvfrom`` and its exception on the latency path.
         """
         t_wake = self._clock()  # every message of this wake-up gets the wake-up time
         port = self._datagram_port
         f = self._file
         budget = self._max_per_wakeup
+        selected = self._reader_fd is not None
         while budget > 0:
             try:
                 data, addr = port.recvfrom(UDP_MAX_DATAGRAM)
@@ -345,8 +351,20 @@ class MavlinkConnection:
                 self.counters.recv_errors += 1
                 self.last_error = f"recv: {e!r}"
                 budget -= 1
+            if selected and not self._datagram_waiting(port):
+                return
         if self._reader_fd is None and self._loop is not None and not self._closed:
             self._loop.call_soon(self._on_datagrams)  # polled link: go on after the others
+
+    def _datagram_waiting(self, port) -> bool:
+        """Whether the socket holds another (non-empty) datagram (FIONREAD: the size of the
+        next one); True when it cannot tell (then ``recvfrom`` finds out)."""
+        buf = self._fionread
+        try:
+            fcntl.ioctl(port.fileno(), termios.FIONREAD, buf)
+        except OSError:
+            return True
+        return any(buf)
 
     def _on_datagram(self, data: bytes, t_rx: float) -> int:
         """Handle one datagram's frames; returns how many chunks it had."""

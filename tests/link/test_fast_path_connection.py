@@ -223,6 +223,38 @@ def test_read_done_callbacks_see_the_eager_messages_before_the_deferred_ones():
     run(main())
 
 
+def test_one_wake_up_reads_every_queued_datagram_and_stops_when_empty():
+    """FIONREAD decides whether to read on: a burst of datagrams is read in one wake-up, a
+    zero-length datagram is left for the next one, and nothing raises."""
+    async def main():
+        conn = MavlinkConnection("udpin:127.0.0.1:0", source_system=1, heartbeat_hz=0)
+        peer = Peer()
+        try:
+            await conn.open()
+            assert conn._reader_fd is not None
+            for i in range(3):
+                peer.sock.sendto(peer.pack(odometry(i)), conn.local_address)
+            peer.sock.sendto(b"", conn.local_address)
+            peer.sock.sendto(peer.pack(odometry(9)), conn.local_address)
+            deadline = time.monotonic() + 2.0
+            while conn._datagram_waiting(conn._datagram_port) is False and \
+                    time.monotonic() < deadline:
+                time.sleep(0.001)
+            time.sleep(0.05)                    # all five are in the socket
+            conn.read_now()
+            assert conn.latest(codec.Odometry).count == 3      # up to the empty datagram
+            assert not conn._datagram_waiting(conn._datagram_port)
+            conn.read_now()                     # the empty one, then the last
+            conn.read_now()
+            assert conn.latest(codec.Odometry).count == 4
+            assert conn.latest(codec.Odometry).value.time_usec == 1009
+            assert conn.counters.recv_errors == 0
+        finally:
+            peer.close()
+            await conn.close()
+    run(main())
+
+
 def test_every_message_of_a_datagram_gets_the_wake_up_time():
     ticks = iter(range(1, 10**6))
 
