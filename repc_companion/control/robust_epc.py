@@ -66,9 +66,10 @@ class Status(StrEnum):
 GOOD = frozenset({Status.OK, Status.INTERMEDIATE, Status.ONLINE_QP, Status.REACTIVE})
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Estimate:
-    """The estimator output for one cycle.
+    """The estimator output for one cycle (a value; not frozen: built every cycle on the
+    latency path, where a frozen dataclass's ``__init__`` costs 2.5x).
 
     x : (n,) mean; cov : (n, n) covariance of the controlled states;
     meas_cov : (p, p) measurement noise of the position/velocity source now, or None.

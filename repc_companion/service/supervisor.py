@@ -299,9 +299,11 @@ class SupervisorSettings:
         return HANDBACK_MODES[self.handback_mode]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SupervisorInputs:
-    """One cycle's view of the world. Ages in s; ``None`` = never received.
+    """One cycle's view of the world. Ages in s; ``None`` = never received. A value: not
+    changed once built (not frozen only because a frozen dataclass's ``__init__`` costs 2.5x,
+    and one is built every cycle between the state sample and the setpoint).
 
     Non-finite ages, and ages beyond the timeout in magnitude (also negative: clock garbage),
     count as stale/lost (this never raises on bad numbers).
@@ -333,9 +335,9 @@ class SupervisorInputs:
     rejected: frozenset[Command] = frozenset()
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Decision:
-    """What to do this cycle.
+    """What to do this cycle (a value, not frozen for the same reason as SupervisorInputs).
 
     ``mission_t_s`` is the mission clock: s since TAKEOFF was entered, not counting time spent
     in HOLD (the clock pauses there so that a resumed mission continues where it was

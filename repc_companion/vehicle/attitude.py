@@ -51,9 +51,10 @@ _MIN_HORIZONTAL_M_S2 = 1e-12
 _MAX_REQUEST_M_S2 = 1e6
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AttitudeSetpoint:
-    """An attitude + thrust setpoint and what had to be changed to produce it.
+    """An attitude + thrust setpoint and what had to be changed to produce it (a value; not
+    frozen: built every cycle on the latency path, where a frozen ``__init__`` costs 2.5x).
 
     Attributes
     ----------
