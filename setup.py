@@ -1,7 +1,8 @@
 """Build of the optional compiled learner kernels (metadata lives in pyproject.toml).
 
 ``repc_companion.adaptation._kernels`` is a plain CPython C extension (no numpy C API). It is
-optional: without a C compiler the package still installs and the numpy learners run.
+optional: without a C compiler the package still installs and the numpy learners run. So are
+``control._tube_kernel`` and ``link._odometry`` (Python/numpy fallbacks).
 """
 
 import sys
@@ -24,6 +25,15 @@ setup(
             "repc_companion.control._tube_kernel",
             sources=["repc_companion/control/_tube_kernel.c"],
             extra_compile_args=_FLAGS,
+            optional=True,
+        ),
+        # link/: the ODOMETRY builder of the UDP fast path, bit-identical to
+        # codec.odometry_from_fields (no FMA contraction); Python fallback in odometry_native.py.
+        Extension(
+            "repc_companion.link._odometry",
+            sources=["repc_companion/link/_odometry.c"],
+            extra_compile_args=_FLAGS + ([] if sys.platform == "win32"
+                                         else ["-ffp-contract=off"]),
             optional=True,
         ),
     ]

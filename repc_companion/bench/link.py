@@ -5,7 +5,8 @@ loop does: work right after a sleep runs several times slower here) and in a tig
 
 * ``read cpu``: one PX4-like state datagram (ATTITUDE_QUATERNION + LOCAL_POSITION_NED +
   ODOMETRY) to codec dataclasses: pymavlink ``parse_buffer`` + ``codec.decode`` against
-  ``frames.split_frames`` + ``frames.decode_frame``;
+  ``frames.split_frames`` + ``frames.decode_frame`` (with the ODOMETRY builder ``auto`` picks,
+  the compiled one of ``link.odometry_native`` when built, and with the Python builder);
 * ``read socket``: the same datagram waiting in a loopback socket, until a
   ``MavlinkConnection`` calls its ODOMETRY listener (the daemon's "read" part: its cycle runs
   in that listener; the reader callback is run once): pymavlink's reader
@@ -33,7 +34,7 @@ import numpy as np
 
 from repc_companion.bench.pacing import Pacer
 from repc_companion.link import bench_workloads as wl
-from repc_companion.link import codec
+from repc_companion.link import codec, odometry_native
 from repc_companion.link.connection import MavlinkConnection
 
 PERIOD_S = 0.01
@@ -94,11 +95,22 @@ def cpu_rows(args, style: str) -> list[dict]:
     assert [type(v) for v in ref] == [type(v) for v in fast], (ref, fast)
     mav_a, mav_b = wl.setpoint_sender(), wl.setpoint_sender()
     assert wl.pack_pymavlink(mav_a, _Q, 0.5, 1234) == wl.pack_frames(mav_b, _Q, 0.5, 1234)
-    return [
+    rows = [
         _row(f"read cpu ({style})", "pymavlink parse + codec.decode", args,
              lambda: wl.read_pymavlink(rx, datagram)),
-        _row(f"read cpu ({style})", "frames", args, lambda: wl.read_frames(datagram)),
+        _row(f"read cpu ({style})", f"frames (ODOMETRY {odometry_native.select()})", args,
+             lambda: wl.read_frames(datagram)),
     ]
+    if odometry_native.fast is not None:  # the Python builder next to the compiled one
+        odometry_native.select("python")
+        try:
+            slow = wl.read_frames(datagram)
+            assert [type(v) for v in slow] == [type(v) for v in fast]
+            rows.append(_row(f"read cpu ({style})", "frames (ODOMETRY python)", args,
+                             lambda: wl.read_frames(datagram)))
+        finally:
+            odometry_native.select()
+    return rows
 
 
 def pack_rows(args) -> list[dict]:

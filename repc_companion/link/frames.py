@@ -8,9 +8,11 @@ MAVLink 2 frame of a hot message (:data:`HOT_MESSAGE_IDS`), checks its incompat 
 CRC-16/MCRF4XX (with the dialect's CRC_EXTRA), zero-extends a payload truncated by the sender
 (MAVLink 2 trailing-zero truncation), unpacks it with the dialect's precompiled
 ``struct.Struct`` and builds the codec dataclass with the same builder the pymavlink decoders
-of :mod:`repc_companion.link.codec` call. Every other frame is pymavlink's (the connection
-hands it over). Signatures are not verified here: a signed frame is taken as pymavlink takes
-it without a key, so the connection uses this path only with signing off.
+of :mod:`repc_companion.link.codec` call (ODOMETRY: the compiled builder of
+:mod:`repc_companion.link.odometry_native` first, bit-identical, when built). Every other
+frame is pymavlink's (the connection hands it over). Signatures are not verified here: a signed
+frame is taken as pymavlink takes it without a key, so the connection uses this path only with
+signing off.
 
 Sending. :func:`frame_v2` builds a MAVLink 2 frame byte for byte as pymavlink's
 ``MAVLink_message._pack`` does (trailing zeros stripped down to one byte, incompat flag SIGNED
@@ -29,6 +31,7 @@ import struct
 from collections.abc import Callable
 
 from . import codec
+from . import odometry_native as _odometry_native
 from ._mav import mavlink
 
 try:
@@ -192,6 +195,8 @@ _HOT: dict[int, tuple] = dict((
          "type", "autopilot", "base_mode", "custom_mode", "system_status", "mavlink_version"),
 ))
 
+_ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
+
 #: Message ids :func:`decode_frame` decodes itself.
 HOT_MESSAGE_IDS = frozenset(_HOT)
 #: The codec class of each hot message id.
@@ -238,6 +243,12 @@ def decode_frame(data: bytes, start: int, defer: frozenset[int] = frozenset()
     stop = start + HEADER_LEN_V2 + mlen
     if _mcrf4xx(data[start + 1:stop] + crc_extra) != data[stop] | data[stop + 1] << 8:
         return BAD_CRC, None
+    if mid == _ODOMETRY_ID and mid not in defer:  # the compiled builder when it covers it
+        fast = _odometry_native.fast
+        if fast is not None:
+            value = fast(data, start)
+            if value is not None:
+                return DECODED, value
     if mlen >= size:
         t = unpacker.unpack_from(data, start + HEADER_LEN_V2)
     else:  # trailing zeros were stripped by the sender

@@ -1,0 +1,426 @@
+/* Compiled ODOMETRY (331) builder of the UDP fast path (``frames.decode_frame``).
+ *
+ * ``odometry(data, start)`` takes the datagram (bytes) and the start of a MAVLink 2 ODOMETRY
+ * frame whose CRC the caller has checked, zero-extends a payload truncated by the sender
+ * (MAVLink 2 trailing-zero truncation; a longer payload is cut to the dialect's 233 bytes, as
+ * ``struct.unpack_from`` does) and builds the ``codec.Odometry`` that
+ * ``codec.odometry_from_fields`` builds, bit for bit: the same float32 -> double conversion
+ * (``PyFloat_Unpack4`` for NaNs), the same operations in the same order (no FMA contraction:
+ * built with -ffp-contract=off), the same CovarianceInfo objects, one read-only float64 array
+ * (``np.frombuffer`` of a bytes object) with the same views.
+ *
+ * It returns None, and the caller runs the Python builder, for everything it does not do
+ * exactly: an unsupported frame_id / child_frame_id (the Python builder raises DecodeError),
+ * a covariance that needs the PSD test (a non-zero finite off-diagonal) and a BODY_FRD
+ * velocity with a non-finite component (NaN payloads could meet in the rotation, where which
+ * one propagates depends on operand order in machine code).
+ *
+ * ``configure(cls, fields, frombuffer, infos, nan)`` is called once by
+ * ``odometry_native``: the Odometry class (a frozen slots dataclass: its instances are filled
+ * through the slots' member descriptors, as its generated ``__init__`` does with
+ * ``object.__setattr__``), its 16 field names in order, ``np.frombuffer``, the CovarianceInfo
+ * constants (UNKNOWN_FIRST_NAN, NON_FINITE_DIAGONAL, NEGATIVE_DIAGONAL, KNOWN_FULL,
+ * KNOWN_PARTIAL) and ``math.nan`` (the NaN of an unknown attitude).
+ * Plain CPython API, no numpy C API.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define ODOMETRY_API 1
+
+#define HEADER_LEN 10
+#define PAYLOAD_LEN 233 /* "<Qfff4fffffff21f21fBBBBb" */
+#define OFF_TIME 0
+#define OFF_POS 8
+#define OFF_Q 20
+#define OFF_VEL 36
+#define OFF_RATES 48
+#define OFF_POSE_COV 60
+#define OFF_VEL_COV 144
+#define OFF_FRAME 228
+#define OFF_CHILD 229
+#define OFF_RESET 230
+#define OFF_EST 231
+#define OFF_QUALITY 232
+
+#define FRAME_GLOBAL 0
+#define FRAME_LOCAL_NED 1
+#define FRAME_BODY_NED 8
+#define FRAME_BODY_FRD 12
+#define FRAME_LOCAL_FRD 20
+
+enum { INFO_UNKNOWN, INFO_NON_FINITE, INFO_NEGATIVE, INFO_FULL, INFO_PARTIAL, N_INFOS,
+       INFO_NEEDS_PSD = -1 };
+
+#define N_FIELDS 16
+enum { F_TIME, F_FRAME, F_CHILD, F_POS, F_Q, F_VEL, F_RATES, F_POSE_COV, F_POSE_INFO,
+       F_VEL_COV, F_VEL_INFO, F_RESET, F_QUALITY, F_EST, F_SRC_SYS, F_SRC_COMP };
+
+static PyTypeObject *odo_type = NULL;
+static PyObject *descrs[N_FIELDS];
+static PyObject *frombuffer = NULL;
+static PyObject *infos[N_INFOS];
+static PyObject *str_reshape = NULL, *six = NULL;
+static PyObject *sl_pos, *sl_q, *sl_vel, *sl_rates, *sl_cov_a, *sl_cov_b;
+static double nan_value;
+
+/* little-endian float32 at p as struct's "<f" gives it */
+static inline double f32(const unsigned char *p)
+{
+    float f;
+    memcpy(&f, p, 4);
+    if (f != f)
+        return PyFloat_Unpack4((const char *)p, 1);
+    return (double)f;
+}
+
+/* codec.unit_quat */
+static void unit_quat(const double *in, double *out)
+{
+    double w = in[0], x = in[1], y = in[2], z = in[3];
+    double n2 = w * w + x * x + y * y + z * z;
+    if (!(isfinite(n2) && n2 > 1e-18)) {
+        out[0] = out[1] = out[2] = out[3] = nan_value;
+        return;
+    }
+    double inv = 1.0 / sqrt(n2);
+    out[0] = w * inv;
+    out[1] = x * inv;
+    out[2] = y * inv;
+    out[3] = z * inv;
+}
+
+/* codec._rotation_rows of an already unit quaternion q (normalized again there) */
+static void rotation_rows(const double *q, double *r)
+{
+    double u[4];
+    unit_quat(q, u);
+    double w = u[0], x = u[1], y = u[2], z = u[3];
+    r[0] = 1.0 - 2.0 * (y * y + z * z);
+    r[1] = 2.0 * (x * y - w * z);
+    r[2] = 2.0 * (x * z + w * y);
+    r[3] = 2.0 * (x * y + w * z);
+    r[4] = 1.0 - 2.0 * (x * x + z * z);
+    r[5] = 2.0 * (y * z - w * x);
+    r[6] = 2.0 * (x * z - w * y);
+    r[7] = 2.0 * (y * z + w * x);
+    r[8] = 1.0 - 2.0 * (x * x + y * y);
+}
+
+/* codec._mat3: c = a b, row-major 3 x 3 */
+static void mat3(const double *a, const double *b, double *c)
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            c[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
+
+/* codec._rotate_velocity_cov: sq (36,) in place */
+static void rotate_velocity_cov(double *sq, const double *r)
+{
+    static const int lin_idx[9] = {0, 1, 2, 6, 7, 8, 12, 13, 14};
+    static const int cross_idx[9] = {3, 4, 5, 9, 10, 11, 15, 16, 17};
+    double l[9], x[9], rl[9], rt[9], lin[9];
+    for (int k = 0; k < 9; k++) {
+        l[k] = sq[lin_idx[k]];
+        x[k] = sq[cross_idx[k]];
+    }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            rt[3 * i + j] = r[3 * j + i];
+    mat3(r, l, rl);
+    mat3(rl, rt, lin);
+    double rx[9];
+    mat3(r, x, rx);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            sq[6 * i + j] = lin[3 * i + j];
+            sq[6 * i + 3 + j] = rx[3 * i + j];
+            sq[6 * (3 + i) + j] = rx[3 * j + i];
+        }
+}
+
+/* covariance.unpack_upper_triangle_square for n = 6 of the 21 float32 at p, without the PSD
+ * test: an INFO_* code, the square (36,) in sq when known; INFO_NEEDS_PSD when an
+ * off-diagonal is non-zero after the NaN replacement (the Python path decides). */
+static int unpack_cov(const unsigned char *p, double *sq)
+{
+    double tri[21];
+    for (int k = 0; k < 21; k++)
+        tri[k] = f32(p + 4 * k);
+    if (tri[0] != tri[0])
+        return INFO_UNKNOWN;
+    static const int diag_idx[6] = {0, 6, 11, 15, 18, 20};
+    int finite = 1, negative = 0;
+    for (int i = 0; i < 6; i++)
+        finite &= isfinite(tri[diag_idx[i]]) != 0;
+    if (!finite)
+        return INFO_NON_FINITE;
+    for (int i = 0; i < 6; i++)
+        negative |= tri[diag_idx[i]] < 0.0;
+    if (negative)
+        return INFO_NEGATIVE;
+    int full = 1;
+    for (int i = 0, k = 0; i < 6; i++)
+        for (int j = i; j < 6; j++, k++) {
+            double v = tri[k];
+            if (i != j) {
+                if (!(v - v == 0.0)) { /* NaN or inf: not reported */
+                    full = 0;
+                    v = 0.0;
+                } else if (v != 0.0) {
+                    return INFO_NEEDS_PSD;
+                }
+            }
+            sq[6 * i + j] = v;
+            sq[6 * j + i] = v;
+        }
+    return full ? INFO_FULL : INFO_PARTIAL;
+}
+
+/* obj.<field k> = value (a new reference, consumed; NULL: the error of making it) */
+static int set_field(PyObject *obj, int k, PyObject *value)
+{
+    if (value == NULL)
+        return -1;
+    int rc = Py_TYPE(descrs[k])->tp_descr_set(descrs[k], obj, value);
+    Py_DECREF(value);
+    return rc;
+}
+
+static PyObject *square_view(PyObject *arr, PyObject *slice)
+{
+    PyObject *flat = PyObject_GetItem(arr, slice);
+    if (flat == NULL)
+        return NULL;
+    PyObject *args[3] = {flat, six, six};
+    PyObject *out = PyObject_VectorcallMethod(str_reshape, args,
+                                              3 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
+    Py_DECREF(flat);
+    return out;
+}
+
+static PyObject *odometry(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "odometry(data, start)");
+        return NULL;
+    }
+    if (odo_type == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "odometry: configure() was not called");
+        return NULL;
+    }
+    if (!PyBytes_CheckExact(args[0]))
+        Py_RETURN_NONE;
+    Py_ssize_t start = PyLong_AsSsize_t(args[1]);
+    if (start == -1 && PyErr_Occurred())
+        return NULL;
+    Py_ssize_t n = PyBytes_GET_SIZE(args[0]);
+    const unsigned char *frame = (const unsigned char *)PyBytes_AS_STRING(args[0]);
+    if (start < 0 || start + HEADER_LEN > n)
+        Py_RETURN_NONE;
+    frame += start;
+    Py_ssize_t mlen = frame[1];
+    if (start + HEADER_LEN + mlen > n)
+        Py_RETURN_NONE;
+    unsigned char p[PAYLOAD_LEN];
+    if (mlen >= PAYLOAD_LEN) {
+        memcpy(p, frame + HEADER_LEN, PAYLOAD_LEN);
+    } else {
+        memcpy(p, frame + HEADER_LEN, (size_t)mlen);
+        memset(p + mlen, 0, (size_t)(PAYLOAD_LEN - mlen));
+    }
+
+    int frame_id = p[OFF_FRAME], child = p[OFF_CHILD];
+    if (frame_id != FRAME_LOCAL_NED && frame_id != FRAME_LOCAL_FRD)
+        Py_RETURN_NONE; /* DecodeError: the Python builder raises it */
+    int body = child == FRAME_BODY_FRD;
+    if (!body && child != FRAME_LOCAL_NED && child != FRAME_LOCAL_FRD &&
+        child != FRAME_BODY_NED && child != FRAME_GLOBAL)
+        Py_RETURN_NONE;
+
+    double buf[85];
+    double *pos = buf, *q = buf + 3, *vel = buf + 7, *rates = buf + 10;
+    double qraw[4], pose_sq[36], vel_sq[36];
+    for (int k = 0; k < 3; k++) {
+        pos[k] = f32(p + OFF_POS + 4 * k);
+        vel[k] = f32(p + OFF_VEL + 4 * k);
+        rates[k] = f32(p + OFF_RATES + 4 * k);
+    }
+    for (int k = 0; k < 4; k++)
+        qraw[k] = f32(p + OFF_Q + 4 * k);
+    unit_quat(qraw, q);
+    int vel_info = unpack_cov(p + OFF_VEL_COV, vel_sq);
+    if (vel_info == INFO_NEEDS_PSD)
+        Py_RETURN_NONE;
+    if (body) {
+        if (!(isfinite(vel[0]) && isfinite(vel[1]) && isfinite(vel[2])))
+            Py_RETURN_NONE;
+        double r[9], v0 = vel[0], v1 = vel[1], v2 = vel[2];
+        rotation_rows(q, r);
+        vel[0] = r[0] * v0 + r[1] * v1 + r[2] * v2;
+        vel[1] = r[3] * v0 + r[4] * v1 + r[5] * v2;
+        vel[2] = r[6] * v0 + r[7] * v1 + r[8] * v2;
+        if (vel_info >= INFO_FULL)
+            rotate_velocity_cov(vel_sq, r);
+    }
+    int pose_info = unpack_cov(p + OFF_POSE_COV, pose_sq);
+    if (pose_info == INFO_NEEDS_PSD)
+        Py_RETURN_NONE;
+    int pose_known = pose_info >= INFO_FULL, vel_known = vel_info >= INFO_FULL;
+    Py_ssize_t len = 13;
+    if (pose_known) {
+        memcpy(buf + len, pose_sq, sizeof pose_sq);
+        len += 36;
+    }
+    if (vel_known) {
+        memcpy(buf + len, vel_sq, sizeof vel_sq);
+        len += 36;
+    }
+
+    uint64_t time_usec;
+    memcpy(&time_usec, p + OFF_TIME, 8); /* little endian host (checked at import) */
+
+    PyObject *bytes = PyBytes_FromStringAndSize((const char *)buf, len * 8);
+    if (bytes == NULL)
+        return NULL;
+    PyObject *arr = PyObject_CallOneArg(frombuffer, bytes);
+    Py_DECREF(bytes);
+    if (arr == NULL)
+        return NULL;
+    PyObject *obj = odo_type->tp_alloc(odo_type, 0);
+    if (obj == NULL)
+        goto fail;
+    if (set_field(obj, F_TIME, PyLong_FromUnsignedLongLong(time_usec)) < 0 ||
+        set_field(obj, F_FRAME, PyLong_FromLong(frame_id)) < 0 ||
+        set_field(obj, F_CHILD, PyLong_FromLong(child)) < 0 ||
+        set_field(obj, F_POS, PyObject_GetItem(arr, sl_pos)) < 0 ||
+        set_field(obj, F_Q, PyObject_GetItem(arr, sl_q)) < 0 ||
+        set_field(obj, F_VEL, PyObject_GetItem(arr, sl_vel)) < 0 ||
+        set_field(obj, F_RATES, PyObject_GetItem(arr, sl_rates)) < 0)
+        goto fail;
+    if (set_field(obj, F_POSE_COV, pose_known ? square_view(arr, sl_cov_a)
+                                              : Py_NewRef(Py_None)) < 0 ||
+        set_field(obj, F_POSE_INFO, Py_NewRef(infos[pose_info])) < 0 ||
+        set_field(obj, F_VEL_COV, vel_known ? square_view(arr, pose_known ? sl_cov_b : sl_cov_a)
+                                            : Py_NewRef(Py_None)) < 0 ||
+        set_field(obj, F_VEL_INFO, Py_NewRef(infos[vel_info])) < 0 ||
+        set_field(obj, F_RESET, PyLong_FromLong(p[OFF_RESET])) < 0 ||
+        set_field(obj, F_QUALITY, PyLong_FromLong((signed char)p[OFF_QUALITY])) < 0 ||
+        set_field(obj, F_EST, PyLong_FromLong(p[OFF_EST])) < 0 ||
+        set_field(obj, F_SRC_SYS, PyLong_FromLong(frame[5])) < 0 ||
+        set_field(obj, F_SRC_COMP, PyLong_FromLong(frame[6])) < 0)
+        goto fail;
+    Py_DECREF(arr);
+    return obj;
+fail:
+    /* set_field consumed its value; the later ones were not made (|| short-circuits) */
+    Py_XDECREF(obj);
+    Py_DECREF(arr);
+    return NULL;
+}
+
+static PyObject *configure(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *cls, *fields, *fb, *info_seq;
+    double nan_in;
+    if (!PyArg_ParseTuple(args, "O!O!OO!d", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
+                          &PyTuple_Type, &info_seq, &nan_in))
+        return NULL;
+    if (PyTuple_GET_SIZE(fields) != N_FIELDS || PyTuple_GET_SIZE(info_seq) != N_INFOS) {
+        PyErr_SetString(PyExc_ValueError, "configure: 16 field names and 5 infos expected");
+        return NULL;
+    }
+    PyObject *new_descrs[N_FIELDS];
+    for (int k = 0; k < N_FIELDS; k++) {
+        PyObject *d = PyObject_GetAttr(cls, PyTuple_GET_ITEM(fields, k));
+        if (d == NULL)
+            goto bad;
+        if (Py_TYPE(d)->tp_descr_set == NULL) {
+            PyErr_Format(PyExc_ValueError, "configure: %R is not a slot", d);
+            Py_DECREF(d);
+            goto bad;
+        }
+        new_descrs[k] = d;
+        continue;
+    bad:
+        for (int i = 0; i < k; i++)
+            Py_DECREF(new_descrs[i]);
+        return NULL;
+    }
+    for (int k = 0; k < N_FIELDS; k++) {
+        Py_XSETREF(descrs[k], new_descrs[k]);
+    }
+    for (int k = 0; k < N_INFOS; k++) {
+        Py_INCREF(PyTuple_GET_ITEM(info_seq, k));
+        Py_XSETREF(infos[k], PyTuple_GET_ITEM(info_seq, k));
+    }
+    Py_INCREF(fb);
+    Py_XSETREF(frombuffer, fb);
+    Py_INCREF(cls);
+    Py_XSETREF(odo_type, (PyTypeObject *)cls);
+    nan_value = nan_in;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"odometry", (PyCFunction)(void (*)(void))odometry, METH_FASTCALL,
+     "odometry(data, start) -> codec.Odometry, or None: the Python builder decides"},
+    {"configure", configure, METH_VARARGS,
+     "configure(cls, fields, frombuffer, infos, nan): the objects odometry() builds with"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_odometry",
+    "Compiled ODOMETRY builder of the UDP fast path (see odometry_native).", -1, methods,
+    NULL, NULL, NULL, NULL,
+};
+
+static PyObject *slice(Py_ssize_t a, Py_ssize_t b)
+{
+    PyObject *pa = PyLong_FromSsize_t(a), *pb = PyLong_FromSsize_t(b), *s = NULL;
+    if (pa != NULL && pb != NULL)
+        s = PySlice_New(pa, pb, NULL);
+    Py_XDECREF(pa);
+    Py_XDECREF(pb);
+    return s;
+}
+
+/* the payload is read with memcpy: odometry_native refuses a big-endian host */
+static int host_little_endian(void)
+{
+    const uint16_t one = 1;
+    unsigned char b;
+    memcpy(&b, &one, 1);
+    return b == 1;
+}
+
+PyMODINIT_FUNC PyInit__odometry(void)
+{
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL)
+        return NULL;
+    str_reshape = PyUnicode_InternFromString("reshape");
+    six = PyLong_FromLong(6);
+    sl_pos = slice(0, 3);
+    sl_q = slice(3, 7);
+    sl_vel = slice(7, 10);
+    sl_rates = slice(10, 13);
+    sl_cov_a = slice(13, 49);
+    sl_cov_b = slice(49, 85);
+    if (str_reshape == NULL || six == NULL || sl_pos == NULL || sl_q == NULL ||
+        sl_vel == NULL || sl_rates == NULL || sl_cov_a == NULL || sl_cov_b == NULL ||
+        PyModule_AddIntConstant(m, "API", ODOMETRY_API) < 0 ||
+        PyModule_AddIntConstant(m, "PAYLOAD_LEN", PAYLOAD_LEN) < 0 ||
+        PyModule_AddIntConstant(m, "HOST_LITTLE_ENDIAN", host_little_endian()) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
