@@ -212,11 +212,16 @@ def thrust_vector_to_setpoint(
     """
     curve = params.thrust_curve if curve is None else curve
     mass = params.mass_kg
-    u_arr = np.asarray(u_ned_m_s2, dtype=float).reshape(-1)
-    if u_arr.shape != (3,):
-        raise ValueError(f"u_ned_m_s2 must have shape (3,), got {u_arr.shape}")
-    u = tuple(u_arr.tolist())
-    invalid = not (all(math.isfinite(v) for v in u) and math.isfinite(yaw_rad))
+    if type(u_ned_m_s2) is np.ndarray and u_ned_m_s2.shape == (3,) and \
+            u_ned_m_s2.dtype == np.float64:          # the control loop's case, every cycle
+        u = tuple(u_ned_m_s2.tolist())
+    else:
+        u_arr = np.asarray(u_ned_m_s2, dtype=float).reshape(-1)
+        if u_arr.shape != (3,):
+            raise ValueError(f"u_ned_m_s2 must have shape (3,), got {u_arr.shape}")
+        u = tuple(u_arr.tolist())
+    isfinite = math.isfinite
+    invalid = not (isfinite(u[0]) and isfinite(u[1]) and isfinite(u[2]) and isfinite(yaw_rad))
     if invalid:
         yaw_rad = yaw_rad if math.isfinite(yaw_rad) else 0.0
         u = (0.0, 0.0, -params.gravity_m_s2)
@@ -227,7 +232,8 @@ def thrust_vector_to_setpoint(
     z_b = (-u_app[0] / mag, -u_app[1] / mag, -u_app[2] / mag)
     x_b, y_b, _z = _body_axes(z_b, yaw_rad, zyx_yaw_exact)
     # the rotation matrix's rows are (x_b[i], y_b[i], z_b[i]): its columns are the axes
-    q = np.array(rotation_rows_to_quat([(x_b[i], y_b[i], z_b[i]) for i in range(3)]))
+    q = np.array(rotation_rows_to_quat(((x_b[0], y_b[0], z_b[0]), (x_b[1], y_b[1], z_b[1]),
+                                        (x_b[2], y_b[2], z_b[2]))))
     thrust_n = mass * mag
     thrust_norm = curve.throttle(thrust_n)
     realized_n = curve.thrust_n(thrust_norm)

@@ -103,8 +103,12 @@ def rotation_rows_to_quat(r) -> list[float]:
     trace = r[0][0] + r[1][1] + r[2][2]
     # Pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 as the pivot for numerical stability
     # (the first of equal ones, as numpy's argmax; NaN input ends in the norm's error).
-    pivots = (trace, r[0][0], r[1][1], r[2][2])
-    k = max(range(4), key=lambda i: (pivots[i], -i)) if trace == trace else 0
+    k = 0
+    if trace == trace:
+        best = trace
+        for i, p in ((1, r[0][0]), (2, r[1][1]), (3, r[2][2])):
+            if p > best:
+                k, best = i, p
     if k == 0:
         s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
         q = [0.25 * s, (r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s]
