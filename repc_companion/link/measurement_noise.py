@@ -24,7 +24,6 @@ The result says which rule produced each block (``pos_source``, ``vel_source``:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,9 +48,11 @@ class NoiseMapping:
             raise ValueError(f"exponent must be > 0, got {self.exponent}")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class MeasurementNoise:
-    """``V`` (6, 6) diagonal over (pos_ned_m, vel_ned_m_s) and where each block came from."""
+    """``V`` (6, 6) diagonal over (pos_ned_m, vel_ned_m_s) and where each block came from (a
+    value; not frozen: built every cycle on the latency path, a frozen ``__init__`` costs
+    2.5x)."""
 
     V: np.ndarray
     pos_source: str
@@ -69,10 +70,11 @@ def _block(cov: np.ndarray | None, usable: bool, quality_pct: int, best: float, 
            exponent: float) -> tuple[list[float], str]:
     """Three variances of one block and their source (plain floats: every cycle)."""
     if cov is not None and usable:
-        d = [float(cov[i, i]) for i in range(3)]
-        if all(math.isfinite(v) for v in d):
-            floor = best * best
-            return [v if v > floor else floor for v in d], "covariance"
+        d0, d1, d2 = cov.diagonal()[:3].tolist()
+        if d0 - d0 == 0.0 and d1 - d1 == 0.0 and d2 - d2 == 0.0:   # all finite
+            f = best * best
+            return [d0 if d0 > f else f, d1 if d1 > f else f, d2 if d2 > f else f], \
+                "covariance"
     if 0 <= quality_pct <= 100:
         s = sigma_from_quality(quality_pct, best, worst, exponent)
         return [s * s] * 3, "quality"
