@@ -18,6 +18,7 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+import orjson
 
 SCHEMA = "repc.v1"
 SEVERITIES = ("debug", "info", "warning", "error", "critical")
@@ -58,15 +59,22 @@ def _default(obj):
     raise TypeError(f"cannot encode {type(obj).__name__} as repc.v1 JSON")
 
 
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
 def to_json_bytes(payload: Mapping) -> bytes:
     """Compact UTF-8 JSON; NaN/inf anywhere become null (never invalid JSON).
+
+    orjson encodes float64 arrays and non-finite floats (as null) itself, ~10x faster than
+    the json module: the telemetry and flight-log threads run this for every message.
 
     Raises TypeError for objects that have no JSON form.
     """
     try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False,
-                          default=_default).encode()
-    except ValueError:  # a non-finite float somewhere: take the slow, sanitizing path
+        return orjson.dumps(payload, default=_default, option=_ORJSON_OPTIONS)
+    except orjson.JSONEncodeError:
+        # what orjson refuses (an integer beyond 64 bits, a non-string key, an object with no
+        # JSON form): the json module on the sanitized payload (TypeError for the last)
         return json.dumps(jsonable(payload), separators=(",", ":"), allow_nan=False).encode()
 
 

@@ -83,3 +83,15 @@ def test_settings_fragments_and_validation():
         TelemetrySettings(mode="mesh")
     with pytest.raises(ValueError):
         TelemetrySettings(vehicle_id="a/b")
+
+
+def test_to_json_bytes_equals_the_json_module_and_refuses_what_has_no_json_form():
+    a = np.arange(12.0).reshape(3, 4)
+    payload = {"v": a[:, ::2], "m": a, "n": np.float32(0.5), "i": np.int64(-3), "b": np.bool_(1),
+               "t": (1, 2.5), "nan": [NAN, np.inf], "big": 2 ** 70, 3: "int key"}
+    back = json.loads(schema.to_json_bytes(payload))
+    assert back == json.loads(json.dumps(schema.jsonable(payload)))
+    assert back["v"] == [[0.0, 2.0], [4.0, 6.0], [8.0, 10.0]] and back["nan"] == [None, None]
+    assert back["big"] == 2 ** 70 and back["3"] == "int key"
+    with pytest.raises(TypeError, match="object"):
+        schema.to_json_bytes({"x": object()})
