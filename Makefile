@@ -11,9 +11,9 @@ $(VPY):
 	$(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 
-# setup.py builds the optional C kernels (adaptation/, control/): a change reinstalls too.
+# setup.py builds the optional C kernels (adaptation/, control/, link/): a change reinstalls.
 $(STAMP): $(VPY) pyproject.toml setup.py repc_companion/adaptation/_kernels.c \
-          repc_companion/control/_tube_kernel.c
+          repc_companion/control/_tube_kernel.c repc_companion/link/_odometry.c
 	$(VPY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
