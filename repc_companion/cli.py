@@ -22,6 +22,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "repc_companion.bench.link",
         "time the MAVLink read (datagram -> state sample) and setpoint send paths",
     ),
+    "fit-issgpr": (
+        "repc_companion.adaptation.fit_command",
+        "fit the ISSGPR kernel hyperparameters to a flight log (log marginal likelihood)",
+    ),
     "report": ("repc_companion.report.command", "plots and summary.md of one flight log"),
     "monitor": ("repc_companion.monitor.command", "live terminal view of a daemon over Zenoh"),
 }
