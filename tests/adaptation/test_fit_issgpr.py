@@ -153,3 +153,69 @@ def test_cli_bad_log_is_one_line(tmp_path, capsys, make, needle):
 def test_cli_rejects_too_few_points(tmp_path, capsys):
     assert main(["fit-issgpr", str(tmp_path / "x.mcap"), "--points", "3"]) == 2
     assert "--points 3" in capsys.readouterr().err
+
+
+def _synthetic_log(tmp_path, with_settings=True):
+    """A short logged flight (state + control each cycle) climbing and circling, as the
+    daemon writes it; ``demo --log`` adds the settings as metadata."""
+    import json
+
+    from repc_companion.config import merge
+    from repc_companion.demo.scenarios import DEFAULTS, SCENARIOS
+    from repc_companion.telemetry import schema
+    from repc_companion.telemetry.mcap_log import FlightLog, merge_logs
+
+    raw = tmp_path / "daemon.mcap"
+    rng = np.random.default_rng(10)
+    with FlightLog(raw, "sitl1") as log:
+        for k in range(400):
+            t = 0.01 * k
+            ang = 0.5 * t
+            pos = [1.5 * math.cos(ang), 1.5 * math.sin(ang), -min(1.2, 0.5 * t)]
+            vel = [-0.75 * math.sin(ang), 0.75 * math.cos(ang), -0.5 if t < 2.4 else 0.0]
+            vel = (np.array(vel) + 0.001 * rng.normal(size=3)).tolist()
+            log.write("state", schema.state_message(
+                t, pos_ned_m=pos, vel_ned_m_s=vel, cov_diag=[1e-4] * 6, vo_quality_pct=100,
+                q_wxyz=[1.0, 0.0, 0.0, 0.0]))
+            log.write("control", schema.control_message(
+                t, u_ned_m_s2=[0.1 * math.cos(ang), 0.1 * math.sin(ang), -9.81],
+                controller_index=0, hit=True, query_us=1.0, cycle_us=1.0, mode="mission"))
+    if not with_settings:
+        return raw
+    out = tmp_path / "flight.mcap"
+    cfg = merge(DEFAULTS, SCENARIOS["fan_wind_circle"])
+    merge_logs(out, [raw], metadata={"repc.flight": {"config": json.dumps(cfg)}})
+    return out
+
+
+def test_cli_fits_a_logged_flight(tmp_path, capsys):
+    import yaml
+
+    log = _synthetic_log(tmp_path)
+    out = tmp_path / "fit.yaml"
+    assert main(["fit-issgpr", str(log), "--out", str(out), "--points", "150"]) == 0
+    text = capsys.readouterr().out
+    assert "training pairs" in text and "fitted" in text and "log marginal likelihood" in text
+    issgpr = yaml.safe_load(out.read_text())["adaptation"]["issgpr"]
+    assert len(issgpr["length_scales"]) == 9       # (p, v, u): the lag states stay inf
+    assert issgpr["noise_std"] > 0 and issgpr["signal_std"] > 0
+
+
+def test_cli_log_without_settings_asks_for_config(tmp_path, capsys):
+    log = _synthetic_log(tmp_path, with_settings=False)
+    assert main(["fit-issgpr", str(log)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--config" in err and len(err.splitlines()) == 1
+
+
+def test_thrust_acceleration_is_rebuilt_like_the_daemon():
+    from types import SimpleNamespace
+
+    from repc_companion.adaptation.fit_command import _thrust_acc
+    from repc_companion.service.cycle import ControlCycle
+
+    a = np.array([0.3, -0.2, -9.7])
+    q = np.array([0.98, 0.1, -0.15, 0.05])
+    q /= np.linalg.norm(q)
+    daemon = ControlCycle._thrust_acc(SimpleNamespace(_a_filt=a), SimpleNamespace(q_wxyz=q))
+    np.testing.assert_allclose(_thrust_acc(a, q), daemon, rtol=1e-12)
