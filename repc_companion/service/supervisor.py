@@ -74,6 +74,10 @@ class State(enum.Enum):
     STOPPED = "stopped"  # not commanding
     DONE = "done"  # terminal
 
+    # Members are singletons compared by identity: the identity hash is consistent with that
+    # and a C slot, where Enum's is a Python call (four set lookups per cycle).
+    __hash__ = object.__hash__
+
 
 class Setpoint(enum.Enum):
     """What to stream this cycle."""
