@@ -33,6 +33,11 @@ from repc_companion.vehicle import euler_zyx_to_quat, thrust_vector_to_setpoint
 from repc_companion.vehicle.constants import GRAVITY_M_S2
 
 _BAD = {Status.BAD_ESTIMATE, Status.SOLVER_FAILED}
+# The learners learn only while the vehicle flies our setpoints for sure. In LANDING the
+# controller holds the mission's end point until the autopilot's LAND takes over, and the
+# heartbeat that shows it (1 Hz) can come a second later: learning then would read the
+# autopilot's descent as a disturbance (a 2 g compensation had built up in the fan field).
+_LEARNING_STATES = frozenset({State.TAKEOFF, State.MISSION})
 
 
 @dataclass
@@ -345,7 +350,8 @@ class ControlCycle:
         result = ref = None
         if dec.setpoint == Setpoint.CONTROLLER and finite:
             airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3
-            if self._x_prev is not None and self._u_prev is not None and airborne:
+            if (self._x_prev is not None and self._u_prev is not None and airborne
+                    and dec.state in _LEARNING_STATES):
                 # Learned after the setpoint is out (``after_send``): not on the latency path.
                 self._to_learn = (x, self._u_prev, self._x_prev)
             u_prev = self._u_prev if self._u_prev is not None else \

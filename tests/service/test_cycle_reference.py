@@ -68,3 +68,34 @@ def test_a_circle_feeds_its_centripetal_acceleration_forward(tmp_path):
     np.testing.assert_allclose(u_ff[:, 2], -GRAVITY_M_S2, atol=1e-9)
     np.testing.assert_allclose(ref[:-1, 6:9], u_ff[1:] + u_c)
     np.testing.assert_allclose(ref[-1, 6:9], u_ff[-1] + u_c)
+
+
+def test_the_learners_learn_only_while_the_vehicle_flies_our_setpoints(tmp_path):
+    """TAKEOFF and MISSION feed the learner; LANDING (the controller holds the end point
+    until the autopilot's LAND takes over, which the 1 Hz heartbeat may show a second late)
+    does not."""
+    from repc_companion.link import codec
+    from repc_companion.service.cycle import CycleInputs
+    from repc_companion.service.supervisor import Decision, Setpoint, State
+
+    cyc = _cycle(tmp_path)
+    learned = []
+    cyc.adapt.observe = lambda *a: learned.append(a)
+    cyc._ground_z = 0.0
+    tri = np.full(21, np.nan)
+    tri[[0, 6, 11, 15, 18, 20]] = 1e-4
+    states = [State.MISSION] * 3 + [State.LANDING] * 3 + [State.TAKEOFF] * 2
+    counts = []
+    for k, state in enumerate(states):
+        odom = codec.odometry_from_fields(
+            1000 * k, 1, 1, (0.0, 0.01 * k, -2.0), (1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0),
+            (0.0, 0.0, 0.0), tuple(tri), tuple(tri), 0, 0, 100)
+        cyc.sup.update = lambda now, inp, state=state: Decision(
+            state=state, setpoint=Setpoint.CONTROLLER, command=None, events=())
+        cyc.sup._state = state      # already there: no take-off leg is planned here
+        out = cyc.run(0.01 * k, CycleInputs(odometry=odom, odometry_age_s=0.001))
+        assert out.setpoint is not None
+        cyc.after_send()
+        counts.append(len(learned))
+    # the first cycle has no previous transition; LANDING adds nothing; TAKEOFF learns again
+    assert counts == [0, 1, 2, 2, 2, 2, 3, 4]
