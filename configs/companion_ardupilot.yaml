@@ -103,4 +103,5 @@ loop:
   start: on_arm                # nothing is commanded until the pilot arms (safe at boot)
   deadline_miss_ms: 5.0
   realtime_priority: 0         # 0: the unit's CPUSchedulingPolicy=fifo applies; 1-49 outside systemd
+  quiet_guard_ms: 1.5          # telemetry/log threads pause this long before a sample is due
   exit_when_done: true
