@@ -23,6 +23,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from .drain import drain
 from .keys import CHANNELS, vehicle_keys
 from .schema import SCHEMA, to_json_bytes
 
@@ -167,16 +168,7 @@ class FlightLog:
             self._fh.close()
 
     def _flush(self) -> None:
-        q = self._queue
-        while q:
-            # Keep out of the control loop's latency path (``gate``: its quiet window).
-            gate = self.gate
-            if gate is not None:
-                gate.wait()
-            with self._lock:
-                if not q:
-                    break
-                topic, payload = q.popleft()
+        for topic, payload in drain(self._queue, self._lock, self):
             try:
                 cid = self._channel_id(topic)
                 t = _log_time_ns(payload)
@@ -187,8 +179,6 @@ class FlightLog:
             except Exception as e:
                 self.errors += 1
                 self.last_error = f"write {topic}: {e!r}"
-            # Yield the GIL between items so the control loop never waits behind a burst.
-            time.sleep(0)
 
 
 def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[dict]]:

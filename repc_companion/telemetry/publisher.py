@@ -21,6 +21,7 @@ from collections.abc import Callable, Mapping
 
 import zenoh
 
+from .drain import drain
 from .keys import CHANNELS, vehicle_keys
 from .schema import event_message, to_json_bytes
 from .settings import TelemetrySettings, zenoh_config_fragments
@@ -290,21 +291,10 @@ class TelemetryPublisher:
                 self._error = self._error or f"session close: {e!r}"
 
     def _flush(self, pubs) -> None:
-        q = self._queue
-        while q:
-            # Keep out of the control loop's latency path (``gate``: its quiet window).
-            gate = self.gate
-            if gate is not None:
-                gate.wait()
-            with self._lock:
-                if not q:
-                    break
-                channel, payload = q.popleft()
+        for channel, payload in drain(self._queue, self._lock, self):
             try:
                 pubs[channel].put(to_json_bytes(payload))
                 self.published[channel] += 1
             except Exception as e:
                 self.put_errors += 1
                 self.last_put_error = f"put {channel}: {e!r}"
-            # Yield the GIL between items so the control loop never waits behind a burst.
-            time.sleep(0)
