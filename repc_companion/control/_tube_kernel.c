@@ -687,91 +687,198 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
     return 0;
 }
 
-#define HIT_NARGS 46
+/* The hit path's constant arrays, bound once per model version (``hit_plan``): acquiring a
+ * numpy buffer costs ~1 us right after the loop's sleep, and a cycle used to acquire 46. */
+#define PLAN_NARGS 25   /* dims, consts, then the arrays below */
+#define PLAN_NBUF 23
+enum { P_COL_X, P_COEF_X, P_COL_U, P_COEF_U, P_GX_LIM, P_GU_LIM, P_TOL_X, P_PAIRS_X, P_PCOEF_X,
+       P_PAIRS_U, P_PCOEF_U, P_GAINS, P_A, P_B, P_E, P_FH, P_FGX, P_FGU, P_PUNC, P_SAT, P_FHX,
+       P_PZX, P_EXT };
 
-PyDoc_STRVAR(hit_path_doc,
-"hit_path(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
-"         pcoef_x, pairs_u, pcoef_u, qt, gains, a, b, e, fh, fgx, fgu, p_unc, sat,\n"
-"         x0, cov, ref, rho, u_ff, u_star, idx, minv, cols, wcols,\n"
-"         mu0, dx, du, h, gamma, z, lam, out, fhx, pzx, ext, shift, u_comp) -> int\n\n"
+typedef struct {
+    PyObject_HEAD
+    struct hit_dims d;          /* k is set per run */
+    double level, eps_p, eps_d;
+    Py_buffer bufs[PLAN_NBUF];
+    int held;                   /* bufs[0 .. held - 1] are acquired */
+    double *work;               /* scratch for the largest active set (k = rows) */
+} HitPlan;
+
+static void plan_dealloc(HitPlan *p)
+{
+    for (int i = p->held - 1; i >= 0; i--)
+        PyBuffer_Release(&p->bufs[i]);
+    free(p->work);
+    PyObject_Free(p);
+}
+
+static PyTypeObject HitPlanType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "repc_companion.control._tube_kernel.HitPlan",
+    .tp_basicsize = sizeof(HitPlan),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_dealloc = (destructor)plan_dealloc,
+    .tp_doc = "The hit path's constant arrays (hit_plan); held until the plan is dropped.",
+};
+
+PyDoc_STRVAR(hit_plan_doc,
+"hit_plan(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
+"         pcoef_x, pairs_u, pcoef_u, gains, a, b, e, fh, fgx, fgu, p_unc, sat, fhx, pzx,\n"
+"         ext) -> HitPlan\n\n"
 "dims int64 (10,): N, n, m, rx, ru, tube (0 paper, 1 monotone, 2 anchored), box pairs of\n"
-"the state and input rows, k (active-set size, -1: none), has_sat. consts float64 (3,):\n"
-"level, eps_primal, eps_dual. The per-stage input reference in deviations from u* is\n"
-"u_ref = (u_ff - shift) + u_comp (u_ff (N, m), shift (m,), u_comp (m,)).\n"
-"Writes mu0 (n), dx (N+1, n), du (N, m), h (Nm), gamma (rows),\n"
-"z (Nm + rows) = [u_unc; r], lam (k), out = [u_seq (Nm), u_app (m), projected, saturated].\n"
-"0: the active set is optimal (the command is in out); 1: not optimal (mu0 .. z valid);\n"
-"negative: a case the numpy step treats (nothing valid).\n"
-"fhx (Nm, 2n) = [-sum_k Fh_r,k | Fh_c], pzx (Nm + rows, 2n) = p_unc fhx; ext (writable,\n"
-"1 + Nn + Nm + Nm + Nm + rows) = [valid, ref, u_ref, h_ext, z_ext]: the reference part of\n"
-"h and z, reused while ref and u_ref are the cached ones (bit for bit).");
+"the state and input rows, (unused), has_sat. consts float64 (3,): level, eps_primal,\n"
+"eps_dual. The arrays are held (not copied) while the plan lives: they must not change,\n"
+"except ext (writable, 1 + Nn + Nm + Nm + Nm + rows) = [valid, ref, u_ref, h_ext, z_ext],\n"
+"the kernel's cache of the reference part of h and z, reused while ref and u_ref are the\n"
+"cached ones (bit for bit). fhx (Nm, 2n) = [-sum_k Fh_r,k | Fh_c], pzx (Nm + rows, 2n) =\n"
+"p_unc fhx.");
 
-static PyObject *hit_path(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+static PyObject *hit_plan(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != HIT_NARGS) {
-        PyErr_SetString(PyExc_TypeError, "hit_path takes 46 arguments");
+    if (nargs != PLAN_NARGS) {
+        PyErr_SetString(PyExc_TypeError, "hit_plan takes 25 arguments");
         return NULL;
     }
-    Py_buffer bd, bufs[HIT_NARGS];
-    int held = 0, rc = -100;
-    double *work = NULL;
+    Py_buffer bd;
     if (get_i64(args[0], &bd, 10, "dims") < 0)
         return NULL;
     const long long *di = bd.buf;
-    struct hit_dims d = {di[0], di[1], di[2], di[3], di[4], di[5], di[6], di[7], di[8], di[9]};
+    struct hit_dims d = {di[0], di[1], di[2], di[3], di[4], di[5], di[6], di[7], -1, di[9]};
     PyBuffer_Release(&bd);
     const Py_ssize_t N = d.N, n = d.n, m = d.m, rx = d.rx, ru = d.ru;
-    if (N < 1 || n < 1 || m < 1 || rx < 0 || ru < 0 || n > 512 || N > 4096 || d.k > N * (rx + ru)
-        || d.npx < 0 || d.npu < 0) {
-        PyErr_SetString(PyExc_ValueError, "hit_path: bad dimensions");
+    if (N < 1 || n < 1 || m < 1 || rx < 0 || ru < 0 || n > 512 || N > 4096 || d.npx < 0
+        || d.npu < 0) {
+        PyErr_SetString(PyExc_ValueError, "hit_plan: bad dimensions");
         return NULL;
     }
-    const Py_ssize_t nu = N * m, rows = N * (rx + ru), nv = n + N * n + N * m,
-                     k = d.k > 0 ? d.k : 0;
-    /* expected sizes; 'i' marks int64 arguments, 'w' writable float64 */
-    const Py_ssize_t size[HIT_NARGS] = {
-        0, 3, rx, rx, ru, ru, rx, ru, rx, 2 * d.npx, 2 * d.npx, 2 * d.npu, 2 * d.npu,
-        N * 4 * n * n, N * m * n, n * n, n * m, n, nu * nv, N * rx * 2 * n, N * ru * m,
-        (nu + rows) * nu, d.has_sat ? 2 * m : 0,
-        n, n * n, N * n, n, N * m, m, k, k * k, rows * k, nu * k,
-        n, (N + 1) * n, N * m, nu, rows, nu + rows, k, nu + m + 2,
-        nu * 2 * n, (nu + rows) * 2 * n, 1 + N * n + N * m + nu + nu + rows, m, m};
-    const char kind[HIT_NARGS + 1] = "-fififfffififffffffffffffffffifffwwwwwwwwffwff";
-    const void *ptr[HIT_NARGS] = {0};
-    for (int i = 1; i < HIT_NARGS; i++) {
-        int ok = kind[i] == 'i' ? get_i64(args[i], &bufs[i], size[i], "int64 argument")
-                                : get_f64(args[i], &bufs[i], size[i], kind[i] == 'w',
+    Py_buffer bc;
+    if (get_f64(args[1], &bc, 3, 0, "consts") < 0)
+        return NULL;
+    const double *cs = bc.buf;
+    const double level = cs[0], eps_p = cs[1], eps_d = cs[2];
+    PyBuffer_Release(&bc);
+    const Py_ssize_t nu = N * m, rows = N * (rx + ru), nv = n + N * n + N * m;
+    const Py_ssize_t size[PLAN_NBUF] = {
+        rx, rx, ru, ru, rx, ru, rx, 2 * d.npx, 2 * d.npx, 2 * d.npu, 2 * d.npu,
+        N * m * n, n * n, n * m, n, nu * nv, N * rx * 2 * n, N * ru * m, (nu + rows) * nu,
+        d.has_sat ? 2 * m : 0, nu * 2 * n, (nu + rows) * 2 * n,
+        1 + N * n + N * m + nu + nu + rows};
+    const char kind[PLAN_NBUF + 1] = "ififfffififfffffffffffw";
+    HitPlan *p = PyObject_New(HitPlan, &HitPlanType);
+    if (p == NULL)
+        return NULL;
+    p->d = d;
+    p->level = level, p->eps_p = eps_p, p->eps_d = eps_d;
+    p->held = 0;
+    p->work = NULL;
+    for (int i = 0; i < PLAN_NBUF; i++) {
+        int ok = kind[i] == 'i'
+                     ? get_i64(args[2 + i], &p->bufs[i], size[i], "int64 argument")
+                     : get_f64(args[2 + i], &p->bufs[i], size[i], kind[i] == 'w',
+                               "float64 argument");
+        if (ok < 0) {
+            PyErr_Format(PyExc_ValueError, "hit_plan: argument %d has the wrong size or type",
+                         2 + i);
+            Py_DECREF(p);
+            return NULL;
+        }
+        p->held = i + 1;
+    }
+    p->work = malloc((size_t)(3 * n * n + n + nv + 2 * n + rows + rx + 2 * n + N * m)
+                     * sizeof(double));
+    if (p->work == NULL) {
+        Py_DECREF(p);
+        return PyErr_NoMemory();
+    }
+    return (PyObject *)p;
+}
+
+#define RUN_NARGS 15
+
+PyDoc_STRVAR(hit_run_doc,
+"hit_run(plan, k, qt, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols,\n"
+"        wcols, buf) -> int\n\n"
+"One cycle of the hit path for the plan's model version and one candidate active set of\n"
+"size k (idx int64 (k,), minv (k, k), cols (rows, k), wcols (Nm, k); k = -1: no candidate,\n"
+"with empty arrays: only the QP is formed). The per-stage input reference in deviations\n"
+"from u* is u_ref = (u_ff - shift) + u_comp (u_ff (N, m), shift (m,), u_comp (m,)).\n"
+"Writes buf (writable, n + (N+1) n + Nm + Nm + rows + (Nm + rows) + (Nm + m + 2) + max(k, 0))\n"
+"= [mu0 | dx (N+1, n) | du (N, m) | h | gamma | z = [u_unc; r] | u_seq (Nm), u_app (m),\n"
+"projected, saturated | lam (k)].\n"
+"0: the active set is optimal (the command is in buf); 1: not optimal (mu0 .. z valid);\n"
+"negative: a case the numpy step treats (nothing valid).");
+
+static PyObject *hit_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != RUN_NARGS + 1) {
+        PyErr_SetString(PyExc_TypeError, "hit_run takes 16 arguments");
+        return NULL;
+    }
+    if (Py_TYPE(args[0]) != &HitPlanType) {
+        PyErr_SetString(PyExc_TypeError, "hit_run: the first argument must be a HitPlan");
+        return NULL;
+    }
+    HitPlan *p = (HitPlan *)args[0];
+    struct hit_dims d = p->d;
+    d.k = PyLong_AsSsize_t(args[1]);
+    if (d.k == -1 && PyErr_Occurred())
+        return NULL;
+    const Py_ssize_t N = d.N, n = d.n, m = d.m, rx = d.rx, ru = d.ru;
+    const Py_ssize_t nu = N * m, rows = N * (rx + ru);
+    if (d.k < -1 || d.k > rows) {
+        PyErr_SetString(PyExc_ValueError, "hit_run: bad active-set size");
+        return NULL;
+    }
+    const Py_ssize_t k = d.k > 0 ? d.k : 0;
+    const Py_ssize_t base = n + (N + 1) * n + nu + nu + rows + (nu + rows) + (nu + m + 2);
+    /* qt, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols, wcols, buf */
+    const Py_ssize_t size[RUN_NARGS - 1] = {
+        N * 4 * n * n, n, n * n, N * n, n, N * m, m, m, m, k, k * k, rows * k, nu * k,
+        base + k};
+    const char kind[RUN_NARGS] = "fffffffffifffw";
+    Py_buffer bufs[RUN_NARGS - 1];
+    const void *ptr[RUN_NARGS - 1] = {0};
+    int held = 0, rc = -100;
+    for (int i = 0; i < RUN_NARGS - 1; i++) {
+        int ok = kind[i] == 'i' ? get_i64(args[2 + i], &bufs[i], size[i], "int64 argument")
+                                : get_f64(args[2 + i], &bufs[i], size[i], kind[i] == 'w',
                                           "float64 argument");
         if (ok < 0) {
-            PyErr_Format(PyExc_ValueError, "hit_path: argument %d has the wrong size or type", i);
+            PyErr_Format(PyExc_ValueError, "hit_run: argument %d has the wrong size or type",
+                         2 + i);
             goto done;
         }
-        held = i;
+        held = i + 1;
         ptr[i] = bufs[i].buf;
     }
-    work = malloc((size_t)(3 * n * n + n + nv + 2 * n + k + rx + 2 * n + N * m)
-                  * sizeof(double));
-    if (work == NULL) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    double *cs = (double *)ptr[1], *out = (double *)ptr[40];
+#define PB(i) (p->bufs[i].buf)
+    double *o = (double *)ptr[13], *work = p->work;
+    double *mu0 = o, *dx = mu0 + n, *du = dx + (N + 1) * n, *h = du + nu, *gamma = h + nu,
+           *z = gamma + rows, *out = z + nu + rows, *lam = out + nu + m + 2;
     struct hit_bufs b = {
-        ptr[2], ptr[4], ptr[9], ptr[11], ptr[29],
-        ptr[3], ptr[5], ptr[6], ptr[7], ptr[8], ptr[10], ptr[12], ptr[13], ptr[14],
-        ptr[15], ptr[16], ptr[17], ptr[18], ptr[19], ptr[20], ptr[21], ptr[22],
-        ptr[23], ptr[24], ptr[25], ptr[26], ptr[27], ptr[28], ptr[30], ptr[31], ptr[32],
-        (double *)ptr[33], (double *)ptr[34], (double *)ptr[35], (double *)ptr[36],
-        (double *)ptr[37], (double *)ptr[38], (double *)ptr[39], out, out + nu,
-        out + nu + m, work, ptr[41], ptr[42], ptr[44], ptr[45], (double *)ptr[43],
-        work + 3 * n * n + n + nv + 2 * n + k + rx + 2 * n, cs[0], cs[1], cs[2]};
+        .col_x = PB(P_COL_X), .col_u = PB(P_COL_U), .pairs_x = PB(P_PAIRS_X),
+        .pairs_u = PB(P_PAIRS_U), .idx = ptr[9],
+        .coef_x = PB(P_COEF_X), .coef_u = PB(P_COEF_U), .gx_lim = PB(P_GX_LIM),
+        .gu_lim = PB(P_GU_LIM), .tol_x = PB(P_TOL_X), .pcoef_x = PB(P_PCOEF_X),
+        .pcoef_u = PB(P_PCOEF_U), .qt = ptr[0], .gains = PB(P_GAINS), .a = PB(P_A),
+        .b = PB(P_B), .e = PB(P_E), .fh = PB(P_FH), .fgx = PB(P_FGX), .fgu = PB(P_FGU),
+        .punc = PB(P_PUNC), .sat = PB(P_SAT), .x0 = ptr[1], .cov = ptr[2], .ref = ptr[3],
+        .rho = ptr[4], .u_ref = ptr[5], .u_star = ptr[6], .minv = ptr[10], .cols = ptr[11],
+        .wcols = ptr[12],
+        .mu0 = mu0, .dx = dx, .du = du, .h = h, .gamma = gamma, .z = z, .lam = lam,
+        .u_seq = out, .u_app = out + nu, .flags = out + nu + m, .work = work,
+        .fhx = PB(P_FHX), .pzx = PB(P_PZX), .shift = ptr[7], .u_comp = ptr[8],
+        .ext = PB(P_EXT), .u_ref_w = work + 3 * n * n + n + (n + N * n + N * m) + 2 * n + rows
+                                     + rx + 2 * n,
+        .level = p->level, .eps_p = p->eps_p, .eps_d = p->eps_d};
+#undef PB
     rc = hit_kernel(&d, &b);
     if (rc == BAD_COMMAND + 1)
         rc = hit_command(&d, &b);
 done:
-    free(work);
-    for (int i = held; i >= 1; i--)
+    for (int i = held - 1; i >= 0; i--)
         PyBuffer_Release(&bufs[i]);
     if (rc == -100)
         return NULL;
@@ -842,7 +949,8 @@ static PyMethodDef tube_methods[] = {
     {"box_bounds", (PyCFunction)(void (*)(void))box_bounds, METH_FASTCALL, box_bounds_doc},
     {"covariance_check", (PyCFunction)(void (*)(void))covariance_check, METH_FASTCALL,
      covariance_check_doc},
-    {"hit_path", (PyCFunction)(void (*)(void))hit_path, METH_FASTCALL, hit_path_doc},
+    {"hit_plan", (PyCFunction)(void (*)(void))hit_plan, METH_FASTCALL, hit_plan_doc},
+    {"hit_run", (PyCFunction)(void (*)(void))hit_run, METH_FASTCALL, hit_run_doc},
     {"kkt", (PyCFunction)(void (*)(void))kkt, METH_FASTCALL, kkt_doc},
     {NULL, NULL, 0, NULL},
 };
@@ -855,10 +963,12 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 6
+#define TUBE_KERNEL_API 7
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {
+    if (PyType_Ready(&HitPlanType) < 0)
+        return NULL;
     PyObject *m = PyModule_Create(&tube_module);
     if (m != NULL && PyModule_AddIntConstant(m, "API", TUBE_KERNEL_API) < 0) {
         Py_DECREF(m);

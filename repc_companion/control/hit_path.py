@@ -53,7 +53,7 @@ class HitPath:
     def why_not(ctrl) -> str | None:
         """Why the compiled hit path does not apply to ``ctrl`` now (None: it does)."""
         s = ctrl.s
-        if ctrl.kernel_impl != "c" or not hasattr(kernels.compiled, "hit_path"):
+        if ctrl.kernel_impl != "c" or not hasattr(kernels.compiled, "hit_plan"):
             return f"control kernels: {kernels.describe()}"
         if (s.controller, s.uncertainty, s.tightening) != ("experience", "belief", "box"):
             return (f"configuration {s.controller}/{s.uncertainty}/{s.tightening} (covered: "
@@ -110,9 +110,17 @@ class HitPath:
         self.zero_rho, self.zero_u = np.zeros(n), np.zeros(m)   # no correction
         self.zero_ff = np.zeros((N, m))                          # no feed-forward
         # Output layout of one call: mu0 | dx | du | h | gamma | z | out (u_seq, u_app, flags)
+        # | lam (k)
         sizes = (n, (N + 1) * n, N * m, self.nu, self.rows, self.nu + self.rows,
                  self.nu + m + 2)
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+        # The constant arrays are bound once: the kernel holds their buffers while the plan
+        # lives (a buffer costs ~1 us right after the loop's sleep; a cycle used to take 46).
+        self._plan = kernels.compiled.hit_plan(
+            self._dims, self.consts, self.col_x, self.coef_x, self.col_u, self.coef_u,
+            self.gx_lim, self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u,
+            self.pcoef_u, self.gains, self.a, self.b, self.e, self.fh, self.fgx, self.fgu,
+            self.p_unc, self.sat, self.fhx, self.pzx, self.ext)
 
     def run(self, qt, x0, cov, ref, rho, u_ff, shift, u_comp, u_star, candidates, eps):
         """One cycle for the first optimal candidate.
@@ -134,21 +142,17 @@ class HitPath:
         du (N, m), h (Nm,), gamma (rows,), u_seq (Nm,), u_app (m,), projected, saturated.
         """
         o = self._offsets
-        buf = np.empty(o[-1])
-        mu0, dx, du, h, gamma, z, out = (buf[o[i]:o[i + 1]] for i in range(7))
         if candidates:
             eid, (idx, minv, cols, wcols) = candidates[0]
+            k = idx.shape[0]
         else:
             eid, (idx, minv, cols, wcols) = -1, _NO_CANDIDATE
-        lam = np.empty(idx.shape[0])
-        dims = self._dims
-        dims[8] = idx.shape[0] if candidates else -1
-        code = kernels.compiled.hit_path(
-            dims, self.consts, self.col_x, self.coef_x, self.col_u, self.coef_u, self.gx_lim,
-            self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u, self.pcoef_u,
-            qt, self.gains, self.a, self.b, self.e, self.fh, self.fgx, self.fgu, self.p_unc,
-            self.sat, x0, cov, ref, rho, u_ff, u_star, idx, minv, cols, wcols,
-            mu0, dx, du, h, gamma, z, lam, out, self.fhx, self.pzx, self.ext, shift, u_comp)
+            k = -1
+        buf = np.empty(o[-1] + max(k, 0))
+        code = kernels.compiled.hit_run(self._plan, k, qt, x0, cov, ref, rho, u_ff, u_star,
+                                        shift, u_comp, idx, minv, cols, wcols, buf)
+        mu0, dx, du, h, gamma, z, out = [buf[o[i]:o[i + 1]] for i in range(7)]
+        lam = buf[o[-1]:]
         nu, m = self.nu, self.m
         if code == 1:
             # The next candidates against the same QP: only their KKT test is left.
