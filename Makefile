@@ -13,7 +13,8 @@ $(VPY):
 
 # setup.py builds the optional C kernels (adaptation/, control/, link/): a change reinstalls.
 $(STAMP): $(VPY) pyproject.toml setup.py repc_companion/adaptation/_kernels.c \
-          repc_companion/control/_tube_kernel.c repc_companion/link/_odometry.c
+          repc_companion/control/_tube_kernel.c repc_companion/link/_odometry.c \
+          repc_companion/vehicle/_setpoint.c
 	$(VPY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 

@@ -2,7 +2,7 @@
 
 ``repc_companion.adaptation._kernels`` is a plain CPython C extension (no numpy C API). It is
 optional: without a C compiler the package still installs and the numpy learners run. So are
-``control._tube_kernel`` and ``link._odometry`` (Python/numpy fallbacks).
+``control._tube_kernel``, ``link._odometry`` and ``vehicle._setpoint`` (Python/numpy fallbacks).
 """
 
 import sys
@@ -32,6 +32,15 @@ setup(
         Extension(
             "repc_companion.link._odometry",
             sources=["repc_companion/link/_odometry.c"],
+            extra_compile_args=_FLAGS + ([] if sys.platform == "win32"
+                                         else ["-ffp-contract=off"]),
+            optional=True,
+        ),
+        # vehicle/: the attitude + thrust setpoint of the loop in one call, the Python reference's
+        # arithmetic (no FMA contraction); Python fallback in attitude.py / setpoint_native.py.
+        Extension(
+            "repc_companion.vehicle._setpoint",
+            sources=["repc_companion/vehicle/_setpoint.c"],
             extra_compile_args=_FLAGS + ([] if sys.platform == "win32"
                                          else ["-ffp-contract=off"]),
             optional=True,

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from repc_companion.vehicle import setpoint_native as _native
 from repc_companion.vehicle.frames import quat_to_rotation_matrix, rotation_rows_to_quat
 from repc_companion.vehicle.quadrotor import VehicleParams
 from repc_companion.vehicle.thrust_curve import ThrustCurve
@@ -209,7 +210,64 @@ def thrust_vector_to_setpoint(
     -------
     AttitudeSetpoint
         Always finite; flags report every limit applied (see the module docstring).
+
+    The loop's case (``u`` a float64 ndarray of shape (3,), ``params`` a ``VehicleParams``
+    and ``curve`` a ``ThrustCurve``) runs the compiled kernel when it is built and selected
+    (``setpoint_native``); it returns what ``_thrust_vector_to_setpoint_py``, the reference
+    and the fallback for everything else, returns.
     """
+    curve = params.thrust_curve if curve is None else curve
+    fast = _native.fast
+    if fast is not None and type(u_ned_m_s2) is np.ndarray and u_ned_m_s2.shape == (3,) \
+            and u_ned_m_s2.dtype == np.float64 and type(curve) is ThrustCurve \
+            and type(params) is VehicleParams:           # the control loop's case, every cycle
+        ux, uy, uz = u_ned_m_s2.tolist()
+        r = fast(ux, uy, uz, yaw_rad, zyx_yaw_exact, _kernel_consts(params, curve))
+        if r is not None:
+            return AttitudeSetpoint(np.array(r[0]), r[1], r[2], np.array(r[3]), r[4], r[5],
+                                    r[6], r[7], r[8])
+    return _thrust_vector_to_setpoint_py(u_ned_m_s2, yaw_rad, params, curve, zyx_yaw_exact)
+
+
+# (id(params), id(curve)) -> (params, curve, the kernel's constants). The entry holds both
+# objects, so neither id can be reused by another object while its entry exists; bounded
+# (cleared when full). Both are frozen dataclasses: the constants cannot go stale.
+_CONSTS: dict[tuple[int, int], tuple[VehicleParams, ThrustCurve, tuple[float, ...]]] = {}
+_CONSTS_MAX = 8
+_LAST: tuple = (None, None, ())  # the entry used last (the loop's: no dict look-up)
+
+
+def _kernel_consts(params: VehicleParams, curve: ThrustCurve) -> tuple[float, ...]:
+    """The per-(params, curve) numbers ``_setpoint.setpoint`` takes, computed by the same
+    expressions as ``_thrust_vector_to_setpoint_py`` / ``_limit_thrust_vector`` /
+    ``ThrustCurve``: tan(tilt_max), a_max, a_min, mass, gravity, thr_mdl_fac, curve T_max."""
+    global _LAST
+    hit = _LAST
+    if hit[0] is params and hit[1] is curve:
+        return hit[2]
+    hit = _CONSTS.get((id(params), id(curve)))
+    if hit is not None and hit[0] is params and hit[1] is curve:
+        _LAST = hit
+        return hit[2]
+    mass = params.mass_kg
+    consts = (float(math.tan(params.tilt_max_rad)), float(params.t_max_n / mass),
+              float(params.t_min_n / mass), float(mass), float(params.gravity_m_s2),
+              float(curve.thr_mdl_fac), float(curve.t_max_n))
+    if len(_CONSTS) >= _CONSTS_MAX:
+        _CONSTS.clear()
+    _LAST = _CONSTS[(id(params), id(curve))] = (params, curve, consts)
+    return consts
+
+
+def _thrust_vector_to_setpoint_py(
+    u_ned_m_s2: np.ndarray,
+    yaw_rad: float,
+    params: VehicleParams,
+    curve: ThrustCurve | None = None,
+    zyx_yaw_exact: bool = False,
+) -> AttitudeSetpoint:
+    """``thrust_vector_to_setpoint`` in Python: the reference the compiled kernel is tested
+    against and the fallback for every input the kernel does not take."""
     curve = params.thrust_curve if curve is None else curve
     mass = params.mass_kg
     if type(u_ned_m_s2) is np.ndarray and u_ned_m_s2.shape == (3,) and \
