@@ -29,7 +29,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define ODOMETRY_API 1
+#define ODOMETRY_API 2
 
 #define HEADER_LEN 10
 #define PAYLOAD_LEN 233 /* "<Qfff4fffffff21f21fBBBBb" */
@@ -203,6 +203,8 @@ static PyObject *square_view(PyObject *arr, PyObject *slice)
     return out;
 }
 
+static PyObject *build(const unsigned char *frame, Py_ssize_t start, Py_ssize_t n);
+
 static PyObject *odometry(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
@@ -219,8 +221,50 @@ static PyObject *odometry(PyObject *self, PyObject *const *args, Py_ssize_t narg
     Py_ssize_t start = PyLong_AsSsize_t(args[1]);
     if (start == -1 && PyErr_Occurred())
         return NULL;
-    Py_ssize_t n = PyBytes_GET_SIZE(args[0]);
-    const unsigned char *frame = (const unsigned char *)PyBytes_AS_STRING(args[0]);
+    return build((const unsigned char *)PyBytes_AS_STRING(args[0]), start,
+                 PyBytes_GET_SIZE(args[0]));
+}
+
+/* MAVLink's X.25 CRC (CRC-16/MCRF4XX) of p[0 .. len), then one more byte */
+static uint16_t crc_x25(const unsigned char *p, Py_ssize_t len, unsigned char extra)
+{
+    uint16_t crc = 0xFFFF;
+    for (Py_ssize_t i = 0; i <= len; i++) {
+        unsigned char b = i < len ? p[i] : extra;
+        unsigned char t = (unsigned char)(b ^ (crc & 0xFF));
+        t = (unsigned char)(t ^ (t << 4));
+        crc = (uint16_t)((crc >> 8) ^ ((uint16_t)t << 8) ^ ((uint16_t)t << 3) ^ (t >> 4));
+    }
+    return crc;
+}
+
+static long crc_extra = -1;   /* ODOMETRY's CRC_EXTRA (configure) */
+#define MSG_ID 331
+
+static PyObject *odometry_datagram(PyObject *self, PyObject *arg)
+{
+    (void)self;
+    if (odo_type == NULL || crc_extra < 0) {
+        PyErr_SetString(PyExc_RuntimeError, "odometry_datagram: configure() was not called");
+        return NULL;
+    }
+    if (!PyBytes_CheckExact(arg))
+        Py_RETURN_NONE;
+    Py_ssize_t n = PyBytes_GET_SIZE(arg);
+    const unsigned char *f = (const unsigned char *)PyBytes_AS_STRING(arg);
+    /* exactly one unsigned MAVLink 2 ODOMETRY frame with a good CRC; anything else (another
+     * message, several frames, garbage, a signature, a bad CRC) is the generic path's */
+    if (n < HEADER_LEN + 2 || f[0] != 0xFD || f[2] != 0 || n != HEADER_LEN + f[1] + 2
+        || (f[7] | f[8] << 8 | f[9] << 16) != MSG_ID)
+        Py_RETURN_NONE;
+    Py_ssize_t stop = HEADER_LEN + f[1];
+    if (crc_x25(f + 1, stop - 1, (unsigned char)crc_extra) != (f[stop] | f[stop + 1] << 8))
+        Py_RETURN_NONE;
+    return build(f, 0, n);
+}
+
+static PyObject *build(const unsigned char *frame, Py_ssize_t start, Py_ssize_t n)
+{
     if (start < 0 || start + HEADER_LEN > n)
         Py_RETURN_NONE;
     frame += start;
@@ -329,9 +373,14 @@ static PyObject *configure(PyObject *self, PyObject *args)
     (void)self;
     PyObject *cls, *fields, *fb, *info_seq;
     double nan_in;
-    if (!PyArg_ParseTuple(args, "O!O!OO!d", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
-                          &PyTuple_Type, &info_seq, &nan_in))
+    long extra;
+    if (!PyArg_ParseTuple(args, "O!O!OO!dl", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
+                          &PyTuple_Type, &info_seq, &nan_in, &extra))
         return NULL;
+    if (extra < 0 || extra > 255) {
+        PyErr_SetString(PyExc_ValueError, "configure: crc_extra must be a byte");
+        return NULL;
+    }
     if (PyTuple_GET_SIZE(fields) != N_FIELDS || PyTuple_GET_SIZE(info_seq) != N_INFOS) {
         PyErr_SetString(PyExc_ValueError, "configure: 16 field names and 5 infos expected");
         return NULL;
@@ -365,14 +414,19 @@ static PyObject *configure(PyObject *self, PyObject *args)
     Py_INCREF(cls);
     Py_XSETREF(odo_type, (PyTypeObject *)cls);
     nan_value = nan_in;
+    crc_extra = extra;
     Py_RETURN_NONE;
 }
 
 static PyMethodDef methods[] = {
     {"odometry", (PyCFunction)(void (*)(void))odometry, METH_FASTCALL,
      "odometry(data, start) -> codec.Odometry, or None: the Python builder decides"},
+    {"odometry_datagram", odometry_datagram, METH_O,
+     "odometry_datagram(data) -> codec.Odometry, or None: data is not exactly one unsigned\n"
+     "MAVLink 2 ODOMETRY frame with a good CRC that odometry() builds (the generic path's)"},
     {"configure", configure, METH_VARARGS,
-     "configure(cls, fields, frombuffer, infos, nan): the objects odometry() builds with"},
+     "configure(cls, fields, frombuffer, infos, nan, crc_extra): the objects odometry()\n"
+     "builds with and ODOMETRY's CRC_EXTRA"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -418,6 +472,7 @@ PyMODINIT_FUNC PyInit__odometry(void)
         sl_vel == NULL || sl_rates == NULL || sl_cov_a == NULL || sl_cov_b == NULL ||
         PyModule_AddIntConstant(m, "API", ODOMETRY_API) < 0 ||
         PyModule_AddIntConstant(m, "PAYLOAD_LEN", PAYLOAD_LEN) < 0 ||
+        PyModule_AddIntConstant(m, "MSG_ID", MSG_ID) < 0 ||
         PyModule_AddIntConstant(m, "HOST_LITTLE_ENDIAN", host_little_endian()) < 0) {
         Py_DECREF(m);
         return NULL;

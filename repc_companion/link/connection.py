@@ -50,6 +50,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 from . import codec, frames
+from . import odometry_native as _odometry_native
 from ._mav import mavlink, mavutil
 from .signing import load_signing_key
 
@@ -57,6 +58,8 @@ log = logging.getLogger(__name__)
 
 UDP_MAX_DATAGRAM = 65535  # pymavlink's UDP_MAX_PACKET_LEN
 _RADIO_SOURCE = (ord("3"), ord("D"))  # 3DR radio: pymavlink leaves it out of the loss count
+_ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
+_FIRST_FRAME = (0,)  # the frame starts of a one-frame datagram (_count_seqs)
 
 Listener = Callable[[object, float], None]
 
@@ -196,9 +199,12 @@ class MavlinkConnection:
         default). Counters, slots and sequence statistics are the same either way."""
         if classes is None:
             self._defer_ids = frozenset()
-            return
-        self._defer_ids = frames.HOT_MESSAGE_IDS - frames.hot_ids(
-            {*classes, codec.Heartbeat})
+        else:
+            self._defer_ids = frames.HOT_MESSAGE_IDS - frames.hot_ids(
+                {*classes, codec.Heartbeat})
+        self._odometry_eager = _ODOMETRY_ID not in self._defer_ids
+
+    _odometry_eager = True   # ODOMETRY is built in the wake-up (not deferred)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -369,6 +375,19 @@ class MavlinkConnection:
     def _on_datagram(self, data: bytes, t_rx: float) -> int:
         """Handle one datagram's frames; returns how many chunks it had."""
         c = self.counters
+        fast = _odometry_native.fast_datagram if self._odometry_eager else None
+        if fast is not None:
+            value = fast(data)
+            if value is not None:
+                # Exactly one checked ODOMETRY frame (the state sample): what the loop below
+                # does for it, without framing it in Python (the same counts and value).
+                c.received += 1
+                self._accept(value, t_rx)
+                self._count_seqs(data, _FIRST_FRAME)
+                mav = self._file.mav
+                mav.total_bytes_received += len(data)
+                mav.total_packets_received += 1
+                return 1
         chunks = frames.split_frames(data)
         handed = handed_bytes = errors = 0  # frames and bytes for pymavlink, malformed of ours
         seqs: list[int] = []  # our frames, for the sequence statistics (after the listeners)

@@ -10,6 +10,12 @@ returns None, and :func:`frames.decode_frame` runs the Python builder, for what 
 itself: an unsupported frame (DecodeError), a covariance with a non-zero finite off-diagonal
 (the PSD test) and a BODY_FRD velocity with a non-finite component.
 
+``odometry_datagram(data)`` is the same builder for a datagram that is exactly one unsigned
+ODOMETRY frame (a state source's usual datagram): the framing and the CRC are checked in C as
+well, so the reader skips its Python framing for the state sample. Anything else returns None
+and goes the generic way (tests/link/test_fast_path_connection.py: the same counters, slots
+and statistics).
+
 The extension is optional (built by ``pip install`` / ``setup.py build_ext`` with a C
 compiler) and guarded by an API number. ``REPC_LINK_KERNELS=python`` (or ``numpy``) in the
 environment forces the Python builder; it is read at import and by :func:`select`.
@@ -30,7 +36,7 @@ from repc_companion.native import OptionalKernel
 from . import codec, covariance
 from ._mav import mavlink
 
-API = 1  # the argument lists called here (ODOMETRY_API in _odometry.c)
+API = 2  # the argument lists called here (ODOMETRY_API in _odometry.c)
 ENV_VAR = "REPC_LINK_KERNELS"
 IMPLS = ("auto", "c", "python")
 _FORCE_PYTHON = ("python", "numpy")
@@ -56,7 +62,8 @@ def _layout_problem(module) -> str:
     """Empty when what ``module`` hard-codes (wire layout, frame numbers, the Odometry class
     it fills slot by slot) is what this Python has; else why not."""
     cls = mavlink.MAVLink_odometry_message
-    if (cls.unpacker.format, cls.unpacker.size) != _WIRE or module.PAYLOAD_LEN != _WIRE[1]:
+    if ((cls.unpacker.format, cls.unpacker.size) != _WIRE or module.PAYLOAD_LEN != _WIRE[1]
+            or cls.id != module.MSG_ID):
         return f"ODOMETRY wire layout {cls.unpacker.format!r} is not the compiled one"
     if any(getattr(mavlink, name) != v for name, v in _FRAMES.items()):
         return "MAV_FRAME numbers are not the compiled ones"
@@ -77,11 +84,16 @@ if compiled is not None:
     if UNAVAILABLE_REASON:
         compiled = None
     else:
-        compiled.configure(codec.Odometry, _FIELDS, np.frombuffer, _INFOS, math.nan)
+        compiled.configure(codec.Odometry, _FIELDS, np.frombuffer, _INFOS, math.nan,
+                           mavlink.MAVLink_odometry_message.crc_extra)
 
 #: The compiled builder ``fast(datagram, start) -> Odometry | None`` that
 #: :func:`frames.decode_frame` calls for an ODOMETRY frame (None: the Python builder runs).
 fast: Callable[[bytes, int], codec.Odometry | None] | None = None
+#: ``fast_datagram(datagram) -> Odometry | None``: the whole datagram when it is exactly one
+#: unsigned ODOMETRY frame with a good CRC that ``fast`` builds (None: the generic path runs,
+#: which gives the same value). The connection's reader tries it first.
+fast_datagram: Callable[[bytes], codec.Odometry | None] | None = None
 
 
 def why_not_compiled() -> str:
@@ -98,7 +110,7 @@ def select(impl: str = "auto") -> str:
     """Choose the builder of the fast path (sets :data:`fast`); returns ``"c"`` or
     ``"python"``. ``auto``: compiled when built and not disabled by :data:`ENV_VAR`; ``c``
     raises ValueError when it cannot run (tests and benchmarks that must measure it)."""
-    global fast
+    global fast, fast_datagram
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {', '.join(IMPLS)}; got {impl!r}")
     if impl == "python":
@@ -108,6 +120,7 @@ def select(impl: str = "auto") -> str:
         if impl == "c" and reason:
             raise ValueError(f"impl='c' is not available: {reason}")
     fast = None if reason else compiled.odometry
+    fast_datagram = None if reason else compiled.odometry_datagram
     return "python" if reason else "c"
 
 

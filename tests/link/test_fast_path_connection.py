@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from repc_companion.link import codec, frames
+from repc_companion.link import codec, frames, odometry_native
 from repc_companion.link._mav import mavlink
 from repc_companion.link.connection import MavlinkConnection
 
@@ -108,6 +108,8 @@ def datagrams(peer: Peer, vo: Peer) -> list[bytes]:
     signed_tx.signing.secret_key, signed_tx.signing.sign_outgoing = KEY, True
     signed_tx.signing.link_id, signed_tx.signing.timestamp = 2, 10**11
     signed_tx.seq = 200
+    bad_odo = bytearray(peer.pack(odometry(11)))
+    bad_odo[20] ^= 0x01
     out = [
         peer.pack(heartbeat()),
         peer.pack(att) + peer.pack(mavlink.MAVLink_system_time_message(1, 2)) + peer.pack(lpn)
@@ -122,6 +124,13 @@ def datagrams(peer: Peer, vo: Peer) -> list[bytes]:
         peer.pack(mavlink.MAVLink_ekf_status_report_message(0x1F, 0.1, 0.2, 0.3, 0, 0, 0))
         + peer.pack(mavlink.MAVLink_local_position_ned_cov_message(
             9, 2, *range(9), np.eye(9)[np.triu_indices(9)].tolist())),
+        # a state sample alone in its datagram (the compiled datagram path when built) ...
+        peer.pack(odometry(8)),
+        vo.pack(odometry(9)),                       # ... of another component
+        vo.pack(odometry(10, cov="full")),          # ... that needs the PSD test (Python)
+        bytes(bad_odo),                             # ... with a bad CRC
+        peer.pack(odometry(12, frame=mavlink.MAV_FRAME_LOCAL_FLU)),  # ... unsupported frame
+        peer.pack(odometry(13)),
     ]
     return out
 
@@ -145,8 +154,8 @@ def test_fast_path_equals_pymavlink_reader_on_mixed_datagrams():
                     deliver(conn, peer, data)
             assert fast.counters.as_dict() == slow.counters.as_dict()
             c = fast.counters
-            # bad CRC, 3 runs of garbage, incompat flags; LOCAL_FLU; SYSTEM_TIME and UNKNOWN
-            assert c.dropped_malformed == 5 and c.decode_errors == 1 and c.ignored == 2
+            # 2 bad CRCs, 3 runs of garbage, incompat flags; 2 LOCAL_FLU; SYSTEM_TIME, UNKNOWN
+            assert c.dropped_malformed == 6 and c.decode_errors == 2 and c.ignored == 2
             assert c.received == c.decoded + c.ignored + c.dropped_malformed + c.decode_errors
             assert fast._slots_by_src.keys() == slow._slots_by_src.keys()
             for key, slot in fast._slots_by_src.items():
@@ -167,6 +176,45 @@ def test_fast_path_equals_pymavlink_reader_on_mixed_datagrams():
                 peer.close()
                 vo.close()
     run(main())
+
+
+@pytest.mark.skipif(odometry_native.fast_datagram is None, reason="compiled builder not built")
+def test_a_state_sample_alone_in_its_datagram_takes_the_compiled_datagram_path(monkeypatch):
+    """``odometry_native.fast_datagram`` builds it (framing and CRC in C); what it declines
+    goes the generic way. The mixed datagrams give the same result as pymavlink's reader,
+    and with the datagram path switched off."""
+    built = []
+    real = odometry_native.fast_datagram
+
+    def spy(data):
+        value = real(data)
+        built.append(value is not None)
+        return value
+
+    async def main():
+        async with pair() as (fast, slow):
+            peer, vo = Peer(), Peer(compid=197)
+            monkeypatch.setattr(odometry_native, "fast_datagram", spy)
+            for data in datagrams(peer, vo):
+                deliver(fast, peer, data)
+            monkeypatch.setattr(odometry_native, "fast_datagram", None)
+            peer2, vo2 = Peer(), Peer(compid=197)
+            for data in datagrams(peer2, vo2):
+                deliver(slow, peer2, data)
+            assert fast.counters.as_dict() == slow.counters.as_dict()
+            assert _pymavlink_stats(fast)[:6] == _pymavlink_stats(slow)[:6]
+            for key, slot in fast._slots_by_src.items():
+                assert slot.count == slow._slots_by_src[key].count, key
+                assert_same(slot.value, slow._slots_by_src[key].value)
+            for p in (peer, vo, peer2, vo2):
+                p.close()
+    run(main())
+    # every datagram was offered; the three clean single samples were built in C
+    peer, vo = Peer(), Peer(compid=197)
+    assert len(built) == len(datagrams(peer, vo))
+    peer.close()
+    vo.close()
+    assert sum(built) == 3
 
 
 def test_deferred_decoding_gives_the_same_counters_slots_and_statistics():

@@ -166,6 +166,11 @@ def test_compiled_builder_equals_python_builder(t_us, pos, q, vel, rates, pose, 
         ref = decoded(buf, "python")
         assert ref[0] == "ok"
         assert_same(ref[1][1], fast)
+    # the whole datagram (one frame): the same builder after framing and CRC in C
+    whole = compiled.odometry_datagram(buf)
+    assert (whole is None) == (fast is None)
+    if whole is not None:
+        assert_same(fast, whole)
 
 
 @needs_c
@@ -277,6 +282,27 @@ def test_truncated_frames_and_odd_arguments():
                           0, 0))
     assert short[1] == 1
     assert same_both(short) == ("error", "ODOMETRY frame_id 0 not LOCAL_NED/LOCAL_FRD")
+
+
+@needs_c
+def test_the_datagram_builder_takes_exactly_one_clean_odometry_frame():
+    buf = frame(_px4_like())
+    assert_same(compiled.odometry_datagram(buf), compiled_or_none(buf))
+    bad_crc = bytearray(buf)
+    bad_crc[-1] ^= 0x01
+    flipped = bytearray(buf)
+    flipped[12] ^= 0x40                      # a payload bit: the CRC no longer matches
+    signed = bytearray(buf)
+    signed[2] = frames.IFLAG_SIGNED          # (a signature would follow: not this path)
+    att = frames.frame_v2(31, bytes([mavlink.MAVLink_attitude_quaternion_message.crc_extra]),
+                          bytes(32), 1, 1, 1)
+    for data in (bytes(bad_crc), bytes(flipped), bytes(signed), buf + buf, buf + b"\x00",
+                 b"\x00" + buf, buf[:-1], att, b"", bytearray(buf)):
+        assert compiled.odometry_datagram(data) is None
+    # a truncated payload (trailing zeros stripped) is still one clean frame
+    short = frame(_px4_like()[:230] + bytes(3))     # reset counter, estimator, quality 0
+    assert short[1] == 230 and compiled.odometry_datagram(short) is not None
+    assert_same(compiled.odometry_datagram(short), compiled_or_none(short))
 
 
 @needs_c
