@@ -7,10 +7,9 @@
  * ``_body_axes`` (both yaw constructions), ``frames.rotation_rows_to_quat`` (the pivot choice,
  * w >= 0), ``ThrustCurve.throttle`` / ``thrust_n`` and the "curve cannot produce this thrust"
  * branch (``math.isclose`` rel 1e-9, abs 1e-12), and the tilt. The same operations in the same
- * order, built with -ffp-contract=off (no FMA contraction); ``py_hypot`` is CPython 3.11's
- * ``math.hypot`` (mathmodule.c ``vector_norm``: power-of-two scaling, Veltkamp-Dekker squaring,
- * compensated sums, the differential correction of the root; the divide-by-max path for a
- * maximum below 2**-1024), not libm's ``hypot``; ``py_max`` / ``py_min`` are Python's
+ * order, built with -ffp-contract=off (no FMA contraction); the 2-norms are
+ * ``attitude._norm2``'s sqrt(x x + y y) (not ``math.hypot``, whose algorithm differs between
+ * CPython versions, nor libm's ``hypot``); ``py_max`` / ``py_min`` are Python's
  * ``max`` / ``min`` of two floats (the first unless the second is strictly greater / less).
  * cos, sin, sqrt and atan2 are libm's, as ``math`` calls them for finite arguments.
  *
@@ -29,7 +28,7 @@
 #include <float.h>
 #include <math.h>
 
-#define SETPOINT_API 1
+#define SETPOINT_API 2
 #define N_CONSTS 7
 
 #define MIN_UP_ACC 1e-6       /* attitude._MIN_UP_ACC_M_S2 */
@@ -41,86 +40,9 @@
 static inline double py_max(double a, double b) { return b > a ? b : a; }
 static inline double py_min(double a, double b) { return b < a ? b : a; }
 
-/* CPython 3.11 mathmodule.c vector_norm for n = 2 of |x|, |y| (an infinity wins over a NaN,
- * as there) */
-static double vector_norm2(double *vec, double max)
-{
-    const double T27 = 134217729.0; /* ldexp(1.0, 27) + 1.0 */
-    double x, scale, oldcsum, csum = 1.0, frac1 = 0.0, frac2 = 0.0, frac3 = 0.0;
-    double t, hi, lo, h;
-    int max_e, i;
-
-    if (isinf(max))
-        return max;
-    if (isnan(vec[0]) || isnan(vec[1]))
-        return NAN;
-    if (max == 0.0)
-        return max;
-    frexp(max, &max_e);
-    if (max_e >= -1023) {
-        scale = ldexp(1.0, -max_e);
-        for (i = 0; i < 2; i++) {
-            x = vec[i];
-            x *= scale;
-            t = x * T27;
-            hi = t - (t - x);
-            lo = x - hi;
-            x = hi * hi;
-            oldcsum = csum;
-            csum += x;
-            frac1 += (oldcsum - csum) + x;
-            x = 2.0 * hi * lo;
-            oldcsum = csum;
-            csum += x;
-            frac2 += (oldcsum - csum) + x;
-            frac3 += lo * lo;
-        }
-        h = sqrt(csum - 1.0 + (frac1 + frac2 + frac3));
-        x = h;
-        t = x * T27;
-        hi = t - (t - x);
-        lo = x - hi;
-        x = -hi * hi;
-        oldcsum = csum;
-        csum += x;
-        frac1 += (oldcsum - csum) + x;
-        x = -2.0 * hi * lo;
-        oldcsum = csum;
-        csum += x;
-        frac2 += (oldcsum - csum) + x;
-        x = -lo * lo;
-        oldcsum = csum;
-        csum += x;
-        frac3 += (oldcsum - csum) + x;
-        x = csum - 1.0 + (frac1 + frac2 + frac3);
-        return (h + x / (2.0 * h)) / scale;
-    }
-    /* max_e < -1023: ldexp(1.0, -max_e) would overflow; divide by max */
-    for (i = 0; i < 2; i++) {
-        x = vec[i];
-        x /= max;
-        x = x * x;
-        oldcsum = csum;
-        csum += x;
-        frac1 += (oldcsum - csum) + x;
-    }
-    return max * sqrt(csum - 1.0 + frac1);
-}
-
-/* math.hypot(x, y) */
-static double py_hypot(double x, double y)
-{
-    double vec[2], max = 0.0;
-    x = fabs(x);
-    y = fabs(y);
-    vec[0] = x;
-    vec[1] = y;
-    if (x > max)
-        max = x;
-    if (y > max)
-        max = y;
-    return vector_norm2(vec, max);
-}
+/* attitude._norm2: sqrt(x x + y y), the same operations (the inputs are bounded by the
+ * 1e6 shrink, so nothing overflows) */
+static inline double norm2(double x, double y) { return sqrt(x * x + y * y); }
 
 /* math.atan2 (mathmodule.c m_atan2) for the finite y >= 0, x > 0 used here, plus its
  * zero-y rule */
@@ -177,7 +99,7 @@ static void limit_thrust_vector(double *u, const consts_t *k, int *tilt_clamped,
         u[2] = u[2] * f;
     }
     double up = -u[2];
-    double h_norm = py_hypot(u[0], u[1]);
+    double h_norm = norm2(u[0], u[1]);
     double h0, h1;
     if (h_norm > MIN_HORIZONTAL) {
         h0 = u[0] / h_norm;
@@ -195,7 +117,7 @@ static void limit_thrust_vector(double *u, const consts_t *k, int *tilt_clamped,
         *tilt_clamped = 1;
     }
     *thrust_saturated = 0;
-    double mag = py_hypot(up, h_norm);
+    double mag = norm2(up, h_norm);
     if (mag > k->a_max) {
         *thrust_saturated = 1;
         if (up >= k->a_max) {
@@ -374,7 +296,7 @@ static PyObject *setpoint(PyObject *self, PyObject *const *args, Py_ssize_t narg
         u[2] = u[2] * f;
         thrust_n = realized_n;
     }
-    double tilt = py_atan2(py_hypot(z_b[0], z_b[1]), z_b[2]);
+    double tilt = py_atan2(norm2(z_b[0], z_b[1]), z_b[2]);
 
     PyObject *qt = tuple_of(q, 4), *ut = tuple_of(u, 3);
     if (qt == NULL || ut == NULL) {
@@ -388,27 +310,11 @@ static PyObject *setpoint(PyObject *self, PyObject *const *args, Py_ssize_t narg
                          PyBool_FromLong(inverted && !invalid), PyBool_FromLong(invalid));
 }
 
-/* math.hypot(x, y) as setpoint() computes it: exposed for its test */
-static PyObject *hypot_(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    (void)self;
-    double x, y;
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "hypot(x, y)");
-        return NULL;
-    }
-    if (as_double(args[0], &x) < 0 || as_double(args[1], &y) < 0)
-        return NULL;
-    return PyFloat_FromDouble(py_hypot(x, y));
-}
-
 static PyMethodDef methods[] = {
     {"setpoint", (PyCFunction)(void (*)(void))setpoint, METH_FASTCALL,
      "setpoint(ux, uy, uz, yaw, zyx_yaw_exact, consts) -> (q, thrust_norm, thrust_n, "
      "u_applied, tilt_rad, tilt_clamped, thrust_saturated, inverted_request, invalid_input) "
      "or None (run the Python reference)"},
-    {"hypot", (PyCFunction)(void (*)(void))hypot_, METH_FASTCALL,
-     "hypot(x, y): CPython 3.11's math.hypot as setpoint() computes it (for its test)"},
     {NULL, NULL, 0, NULL},
 };
 

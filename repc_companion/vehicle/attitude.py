@@ -133,6 +133,13 @@ def _body_axes(z_b, yaw_rad: float, zyx_yaw_exact: bool):
     return x_b, y_b, tuple(z_b)
 
 
+def _norm2(a: float, b: float) -> float:
+    """sqrt(a^2 + b^2) of two finite floats below 1e150 (the requests are shrunk to 1e6
+    first). Not ``math.hypot``: its algorithm changed between CPython versions, and the
+    compiled setpoint (``_setpoint.c``) must equal this bit for bit on every one."""
+    return math.sqrt(a * a + b * b)
+
+
 def _cross(a, b) -> tuple[float, float, float]:
     """3-vector cross product on floats (numpy's is ~20x slower for one pair)."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
@@ -155,7 +162,7 @@ def _limit_thrust_vector(
         u = (u[0] * f, u[1] * f, u[2] * f)
     tan_tilt = math.tan(params.tilt_max_rad)
     up = -u[2]
-    h_norm = math.hypot(u[0], u[1])
+    h_norm = _norm2(u[0], u[1])
     if h_norm > _MIN_HORIZONTAL_M_S2:
         h_dir = (u[0] / h_norm, u[1] / h_norm)
     else:
@@ -169,7 +176,7 @@ def _limit_thrust_vector(
         h_norm = up * tan_tilt
         tilt_clamped = True
     thrust_saturated = False
-    mag = math.hypot(up, h_norm)
+    mag = _norm2(up, h_norm)
     if mag > a_max:
         thrust_saturated = True
         if up >= a_max:
@@ -301,7 +308,7 @@ def _thrust_vector_to_setpoint_py(
         f = realized_n / thrust_n
         u_app = (u_app[0] * f, u_app[1] * f, u_app[2] * f)
         thrust_n = realized_n
-    tilt = math.atan2(math.hypot(z_b[0], z_b[1]), z_b[2])
+    tilt = math.atan2(_norm2(z_b[0], z_b[1]), z_b[2])
     return AttitudeSetpoint(
         q_wxyz=q,
         thrust_norm=float(thrust_norm),

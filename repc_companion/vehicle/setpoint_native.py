@@ -5,10 +5,11 @@
 shape (3,), ``params`` a ``VehicleParams`` and ``curve`` a ``ThrustCurve``), in one call: the
 invalid-input fallback, the request shrink, limits 1-4, the body axes (both yaw
 constructions), the quaternion (w >= 0), the curve's throttle and the "curve cannot produce
-this thrust" branch, the tilt. The same operations in the same order, no FMA contraction and
-CPython's own ``math.hypot`` algorithm: tests/vehicle/test_setpoint_native.py checks it against
-the Python reference bit for bit. ``attitude.thrust_vector_to_setpoint`` runs the Python
-reference for every other input and when :data:`fast` is None.
+this thrust" branch, the tilt. The same operations in the same order and no FMA contraction
+(the 2-norms are ``attitude._norm2``, the same on every CPython):
+tests/vehicle/test_setpoint_native.py checks it against the Python reference bit for bit.
+``attitude.thrust_vector_to_setpoint`` runs the Python reference for every other input and
+when :data:`fast` is None.
 
 The extension is optional (built by ``pip install`` / ``setup.py build_ext`` with a C
 compiler) and guarded by an API number. ``REPC_VEHICLE_KERNELS=python`` (or ``numpy``, the
@@ -23,7 +24,7 @@ from collections.abc import Callable
 
 from repc_companion.native import OptionalKernel
 
-API = 1  # the argument list called here (SETPOINT_API in _setpoint.c)
+API = 2  # the argument list called here (SETPOINT_API in _setpoint.c)
 ENV_VAR = "REPC_VEHICLE_KERNELS"
 IMPLS = ("auto", "c", "python")
 _FORCE_PYTHON = ("python", "numpy")

@@ -5,9 +5,9 @@ fallbacks.
 Bound: 0 ulp. Every float of the result (q, thrust_norm, thrust_n, u_applied, tilt) must be
 bit for bit the reference's (the sign of a zero included) and the four flags identical. That
 holds because the kernel does the reference's operations in the reference's order without FMA
-contraction, calls the same libm for cos, sin, sqrt and atan2, and reproduces CPython 3.11's
-own ``math.hypot`` algorithm (not libm's ``hypot``, which differs in the last bit); the port
-is checked against ``math.hypot`` directly below, subnormals included.
+contraction and calls the same libm for cos, sin, sqrt and atan2 (the 2-norms are
+``attitude._norm2`` in both, not ``math.hypot``, whose algorithm differs between CPython
+versions).
 """
 
 from __future__ import annotations
@@ -214,23 +214,6 @@ def test_other_curve_takes_the_isclose_branch():
     assert np.linalg.norm(sp.u_applied_ned_m_s2) < np.linalg.norm(u)
     # the same request through params' own curve is not saturated
     assert not check(u, 0.2, QUADROTOR_0_79KG).thrust_saturated
-
-
-@needs_c
-@settings(max_examples=2000, **HYP)
-@given(st.one_of(any_float, st.floats(width=32)), st.one_of(any_float, st.floats(-1e-9, 1e-9)))
-def test_hypot_is_pythons(x, y):
-    got, want = compiled.hypot(x, y), math.hypot(x, y)
-    assert bits(got) == bits(want) or (math.isnan(got) and math.isnan(want)), (x, y, got, want)
-
-
-@needs_c
-def test_hypot_subnormals():
-    rng = np.random.default_rng(7)
-    for scale in (2.0**-1030, 2.0**-1060, 5e-324 * 1000, 2.0**-1022):
-        for x, y in rng.uniform(-1.0, 1.0, size=(3000, 2)) * scale:
-            x, y = float(x), float(y)
-            assert bits(compiled.hypot(x, y)) == bits(math.hypot(x, y)), (x, y)
 
 
 # --------------------------------------------------------------------------- inputs it declines
