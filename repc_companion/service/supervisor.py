@@ -424,6 +424,8 @@ class Supervisor:
         self.settings = settings or SupervisorSettings()
         self._state = State.IDLE
         self._m = _Memory()
+        # the transition rule of each state (looked up every cycle)
+        self._from = {st: getattr(self, f"_from_{st.value}") for st in State}
 
     @property
     def state(self) -> State:
@@ -652,8 +654,7 @@ class Supervisor:
                 Severity.WARNING,
                 f"pilot took over: autopilot left {mode} in {st.name}; stopped commanding",
             )
-        handler = getattr(self, f"_from_{st.value}")
-        return handler(now_s, inp, hb_ok, state_ok, elapsed)
+        return self._from[st](now_s, inp, hb_ok, state_ok, elapsed)
 
     def _from_idle(self, now_s, inp, hb_ok, state_ok, elapsed) -> _Transition | None:
         s, v = self.settings, self._m.param_verdict
