@@ -1,4 +1,6 @@
-/* Compiled ODOMETRY (331) builder of the UDP fast path (``frames.decode_frame``).
+/* Compiled ODOMETRY (331) builder of the UDP fast path (``frames.decode_frame``), and the
+ * packer of the setpoint that goes back (SET_ATTITUDE_TARGET, 82; ``attitude_target_frame``,
+ * at the end of this file): the link's compiled state-in / setpoint-out path.
  *
  * ``odometry(data, start)`` takes the datagram (bytes) and the start of a MAVLink 2 ODOMETRY
  * frame whose CRC the caller has checked, zero-extends a payload truncated by the sender
@@ -29,7 +31,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define ODOMETRY_API 2
+#define ODOMETRY_API 3
 
 #define HEADER_LEN 10
 #define PAYLOAD_LEN 233 /* "<Qfff4fffffff21f21fBBBBb" */
@@ -239,6 +241,7 @@ static uint16_t crc_x25(const unsigned char *p, Py_ssize_t len, unsigned char ex
 }
 
 static long crc_extra = -1;   /* ODOMETRY's CRC_EXTRA (configure) */
+static long sat_crc_extra = -1;   /* SET_ATTITUDE_TARGET's CRC_EXTRA (configure) */
 #define MSG_ID 331
 
 static PyObject *odometry_datagram(PyObject *self, PyObject *arg)
@@ -373,11 +376,11 @@ static PyObject *configure(PyObject *self, PyObject *args)
     (void)self;
     PyObject *cls, *fields, *fb, *info_seq;
     double nan_in;
-    long extra;
-    if (!PyArg_ParseTuple(args, "O!O!OO!dl", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
-                          &PyTuple_Type, &info_seq, &nan_in, &extra))
+    long extra, sat_extra;
+    if (!PyArg_ParseTuple(args, "O!O!OO!dll", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
+                          &PyTuple_Type, &info_seq, &nan_in, &extra, &sat_extra))
         return NULL;
-    if (extra < 0 || extra > 255) {
+    if (extra < 0 || extra > 255 || sat_extra < 0 || sat_extra > 255) {
         PyErr_SetString(PyExc_ValueError, "configure: crc_extra must be a byte");
         return NULL;
     }
@@ -415,7 +418,146 @@ static PyObject *configure(PyObject *self, PyObject *args)
     Py_XSETREF(odo_type, (PyTypeObject *)cls);
     nan_value = nan_in;
     crc_extra = extra;
+    sat_crc_extra = sat_extra;
     Py_RETURN_NONE;
+}
+
+/* ---- SET_ATTITUDE_TARGET (82) out: the frame frames.set_attitude_target_frame packs ---- */
+
+#define SAT_ID 82
+#define SAT_LEN 39 /* "<I4fffffBBB" */
+
+/* one float of q: a Python float (or int) as float() converts it; -1 on anything else */
+static int q_item(PyObject *o, double *v)
+{
+    if (PyFloat_CheckExact(o)) {
+        *v = PyFloat_AS_DOUBLE(o);
+        return 0;
+    }
+    if (PyLong_CheckExact(o)) {
+        *v = PyLong_AsDouble(o);
+        if (*v == -1.0 && PyErr_Occurred()) {
+            PyErr_Clear();
+            return -1;
+        }
+        return 0;
+    }
+    return -1;
+}
+
+static void put_f32(unsigned char *p, double v)
+{
+    float f = (float)v;
+    memcpy(p, &f, 4);
+}
+
+static int byte_arg(PyObject *o, long max, long *v)
+{
+    *v = PyLong_AsLong(o);
+    if (*v == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        return -1;
+    }
+    return *v < 0 || *v > max ? -1 : 0;
+}
+
+/* attitude_target_frame(q, thrust_norm, type_mask, seq, src_system, src_component,
+ *                       time_boot_ms, target_system, target_component) -> bytes | None
+ * The unsigned SET_ATTITUDE_TARGET frame of codec.attitude_target_values (q normalized as
+ * _unit_setpoint_quat does, thrust clipped to [0, 1], zero body rates) and
+ * frames.set_attitude_target_frame (a non-zero type_mask: nothing to strip), or None where
+ * the Python decides (q not 4 floats in a tuple, list or float64 buffer; non-finite values; a
+ * norm below 1e-6; THRUST_BODY_SET; type_mask 0; an integer out of its wire range). */
+static PyObject *attitude_target_frame(PyObject *self, PyObject *const *args,
+                                       Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 9) {
+        PyErr_SetString(PyExc_TypeError, "attitude_target_frame takes 9 arguments");
+        return NULL;
+    }
+    if (sat_crc_extra < 0) {
+        PyErr_SetString(PyExc_RuntimeError, "attitude_target_frame: configure() was not called");
+        return NULL;
+    }
+    double q[4];
+    PyObject *qo = args[0];
+    if (PyTuple_CheckExact(qo) || PyList_CheckExact(qo)) {
+        if (PySequence_Fast_GET_SIZE(qo) != 4)
+            Py_RETURN_NONE;
+        PyObject **items = PySequence_Fast_ITEMS(qo);
+        for (int k = 0; k < 4; k++)
+            if (q_item(items[k], &q[k]) < 0)
+                Py_RETURN_NONE;
+    } else {
+        Py_buffer b;
+        if (PyObject_GetBuffer(qo, &b, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) < 0) {
+            PyErr_Clear();
+            Py_RETURN_NONE;
+        }
+        const char *f = b.format ? b.format : "B";
+        while (*f == '@' || *f == '=' || *f == '<')
+            f++;
+        int ok = b.ndim == 1 && b.itemsize == 8 && f[0] == 'd' && f[1] == '\0' && b.len == 32;
+        if (ok)
+            memcpy(q, b.buf, sizeof q);
+        PyBuffer_Release(&b);
+        if (!ok)
+            Py_RETURN_NONE;
+    }
+    double t = PyFloat_AsDouble(args[1]);
+    if (t == -1.0 && PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    long mask, seq, sys_id, comp_id, tsys, tcomp;
+    if (byte_arg(args[2], 255, &mask) < 0 || byte_arg(args[3], 255, &seq) < 0 ||
+        byte_arg(args[4], 255, &sys_id) < 0 || byte_arg(args[5], 255, &comp_id) < 0 ||
+        byte_arg(args[7], 255, &tsys) < 0 || byte_arg(args[8], 255, &tcomp) < 0)
+        Py_RETURN_NONE;
+    unsigned long long boot = PyLong_AsUnsignedLongLong(args[6]);
+    if (boot == (unsigned long long)-1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    if (boot > 0xFFFFFFFFull || mask == 0 || (mask & 32) /* THRUST_BODY_SET */ || !isfinite(t))
+        Py_RETURN_NONE;
+    for (int k = 0; k < 4; k++)
+        if (!isfinite(q[k]))
+            Py_RETURN_NONE;
+    /* _unit_setpoint_quat: the sum order of numpy's q @ q */
+    double norm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    if (norm < 1e-6)
+        Py_RETURN_NONE;
+    /* min(1.0, max(0.0, thrust)) as Python evaluates it */
+    double v = t > 0.0 ? t : 0.0;
+    v = v < 1.0 ? v : 1.0;
+    unsigned char fr[HEADER_LEN + SAT_LEN + 2];
+    fr[0] = 0xFD;
+    fr[1] = SAT_LEN;
+    fr[2] = 0;
+    fr[3] = 0;
+    fr[4] = (unsigned char)seq;
+    fr[5] = (unsigned char)sys_id;
+    fr[6] = (unsigned char)comp_id;
+    fr[7] = SAT_ID & 0xFF;
+    fr[8] = (SAT_ID >> 8) & 0xFF;
+    fr[9] = (SAT_ID >> 16) & 0xFF;
+    unsigned char *p = fr + HEADER_LEN;
+    uint32_t b32 = (uint32_t)boot;
+    memcpy(p, &b32, 4); /* little endian host (checked at import) */
+    for (int k = 0; k < 4; k++)
+        put_f32(p + 4 + 4 * k, q[k] / norm);
+    for (int k = 0; k < 3; k++)
+        put_f32(p + 20 + 4 * k, 0.0);
+    put_f32(p + 32, v);
+    p[36] = (unsigned char)tsys;
+    p[37] = (unsigned char)tcomp;
+    p[38] = (unsigned char)mask;
+    uint16_t crc = crc_x25(fr + 1, HEADER_LEN - 1 + SAT_LEN, (unsigned char)sat_crc_extra);
+    fr[HEADER_LEN + SAT_LEN] = crc & 0xFF;
+    fr[HEADER_LEN + SAT_LEN + 1] = crc >> 8;
+    return PyBytes_FromStringAndSize((const char *)fr, sizeof fr);
 }
 
 static PyMethodDef methods[] = {
@@ -424,9 +566,13 @@ static PyMethodDef methods[] = {
     {"odometry_datagram", odometry_datagram, METH_O,
      "odometry_datagram(data) -> codec.Odometry, or None: data is not exactly one unsigned\n"
      "MAVLink 2 ODOMETRY frame with a good CRC that odometry() builds (the generic path's)"},
+    {"attitude_target_frame", (PyCFunction)(void (*)(void))attitude_target_frame,
+     METH_FASTCALL,
+     "attitude_target_frame(q, thrust_norm, type_mask, seq, src_system, src_component,\n"
+     "time_boot_ms, target_system, target_component) -> bytes, or None: the Python packs"},
     {"configure", configure, METH_VARARGS,
-     "configure(cls, fields, frombuffer, infos, nan, crc_extra): the objects odometry()\n"
-     "builds with and ODOMETRY's CRC_EXTRA"},
+     "configure(cls, fields, frombuffer, infos, nan, crc_extra, sat_crc_extra): the objects\n"
+     "odometry() builds with, ODOMETRY's and SET_ATTITUDE_TARGET's CRC_EXTRA"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -473,6 +619,8 @@ PyMODINIT_FUNC PyInit__odometry(void)
         PyModule_AddIntConstant(m, "API", ODOMETRY_API) < 0 ||
         PyModule_AddIntConstant(m, "PAYLOAD_LEN", PAYLOAD_LEN) < 0 ||
         PyModule_AddIntConstant(m, "MSG_ID", MSG_ID) < 0 ||
+        PyModule_AddIntConstant(m, "SAT_ID", SAT_ID) < 0 ||
+        PyModule_AddIntConstant(m, "SAT_LEN", SAT_LEN) < 0 ||
         PyModule_AddIntConstant(m, "HOST_LITTLE_ENDIAN", host_little_endian()) < 0) {
         Py_DECREF(m);
         return NULL;

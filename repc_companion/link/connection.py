@@ -772,13 +772,23 @@ class MavlinkConnection:
         if self.target_system is None:
             c.send_no_peer += 1
             return False
+        f = self._file
+        pack = _odometry_native.attitude_target_frame
+        if pack is not None and f is not None and not self._closed and self.link_up:
+            mav = f.mav
+            if not mav.signing.sign_outgoing:
+                # the unsigned frame in one call (None: a value the Python below decides)
+                buf = pack(q_wxyz, thrust_norm, type_mask, mav.seq, mav.srcSystem,
+                           mav.srcComponent, self.time_boot_ms() & 0xFFFFFFFF,
+                           self.target_system, self.target_component)
+                if buf is not None:
+                    return self._send_packed(mav, buf)
         try:
             q, rates, thrust = codec.attitude_target_values(q_wxyz, thrust_norm, type_mask)
         except ValueError as e:
             c.send_rejected += 1
             self.last_error = f"setpoint: {e}"
             return False
-        f = self._file
         if f is None or self._closed or not self.link_up:
             c.send_no_peer += 1
             return False

@@ -10,6 +10,10 @@ returns None, and :func:`frames.decode_frame` runs the Python builder, for what 
 itself: an unsupported frame (DecodeError), a covariance with a non-zero finite off-diagonal
 (the PSD test) and a BODY_FRD velocity with a non-finite component.
 
+``attitude_target_frame(...)`` packs the setpoint that goes back, the unsigned
+SET_ATTITUDE_TARGET frame of ``codec.attitude_target_values`` and
+``frames.set_attitude_target_frame``, byte for byte (tests/link/test_odometry_native.py).
+
 ``odometry_datagram(data)`` is the same builder for a datagram that is exactly one unsigned
 ODOMETRY frame (a state source's usual datagram): the framing and the CRC are checked in C as
 well, so the reader skips its Python framing for the state sample. Anything else returns None
@@ -36,7 +40,7 @@ from repc_companion.native import OptionalKernel
 from . import codec, covariance
 from ._mav import mavlink
 
-API = 2  # the argument lists called here (ODOMETRY_API in _odometry.c)
+API = 3  # the argument lists called here (ODOMETRY_API in _odometry.c)
 ENV_VAR = "REPC_LINK_KERNELS"
 IMPLS = ("auto", "c", "python")
 _FORCE_PYTHON = ("python", "numpy")
@@ -54,6 +58,7 @@ _FIELDS = ("time_usec", "frame_id", "child_frame_id", "pos_ned_m", "q_wxyz", "ve
 _INFOS = (covariance.UNKNOWN_FIRST_NAN, covariance.NON_FINITE_DIAGONAL,
           covariance.NEGATIVE_DIAGONAL, covariance.KNOWN_FULL, covariance.KNOWN_PARTIAL)
 _WIRE = ("<Qfff4fffffff21f21fBBBBb", 233)
+_SAT_WIRE = ("<I4fffffBBB", 39)
 _FRAMES = {"MAV_FRAME_GLOBAL": 0, "MAV_FRAME_LOCAL_NED": 1, "MAV_FRAME_BODY_NED": 8,
            "MAV_FRAME_BODY_FRD": 12, "MAV_FRAME_LOCAL_FRD": 20}
 
@@ -65,6 +70,10 @@ def _layout_problem(module) -> str:
     if ((cls.unpacker.format, cls.unpacker.size) != _WIRE or module.PAYLOAD_LEN != _WIRE[1]
             or cls.id != module.MSG_ID):
         return f"ODOMETRY wire layout {cls.unpacker.format!r} is not the compiled one"
+    sat = mavlink.MAVLink_set_attitude_target_message
+    if ((sat.unpacker.format, sat.unpacker.size) != _SAT_WIRE or sat.id != module.SAT_ID
+            or sat.unpacker.size != module.SAT_LEN):
+        return f"SET_ATTITUDE_TARGET wire layout {sat.unpacker.format!r} is not the compiled one"
     if any(getattr(mavlink, name) != v for name, v in _FRAMES.items()):
         return "MAV_FRAME numbers are not the compiled ones"
     if not module.HOST_LITTLE_ENDIAN:
@@ -85,7 +94,8 @@ if compiled is not None:
         compiled = None
     else:
         compiled.configure(codec.Odometry, _FIELDS, np.frombuffer, _INFOS, math.nan,
-                           mavlink.MAVLink_odometry_message.crc_extra)
+                           mavlink.MAVLink_odometry_message.crc_extra,
+                           mavlink.MAVLink_set_attitude_target_message.crc_extra)
 
 #: The compiled builder ``fast(datagram, start) -> Odometry | None`` that
 #: :func:`frames.decode_frame` calls for an ODOMETRY frame (None: the Python builder runs).
@@ -94,6 +104,11 @@ fast: Callable[[bytes, int], codec.Odometry | None] | None = None
 #: unsigned ODOMETRY frame with a good CRC that ``fast`` builds (None: the generic path runs,
 #: which gives the same value). The connection's reader tries it first.
 fast_datagram: Callable[[bytes], codec.Odometry | None] | None = None
+#: ``attitude_target_frame(q, thrust_norm, type_mask, seq, src_system, src_component,
+#: time_boot_ms, target_system, target_component) -> bytes | None``: the unsigned
+#: SET_ATTITUDE_TARGET frame ``codec.attitude_target_values`` + ``frames.set_attitude_target_frame``
+#: give, in one call (None: the Python packs, and raises what it raises).
+attitude_target_frame: Callable[..., bytes | None] | None = None
 
 
 def why_not_compiled() -> str:
@@ -110,7 +125,7 @@ def select(impl: str = "auto") -> str:
     """Choose the builder of the fast path (sets :data:`fast`); returns ``"c"`` or
     ``"python"``. ``auto``: compiled when built and not disabled by :data:`ENV_VAR`; ``c``
     raises ValueError when it cannot run (tests and benchmarks that must measure it)."""
-    global fast, fast_datagram
+    global fast, fast_datagram, attitude_target_frame
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {', '.join(IMPLS)}; got {impl!r}")
     if impl == "python":
@@ -121,6 +136,7 @@ def select(impl: str = "auto") -> str:
             raise ValueError(f"impl='c' is not available: {reason}")
     fast = None if reason else compiled.odometry
     fast_datagram = None if reason else compiled.odometry_datagram
+    attitude_target_frame = None if reason else compiled.attitude_target_frame
     return "python" if reason else "c"
 
 

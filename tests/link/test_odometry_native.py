@@ -5,11 +5,13 @@ DecodeError; the cases it hands to Python; the environment switch and the fallba
 
 from __future__ import annotations
 
+import math
 import pathlib
 import struct
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
@@ -380,3 +382,70 @@ def test_import_without_the_extension_runs_the_python_builder():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=pathlib.Path(__file__).parents[2], check=True).stdout
     assert out.startswith("python (compiled ODOMETRY builder not built")
+
+
+# --------------------------------------------------------------------------- setpoint out
+
+
+def _python_frame(q, thrust, mask, seq, sys_id, comp_id, boot, tsys, tcomp):
+    """What the connection packs without the compiled packer: ("ok", frame) or the error."""
+    try:
+        qq, rates, thr = codec.attitude_target_values(q, thrust, mask)
+        return "ok", frames.set_attitude_target_frame(seq, sys_id, comp_id, boot, tsys, tcomp,
+                                                      mask, qq, rates, thr, None)
+    except (ValueError, struct.error) as e:
+        return "error", type(e)
+
+
+any_double = st.floats(allow_nan=True, allow_infinity=True)
+q_values = st.one_of(st.lists(st.floats(-2, 2), min_size=4, max_size=4),
+                     st.lists(any_double, min_size=4, max_size=4),
+                     st.lists(st.floats(-1e-7, 1e-7), min_size=4, max_size=4))
+
+
+@needs_c
+@settings(max_examples=400, deadline=None, derandomize=True)
+@given(q=q_values, kind=st.sampled_from(["tuple", "list", "array"]),
+       thrust=st.one_of(st.floats(-0.5, 1.5), any_double, st.just(-0.0)),
+       mask=st.integers(0, 255), seq=st.integers(0, 255), ids=st.tuples(*[st.integers(0, 255)] * 4),
+       boot=st.integers(0, 2**32 - 1))
+def test_compiled_setpoint_frame_equals_the_python_packing(q, kind, thrust, mask, seq, ids,
+                                                           boot):
+    """Byte for byte where the compiled packer answers; where it declines (None), the Python
+    packs or raises as before. It answers every finite, non-zero, unsigned case of the loop."""
+    qv = {"tuple": tuple(q), "list": list(q), "array": np.array(q, dtype=np.float64)}[kind]
+    sys_id, comp_id, tsys, tcomp = ids
+    got = compiled.attitude_target_frame(qv, thrust, mask, seq, sys_id, comp_id, boot, tsys,
+                                         tcomp)
+    ref = _python_frame(qv, thrust, mask, seq, sys_id, comp_id, boot, tsys, tcomp)
+    if got is not None:
+        assert ref == ("ok", got)
+        event("compiled")
+        return
+    event(f"python ({ref[0]})")
+    finite = all(map(math.isfinite, q)) and math.isfinite(thrust)
+    norm = math.sqrt(sum(v * v for v in q)) if finite else 0.0
+    # declined only where the Python raises, or for type_mask 0 (trailing-zero stripping)
+    assert ref[0] == "error" or mask == 0 or not finite or norm < 1e-6 or mask & 32
+
+
+@needs_c
+def test_compiled_setpoint_frame_declines_what_python_decides():
+    q = (0.9, 0.1, -0.2, 0.3)
+    pack = compiled.attitude_target_frame
+    assert pack(q, 0.5, 7, 0, 1, 191, 0, 1, 1) is not None
+    for args in [((1.0, 0.0, 0.0), 0.5, 7), ((1.0, 0.0, 0.0, 0.0, 0.0), 0.5, 7),
+                 (np.array(q, dtype=np.float32), 0.5, 7), (np.array([q]), 0.5, 7),
+                 ((np.float64(1.0), 0.0, 0.0, 0.0), 0.5, 7), (("1", 0, 0, 0), 0.5, 7),
+                 (q, "0.5", 7), (q, 0.5, 0), (q, 0.5, 32 | 7), (q, 0.5, 256), (q, 0.5, -1),
+                 ((0.0, 0.0, 0.0, 1e-7), 0.5, 7), ((math.nan, 0, 0, 0), 0.5, 7),
+                 (q, math.inf, 7), (None, 0.5, 7)]:
+        assert pack(*args, 0, 1, 191, 0, 1, 1) is None, args
+    assert pack(q, 0.5, 7, 256, 1, 191, 0, 1, 1) is None            # seq out of range
+    assert pack(q, 0.5, 7, 0, 1, 191, 2**32, 1, 1) is None          # time_boot_ms
+    assert pack(q, 0.5, 7, 0, 1, 191, -1, 1, 1) is None
+    with pytest.raises(TypeError):
+        pack(q, 0.5, 7)
+    # ints are floats to float(): [1, 0, 0, 0] packs as (1.0, 0.0, 0.0, 0.0)
+    assert pack([1, 0, 0, 0], 1, 7, 3, 1, 191, 9, 1, 1) == \
+        _python_frame([1, 0, 0, 0], 1, 7, 3, 1, 191, 9, 1, 1)[1]
