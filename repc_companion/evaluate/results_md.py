@@ -16,9 +16,14 @@ def _mean(xs):
     return sum(xs) / len(xs) if xs else None
 
 
+def _cell(value) -> str:
+    """A table cell's text: a ``|`` in it (``|y|``) is escaped, or it would split the cell."""
+    return str(value).replace("|", "\\|")
+
+
 def _table(head: list[str], rows: list[list]) -> list[str]:
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    return [*out, *("| " + " | ".join(str(c) for c in r) + " |" for r in rows), ""]
+    out = ["| " + " | ".join(map(_cell, head)) + " |", "|" + "---|" * len(head)]
+    return [*out, *("| " + " | ".join(map(_cell, r)) + " |" for r in rows), ""]
 
 
 def _section(title: str, intro: str, head: list[str], rows: list[list]) -> list[str]:
