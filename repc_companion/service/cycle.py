@@ -21,6 +21,7 @@ from repc_companion.control.robust_epc import Estimate, RobustEPC, Status
 from repc_companion.link.codec import Heartbeat, Odometry
 from repc_companion.link.measurement_noise import measurement_noise_from_odometry
 from repc_companion.mission import with_takeoff
+from repc_companion.service import estimate_native as _estimate_native
 from repc_companion.service.supervisor import (
     Command,
     ControllerStatus,
@@ -107,7 +108,19 @@ class ControlCycle:
     def _estimate(self, odom: Odometry):
         """Controller state [p, v] (6,) or [p, v, a] (9,) with the lag model, its covariance
         (n, n), the measurement noise V (6, 6), whether the covariance is usable and whether
-        the state is finite. Few numpy calls: this runs between the sample and the setpoint."""
+        the state is finite. One compiled call for the decoders' Odometry
+        (``estimate_native``); :meth:`_estimate_py`, the reference, for anything else."""
+        fast = _estimate_native.fast
+        if fast is not None:
+            r = fast(odom, self._a_filt, self._cov_template, self.ctrl.model.n, self.s.noise,
+                     False)
+            if r is not None:
+                return r
+        return self._estimate_py(odom)
+
+    def _estimate_py(self, odom: Odometry):
+        """:meth:`_estimate` in Python (the reference of ``service._estimate``). Few numpy
+        calls: this runs between the sample and the setpoint."""
         n = self.ctrl.model.n
         xs = odom.pos_ned_m.tolist() + odom.vel_ned_m_s.tolist()
         if n > 6:
