@@ -11,10 +11,11 @@ $(VPY):
 	$(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 
-# setup.py builds the optional C kernels (adaptation/, control/, link/): a change reinstalls.
+# setup.py builds the optional C kernels (adaptation/, control/, link/, vehicle/, service/): a
+# change reinstalls.
 $(STAMP): $(VPY) pyproject.toml setup.py repc_companion/adaptation/_kernels.c \
           repc_companion/control/_tube_kernel.c repc_companion/link/_odometry.c \
-          repc_companion/vehicle/_setpoint.c
+          repc_companion/vehicle/_setpoint.c repc_companion/service/_estimate.c
 	$(VPY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 

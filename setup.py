@@ -2,7 +2,8 @@
 
 ``repc_companion.adaptation._kernels`` is a plain CPython C extension (no numpy C API). It is
 optional: without a C compiler the package still installs and the numpy learners run. So are
-``control._tube_kernel``, ``link._odometry`` and ``vehicle._setpoint`` (Python/numpy fallbacks).
+``control._tube_kernel``, ``link._odometry``, ``vehicle._setpoint`` and ``service._estimate``
+(Python/numpy fallbacks).
 """
 
 import sys
@@ -41,6 +42,15 @@ setup(
         Extension(
             "repc_companion.vehicle._setpoint",
             sources=["repc_companion/vehicle/_setpoint.c"],
+            extra_compile_args=_FLAGS + ([] if sys.platform == "win32"
+                                         else ["-ffp-contract=off"]),
+            optional=True,
+        ),
+        # service/: the loop's state estimate (x, cov, V) in one call, the Python reference's
+        # arithmetic (no FMA contraction); Python fallback in cycle.py / estimate_native.py.
+        Extension(
+            "repc_companion.service._estimate",
+            sources=["repc_companion/service/_estimate.c"],
             extra_compile_args=_FLAGS + ([] if sys.platform == "win32"
                                          else ["-ffp-contract=off"]),
             optional=True,
