@@ -196,14 +196,13 @@ class CompanionApp:
         return (state_slot.value.time_usec * 1e-6 + (t_start - state_slot.t_rx_s)
                 - self._hb_t_ap)
 
-    def _now(self, odom_slot, arrival: bool) -> float:
+    def _now(self, odom_slot, arrival: bool, mono: float) -> float:
         """Supervisor/mission clock. Deadline mode: monotonic. State mode: the autopilot
         clock, so that simulated time rules in lockstep: on a cycle triggered by a sample, the
         sample's own time (the reference is evaluated where the estimate is); on a fallback
         cycle, the sample's time plus the wall time since it arrived. Telemetry and the
         flight log always carry the autopilot clock, which lines up with the autopilot's (and
-        the plant's truth) logs."""
-        mono = time.monotonic()
+        the plant's truth) logs. ``mono``: the cycle's start (monotonic s)."""
         if odom_slot is not None:
             t_ap = odom_slot.value.time_usec * 1e-6
             if not arrival:
@@ -222,13 +221,8 @@ class CompanionApp:
         odom_slot = self.source.latest(conn)
         if arrival and odom_slot is not None:
             deadline = odom_slot.t_rx_s
-        if deadline is not None:
-            late = (t_start - deadline) * 1e3
-            self.late_ms.add(late)
-            if late > self.s.loop.deadline_miss_ms:
-                self.deadline_misses += 1
         hb_slot = conn.latest(codec.Heartbeat)
-        now = self._now(odom_slot, arrival)
+        now = self._now(odom_slot, arrival, t_start)
         if hb_slot is not None and hb_slot.value.flavour != self.s.supervisor.autopilot:
             # Mode numbers differ per flavour (PX4's OFFBOARD request is ArduCopter's RTL):
             # an autopilot of the other flavour is never commanded (treated as absent).
@@ -244,9 +238,7 @@ class CompanionApp:
             odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,
             heartbeat=hb_slot.value if hb_slot else None,
             heartbeat_age_s=self._heartbeat_age(hb_slot, odom_slot, t_start),
-            acked=frozenset(self._acked), rejected=frozenset(self._rejected))
-        self._acked.clear()
-        self._rejected.clear()
+            acked=_frozen(self._acked), rejected=_frozen(self._rejected))
         out = self.cycle.run(now, inp)
         t_out = time.monotonic()
         if out.setpoint is not None:
@@ -258,6 +250,11 @@ class CompanionApp:
         t_sent = time.monotonic()
         if self.quiet is not None:
             self._open_quiet(deadline, odom_slot if arrival else None, t_sent)
+        if deadline is not None:        # (booked after the send: off the latency path)
+            late = (t_start - deadline) * 1e3
+            self.late_ms.add(late)
+            if late > self.s.loop.deadline_miss_ms:
+                self.deadline_misses += 1
         self.cycle.after_send()
         if out.command is not None:
             self._send_command(out.command)
@@ -554,6 +551,19 @@ class CompanionApp:
                 "link": self.conn.counters.as_dict() if self.conn is not None else {},
                 "telemetry": self.pub.status() if self.pub is not None else {},
                 "cpu_s": time.process_time()}
+
+
+_NONE = frozenset()
+
+
+def _frozen(pending: set) -> frozenset:
+    """The acknowledgements gathered since the last cycle, handed over (``pending`` empty
+    after); mostly none, then no new object."""
+    if not pending:
+        return _NONE
+    out = frozenset(pending)
+    pending.clear()
+    return out
 
 
 def _release(fut: asyncio.Future) -> None:

@@ -41,7 +41,7 @@ _BAD = {Status.BAD_ESTIMATE, Status.SOLVER_FAILED}
 _LEARNING_STATES = frozenset({State.TAKEOFF, State.MISSION})
 
 
-@dataclass
+@dataclass(slots=True)
 class CycleInputs:
     """What the link layer has, for one cycle. Ages in s (None: never received)."""
 
@@ -53,7 +53,7 @@ class CycleInputs:
     rejected: frozenset = frozenset()
 
 
-@dataclass
+@dataclass(slots=True)
 class CycleOutput:
     setpoint: tuple[np.ndarray, float] | None      # (q_wxyz (4,), thrust_norm) or None
     command: Command | None
