@@ -31,7 +31,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define ODOMETRY_API 3
+#define ODOMETRY_API 4
 
 #define HEADER_LEN 10
 #define PAYLOAD_LEN 233 /* "<Qfff4fffffff21f21fBBBBb" */
@@ -422,6 +422,158 @@ static PyObject *configure(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* ---- a whole datagram: frames.split_frames + the checks of frames.decode_frame ---- */
+
+/* split_frames kinds and decode_frame statuses (frames.py; configure checks them) */
+enum { K_V2, K_V1, K_GARBAGE, K_TRUNCATED };
+enum { S_DECODED, S_NOT_HOT, S_BAD_CRC, S_BAD_FLAGS, S_DEFERRED, S_CHECKED };
+#define MAX_HOT 16
+static long hot_ids[MAX_HOT], hot_extra[MAX_HOT];
+static int n_hot = 0;
+
+/* append (kind, a, b, status or None, value or None) to list; value's reference is taken */
+static int chunk(PyObject *list, int kind, Py_ssize_t a, Py_ssize_t b, int status,
+                 PyObject *value)
+{
+    PyObject *u = PyTuple_New(5);
+    if (u == NULL) {
+        Py_XDECREF(value);
+        return -1;
+    }
+    PyObject *items[4] = {PyLong_FromLong(kind), PyLong_FromSsize_t(a), PyLong_FromSsize_t(b),
+                          status < 0 ? Py_NewRef(Py_None) : PyLong_FromLong(status)};
+    int bad = 0;
+    for (int k = 0; k < 4; k++) {
+        bad |= items[k] == NULL;
+        PyTuple_SET_ITEM(u, k, items[k] != NULL ? items[k] : Py_NewRef(Py_None));
+    }
+    PyTuple_SET_ITEM(u, 4, value != NULL ? value : Py_NewRef(Py_None));
+    int rc = bad ? -1 : PyList_Append(list, u);
+    Py_DECREF(u);
+    return rc;
+}
+
+static PyObject *set_hot(PyObject *self, PyObject *hot)
+{
+    (void)self;
+    if (!PyTuple_Check(hot) || PyTuple_GET_SIZE(hot) < 1 || PyTuple_GET_SIZE(hot) > MAX_HOT) {
+        PyErr_SetString(PyExc_ValueError, "set_hot: a tuple of 1..16 (id, crc_extra) pairs");
+        return NULL;
+    }
+    Py_ssize_t nh = PyTuple_GET_SIZE(hot);
+    long ids[MAX_HOT], ex[MAX_HOT];
+    for (Py_ssize_t k = 0; k < nh; k++) {
+        if (!PyArg_ParseTuple(PyTuple_GET_ITEM(hot, k), "ll", &ids[k], &ex[k]))
+            return NULL;
+        if (ids[k] < 0 || ids[k] > 0xFFFFFF || ex[k] < 0 || ex[k] > 255) {
+            PyErr_SetString(PyExc_ValueError, "set_hot: bad (message id, crc_extra)");
+            return NULL;
+        }
+    }
+    for (Py_ssize_t k = 0; k < nh; k++) {
+        hot_ids[k] = ids[k];
+        hot_extra[k] = ex[k];
+    }
+    n_hot = (int)nh;
+    Py_RETURN_NONE;
+}
+
+/* scan_datagram(data, build_odometry) -> [(kind, start, end, status, value)], or None when
+ * data is not bytes. The chunks of frames.split_frames; for a MAVLink 2 frame the status of
+ * frames.decode_frame's checks (NOT_HOT, BAD_FLAGS, BAD_CRC) or CHECKED (a hot message whose
+ * flags and CRC are good: decode_checked builds it), and DECODED with the Odometry when
+ * build_odometry and odometry() builds it; status None for the other kinds. */
+static PyObject *scan_datagram(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "scan_datagram(data, build_odometry)");
+        return NULL;
+    }
+    if (odo_type == NULL || n_hot == 0) {
+        PyErr_SetString(PyExc_RuntimeError, "scan_datagram: configure() and set_hot() were not called");
+        return NULL;
+    }
+    if (!PyBytes_CheckExact(args[0]))
+        Py_RETURN_NONE;
+    int build_odo = PyObject_IsTrue(args[1]);
+    if (build_odo < 0)
+        return NULL;
+    const unsigned char *d = (const unsigned char *)PyBytes_AS_STRING(args[0]);
+    Py_ssize_t n = PyBytes_GET_SIZE(args[0]), i = 0;
+    PyObject *out = PyList_New(0);
+    if (out == NULL)
+        return NULL;
+    while (i < n) {
+        unsigned char magic = d[i];
+        if (magic != 0xFD && magic != 0xFE) {
+            Py_ssize_t j = i + 1;
+            while (j < n && d[j] != 0xFD && d[j] != 0xFE)
+                j++;
+            if (chunk(out, K_GARBAGE, i, j, -1, NULL) < 0)
+                goto fail;
+            i = j;
+            continue;
+        }
+        if (n - i < 3) {
+            if (chunk(out, K_TRUNCATED, i, n, -1, NULL) < 0)
+                goto fail;
+            break;
+        }
+        int v2 = magic == 0xFD;
+        Py_ssize_t end = v2 ? i + HEADER_LEN + 2 + d[i + 1] + ((d[i + 2] & 1) ? 13 : 0)
+                            : i + 6 + 2 + d[i + 1];
+        if (end > n) {
+            if (chunk(out, K_TRUNCATED, i, n, -1, NULL) < 0)
+                goto fail;
+            break;
+        }
+        if (!v2) {
+            if (chunk(out, K_V1, i, end, -1, NULL) < 0)
+                goto fail;
+            i = end;
+            continue;
+        }
+        const unsigned char *f = d + i;
+        long mid = f[7] | f[8] << 8 | (long)f[9] << 16;
+        int h = -1;
+        for (int k = 0; k < n_hot; k++)
+            if (hot_ids[k] == mid)
+                h = k;
+        int status;
+        PyObject *value = NULL;
+        if (h < 0) {
+            status = S_NOT_HOT;
+        } else if (f[2] & ~1) {
+            status = S_BAD_FLAGS;
+        } else {
+            Py_ssize_t stop = HEADER_LEN + f[1];
+            if (crc_x25(f + 1, stop - 1, (unsigned char)hot_extra[h]) !=
+                (f[stop] | f[stop + 1] << 8)) {
+                status = S_BAD_CRC;
+            } else {
+                status = S_CHECKED;
+                if (mid == MSG_ID && build_odo) {
+                    value = build(d, i, n);
+                    if (value == NULL)
+                        goto fail;
+                    if (value == Py_None)
+                        Py_CLEAR(value);   /* the Python builder decides */
+                    else
+                        status = S_DECODED;
+                }
+            }
+        }
+        if (chunk(out, K_V2, i, end, status, value) < 0)
+            goto fail;
+        i = end;
+    }
+    return out;
+fail:
+    Py_DECREF(out);
+    return NULL;
+}
+
 /* ---- SET_ATTITUDE_TARGET (82) out: the frame frames.set_attitude_target_frame packs ---- */
 
 #define SAT_ID 82
@@ -566,6 +718,9 @@ static PyMethodDef methods[] = {
     {"odometry_datagram", odometry_datagram, METH_O,
      "odometry_datagram(data) -> codec.Odometry, or None: data is not exactly one unsigned\n"
      "MAVLink 2 ODOMETRY frame with a good CRC that odometry() builds (the generic path's)"},
+    {"scan_datagram", (PyCFunction)(void (*)(void))scan_datagram, METH_FASTCALL,
+     "scan_datagram(data, build_odometry) -> [(kind, start, end, status, value)] or None:\n"
+     "frames.split_frames with frames.decode_frame's checks per MAVLink 2 frame"},
     {"attitude_target_frame", (PyCFunction)(void (*)(void))attitude_target_frame,
      METH_FASTCALL,
      "attitude_target_frame(q, thrust_norm, type_mask, seq, src_system, src_component,\n"
@@ -573,6 +728,8 @@ static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS,
      "configure(cls, fields, frombuffer, infos, nan, crc_extra, sat_crc_extra): the objects\n"
      "odometry() builds with, ODOMETRY's and SET_ATTITUDE_TARGET's CRC_EXTRA"},
+    {"set_hot", set_hot, METH_O,
+     "set_hot(pairs): the (message id, crc_extra) of frames.decode_frame's hot messages"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -620,6 +777,7 @@ PyMODINIT_FUNC PyInit__odometry(void)
         PyModule_AddIntConstant(m, "PAYLOAD_LEN", PAYLOAD_LEN) < 0 ||
         PyModule_AddIntConstant(m, "MSG_ID", MSG_ID) < 0 ||
         PyModule_AddIntConstant(m, "SAT_ID", SAT_ID) < 0 ||
+        PyModule_AddIntConstant(m, "STATUS_CHECKED", S_CHECKED) < 0 ||
         PyModule_AddIntConstant(m, "SAT_LEN", SAT_LEN) < 0 ||
         PyModule_AddIntConstant(m, "HOST_LITTLE_ENDIAN", host_little_endian()) < 0) {
         Py_DECREF(m);

@@ -388,13 +388,19 @@ class MavlinkConnection:
                 mav.total_bytes_received += len(data)
                 mav.total_packets_received += 1
                 return 1
-        chunks = frames.split_frames(data)
+        scan = frames.scan()  # framing and checks in C (None: in Python, per frame below)
+        chunks = scan(data, self._odometry_eager) if scan is not None else None
+        if chunks is None:
+            chunks = [(kind, a, b, None, None) for kind, a, b in frames.split_frames(data)]
         handed = handed_bytes = errors = 0  # frames and bytes for pymavlink, malformed of ours
         seqs: list[int] = []  # our frames, for the sequence statistics (after the listeners)
-        for kind, a, b in chunks:
+        for kind, a, b, status, value in chunks:
             if kind == frames.V2:
                 try:
-                    status, value = frames.decode_frame(data, a, self._defer_ids)
+                    if status is None:
+                        status, value = frames.decode_frame(data, a, self._defer_ids)
+                    elif status == frames.CHECKED:
+                        status, value = frames.decode_checked(data, a, self._defer_ids)
                 except Exception as e:  # DecodeError or a broken field: never into the loop
                     c.received += 1
                     c.decode_errors += 1

@@ -52,6 +52,8 @@ IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED  # 1
 V2, V1, GARBAGE, TRUNCATED = range(4)
 # decode_frame statuses
 DECODED, NOT_HOT, BAD_CRC, BAD_FLAGS, DEFERRED = range(5)
+# a scanned frame (link._odometry.scan_datagram): hot, flags and CRC good (decode_checked)
+CHECKED = 5
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -199,6 +201,28 @@ _ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
 
 #: Message ids :func:`decode_frame` decodes itself.
 HOT_MESSAGE_IDS = frozenset(_HOT)
+
+
+def _compiled_scan():
+    """``scan(data, build_odometry)`` of the compiled builder (``link._odometry``): the chunks
+    of :func:`split_frames` as (kind, start, end, status, value), a MAVLink 2 frame with
+    :func:`decode_frame`'s check (NOT_HOT, BAD_FLAGS, BAD_CRC; CHECKED when they pass, DECODED
+    with the Odometry it built), None for the other kinds; or None when not built."""
+    mod = _odometry_native.compiled
+    if mod is None or (V2, V1, GARBAGE, TRUNCATED) != (0, 1, 2, 3) or \
+            (DECODED, NOT_HOT, BAD_CRC, BAD_FLAGS, CHECKED) != (0, 1, 2, 3, mod.STATUS_CHECKED):
+        return None
+    mod.set_hot(tuple((mid, spec[0][0]) for mid, spec in _HOT.items()))
+    return mod.scan_datagram
+
+
+_SCAN = _compiled_scan()
+
+
+def scan():
+    """The compiled datagram scan while the compiled builder is selected
+    (``odometry_native.select``), else None (:func:`split_frames` and :func:`decode_frame`)."""
+    return _SCAN if _odometry_native.fast is not None else None
 #: The codec class of each hot message id.
 HOT_CLASSES: dict[int, type] = {mid: spec[5] for mid, spec in _HOT.items()}
 
@@ -238,7 +262,7 @@ def decode_frame(data: bytes, start: int, defer: frozenset[int] = frozenset()
         return NOT_HOT, None
     if data[start + 2] & ~IFLAG_SIGNED:
         return BAD_FLAGS, None
-    crc_extra, size, unpacker, get, build, _cls = spec
+    crc_extra = spec[0]
     mlen = data[start + 1]
     stop = start + HEADER_LEN_V2 + mlen
     if _mcrf4xx(data[start + 1:stop] + crc_extra) != data[stop] | data[stop + 1] << 8:
@@ -249,6 +273,22 @@ def decode_frame(data: bytes, start: int, defer: frozenset[int] = frozenset()
             value = fast(data, start)
             if value is not None:
                 return DECODED, value
+    return _unpack(data, start, mid, spec, defer)
+
+
+def decode_checked(data: bytes, start: int, defer: frozenset[int] = frozenset()
+                   ) -> tuple[int, object]:
+    """:func:`decode_frame` for a hot MAVLink 2 frame whose flags and CRC were checked
+    (``CHECKED`` by :data:`scan`, which also tried the compiled ODOMETRY builder): DECODED or
+    DEFERRED, raising what decode_frame raises."""
+    mid = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+    return _unpack(data, start, mid, _HOT[mid], defer)
+
+
+def _unpack(data: bytes, start: int, mid: int, spec: tuple, defer: frozenset[int]):
+    _crc_extra, size, unpacker, get, build, _cls = spec
+    mlen = data[start + 1]
+    stop = start + HEADER_LEN_V2 + mlen
     if mlen >= size:
         t = unpacker.unpack_from(data, start + HEADER_LEN_V2)
     else:  # trailing zeros were stripped by the sender

@@ -40,7 +40,7 @@ from repc_companion.native import OptionalKernel
 from . import codec, covariance
 from ._mav import mavlink
 
-API = 3  # the argument lists called here (ODOMETRY_API in _odometry.c)
+API = 4  # the argument lists called here (ODOMETRY_API in _odometry.c)
 ENV_VAR = "REPC_LINK_KERNELS"
 IMPLS = ("auto", "c", "python")
 _FORCE_PYTHON = ("python", "numpy")

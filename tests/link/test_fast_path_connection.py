@@ -142,7 +142,15 @@ def _pymavlink_stats(conn):
             m.total_bytes_received, m.total_receive_errors, set(f.clients))
 
 
-def test_fast_path_equals_pymavlink_reader_on_mixed_datagrams():
+@pytest.fixture(params=["auto", "python"])
+def link_kernels(request):
+    """The compiled framing, ODOMETRY builder and packer (when built), then the Python ones."""
+    odometry_native.select(request.param)
+    yield request.param
+    odometry_native.select()
+
+
+def test_fast_path_equals_pymavlink_reader_on_mixed_datagrams(link_kernels):
     async def main():
         async with pair() as (fast, slow):
             assert fast._datagram_port is not None and slow._datagram_port is None
@@ -217,7 +225,7 @@ def test_a_state_sample_alone_in_its_datagram_takes_the_compiled_datagram_path(m
     assert sum(built) == 3
 
 
-def test_deferred_decoding_gives_the_same_counters_slots_and_statistics():
+def test_deferred_decoding_gives_the_same_counters_slots_and_statistics(link_kernels):
     """set_eager({Odometry}): the other hot messages are built after the read-done callbacks,
     with the same end result as decoding everything at once (a broken one included)."""
     async def main():
@@ -375,7 +383,7 @@ def _reference_frame(conn, sent):
         sent.time_boot_ms).pack(tx)
 
 
-def test_udpin_peer_learned_and_setpoint_sent_back_byte_identical():
+def test_udpin_peer_learned_and_setpoint_sent_back_byte_identical(link_kernels):
     async def main():
         conn = MavlinkConnection("udpin:127.0.0.1:0", source_system=1, heartbeat_hz=0)
         peer = Peer()

@@ -449,3 +449,103 @@ def test_compiled_setpoint_frame_declines_what_python_decides():
     # ints are floats to float(): [1, 0, 0, 0] packs as (1.0, 0.0, 0.0, 0.0)
     assert pack([1, 0, 0, 0], 1, 7, 3, 1, 191, 9, 1, 1) == \
         _python_frame([1, 0, 0, 0], 1, 7, 3, 1, 191, 9, 1, 1)[1]
+
+
+# --------------------------------------------------------------------------- datagram scan
+
+
+_HOT_MSGS = {
+    "odo": lambda i: frame(_px4_like(), seq=i),
+    "odo_psd": lambda i: frame(_px4_like(pose_off=bits(0.001)), seq=i),  # needs the PSD test
+    "odo_flu": lambda i: frame(_px4_like(frame_id=21), seq=i),           # DecodeError
+    "att": lambda i: frames.frame_v2(
+        31, bytes([mavlink.MAVLink_attitude_quaternion_message.crc_extra]),
+        struct.pack("<I7f", 5, 1, 0, 0, 0, 0.1, 0.2, 0.3), i, 1, 1),
+    "hb": lambda i: frames.frame_v2(0, bytes([mavlink.MAVLink_heartbeat_message.crc_extra]),
+                                    struct.pack("<IBBBBB", 6 << 16, 2, 12, 129, 4, 3), i, 1, 1),
+    "unknown": lambda i: frames.frame_v2(59999, b"\x00", b"\x07\x08", i, 1, 1),
+    "v1": lambda i: bytes([0xFE, 2, i, 1, 1, 2]) + b"\x01\x02" + b"\x00\x00",
+    "garbage": lambda i: b"\x00\x01garbage",
+}
+
+
+def _mutate(buf: bytes, how: str) -> bytes:
+    b = bytearray(buf)
+    if how == "crc":
+        b[-1] ^= 0x55
+    elif how == "flags":
+        b[2] = 0x04
+    elif how == "signed":        # the signature block follows (13 bytes, not verified here)
+        b[2] = frames.IFLAG_SIGNED
+        b += bytes(13)
+    return bytes(b)
+
+
+@needs_c
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(pieces=st.lists(st.tuples(st.sampled_from(sorted(_HOT_MSGS)),
+                                 st.sampled_from(["", "", "crc", "flags", "signed"])),
+                       min_size=1, max_size=6),
+       cut=st.one_of(st.none(), st.integers(1, 40)), build=st.booleans())
+def test_datagram_scan_equals_split_frames_and_decode_frame(pieces, cut, build):
+    parts = []
+    for i, (name, how) in enumerate(pieces):
+        p = _HOT_MSGS[name](i)
+        parts.append(_mutate(p, how) if how and name not in ("v1", "garbage") else p)
+    data = b"".join(parts)
+    if cut is not None:                      # a truncated last frame
+        data = data[:max(1, len(data) - cut)]
+    scan = frames.scan()
+    assert scan is not None
+    got = scan(data, build)
+    ref = frames.split_frames(data)
+    assert [(k, a, b) for k, a, b, _s, _v in got] == ref
+    defer = frozenset() if build else frozenset({ODO.id})
+    odometry_native.fast = compiled.odometry
+    for kind, a, _b, status, value in got:
+        if kind != frames.V2:
+            assert status is None and value is None
+            continue
+        try:
+            want = frames.decode_frame(data, a, defer)
+        except codec.DecodeError as e:
+            want = ("error", str(e))
+        if status == frames.CHECKED:
+            assert value is None
+            try:
+                status, value = frames.decode_checked(data, a, defer)
+            except codec.DecodeError as e:
+                status, value = "error", str(e)
+        assert status == want[0]
+        if status == frames.DECODED:
+            assert_same(value, want[1])
+        elif status == frames.DEFERRED:
+            assert value[0] is want[1][0] and len(value[1]) == len(want[1][1])
+            built = []
+            for build_fn, args in (value, want[1]):
+                try:
+                    built.append(build_fn(*args))
+                except codec.DecodeError as e:
+                    built.append(str(e))
+            if isinstance(built[0], str):
+                assert built[0] == built[1]
+            else:
+                assert_same(*built)
+        elif status == "error":
+            assert value == want[1]
+        else:
+            assert value is None and want[1] is None
+        event(f"status {status}")
+
+
+@needs_c
+def test_datagram_scan_builds_the_state_sample_and_follows_the_selection(monkeypatch):
+    data = _HOT_MSGS["att"](0) + _HOT_MSGS["odo"](1)
+    got = frames.scan()(data, True)
+    assert [s for *_x, s, _v in got] == [frames.CHECKED, frames.DECODED]
+    assert_same(got[1][4], compiled_or_none(data, got[1][1]))
+    assert frames.scan()(data, False)[1][3] == frames.CHECKED     # deferred: not built
+    assert frames.scan()(bytearray(data), True) is None           # not bytes: Python path
+    monkeypatch.setenv(odometry_native.ENV_VAR, "python")
+    odometry_native.select()
+    assert frames.scan() is None
