@@ -239,8 +239,8 @@ def decode_frame(data: bytes, start: int, defer: frozenset[int] = frozenset()
     :func:`split_frames`) when it is a hot message.
 
     ``defer``: hot message ids whose dataclass is built later (the expensive part): their
-    frame is checked (flags, CRC) and unpacked now, and :data:`DEFERRED` hands back the
-    builder and its arguments.
+    frame is checked (flags, CRC) now, and :data:`DEFERRED` hands back the builder and its
+    arguments (unpacking and building).
 
     Returns
     -------
@@ -286,16 +286,21 @@ def decode_checked(data: bytes, start: int, defer: frozenset[int] = frozenset()
 
 
 def _unpack(data: bytes, start: int, mid: int, spec: tuple, defer: frozenset[int]):
+    if mid in defer:
+        return DEFERRED, (_build, (data, start, spec))
+    return DECODED, _build(data, start, spec)
+
+
+def _build(data: bytes, start: int, spec: tuple):
+    """The codec value of a checked hot frame at ``data[start]`` (payload zero-extended)."""
     _crc_extra, size, unpacker, get, build, _cls = spec
     mlen = data[start + 1]
-    stop = start + HEADER_LEN_V2 + mlen
     if mlen >= size:
         t = unpacker.unpack_from(data, start + HEADER_LEN_V2)
     else:  # trailing zeros were stripped by the sender
-        t = unpacker.unpack(data[start + HEADER_LEN_V2:stop] + bytes(size - mlen))
-    if mid in defer:
-        return DEFERRED, (build, (*get(t), data[start + 5], data[start + 6]))
-    return DECODED, build(*get(t), data[start + 5], data[start + 6])
+        t = unpacker.unpack(data[start + HEADER_LEN_V2:start + HEADER_LEN_V2 + mlen]
+                            + bytes(size - mlen))
+    return build(*get(t), data[start + 5], data[start + 6])
 
 
 # --------------------------------------------------------------------------- sending

@@ -312,8 +312,11 @@ def test_deferred_odometry_keeps_the_python_builder():
     buf = frame(_px4_like())
     odometry_native.fast = compiled.odometry
     status, (build, args) = frames.decode_frame(buf, 0, frozenset({ODO.id}))
-    assert status == frames.DEFERRED and build is codec.odometry_from_fields
+    assert status == frames.DEFERRED
+    calls = []
+    odometry_native.fast = lambda *a: calls.append(a)        # the compiled one: never called
     assert_same(build(*args), compiled_or_none(buf))
+    assert calls == []
 
 
 # --------------------------------------------------------------------------- selection
