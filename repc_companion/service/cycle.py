@@ -30,7 +30,7 @@ from repc_companion.service.supervisor import (
     Supervisor,
     SupervisorInputs,
 )
-from repc_companion.vehicle import euler_zyx_to_quat, thrust_vector_to_setpoint
+from repc_companion.vehicle import attitude_thrust_setpoint, euler_zyx_to_quat
 from repc_companion.vehicle.constants import GRAVITY_M_S2
 
 _BAD = {Status.BAD_ESTIMATE, Status.SOLVER_FAILED}
@@ -382,11 +382,11 @@ class ControlCycle:
             self._corr_now = corr
             result = self.ctrl.step(Estimate(x, cov, V), ref, corr, u_ff)
             self.last_result = result
-            sp = thrust_vector_to_setpoint(result.u_applied, self.yaw, self.params, self.curve)
             if dec.controller_degraded:
                 out.setpoint = self.hover_setpoint()
             else:
-                out.setpoint = (sp.q_wxyz, float(sp.thrust_norm))
+                out.setpoint = attitude_thrust_setpoint(result.u_applied, self.yaw,
+                                                        self.params, self.curve)
             self._u_prev = result.u_applied
             self._x_prev = x
             self._look = (x, result.u_applied, cov, V,
@@ -404,7 +404,7 @@ class ControlCycle:
         else:
             self.counts["none"] += 1
         if finite:
-            self._pos_prev = x[:3].copy()
+            self._pos_prev = x[:3]      # (a view: x is this cycle's own array, never written)
         out.result = result
         # The telemetry payloads are built by ``after_send`` (off the latency path).
         self._tel = (out, dec, ref, odom if finite else None, x, cov, inp.odometry_age_s,

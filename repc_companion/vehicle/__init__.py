@@ -3,6 +3,7 @@
 from repc_companion.vehicle.attitude import (
     AttitudeSetpoint,
     attitude_from_body_z,
+    attitude_thrust_setpoint,
     setpoint_to_thrust_vector,
     thrust_vector_to_setpoint,
 )
@@ -42,6 +43,7 @@ __all__ = [
     "ThrustCurve",
     "VehicleParams",
     "attitude_from_body_z",
+    "attitude_thrust_setpoint",
     "euler_zyx_to_quat",
     "quat_conjugate",
     "quat_multiply",

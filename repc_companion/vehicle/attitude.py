@@ -224,16 +224,41 @@ def thrust_vector_to_setpoint(
     and the fallback for everything else, returns.
     """
     curve = params.thrust_curve if curve is None else curve
+    r = _compiled(u_ned_m_s2, yaw_rad, params, curve, zyx_yaw_exact)
+    if r is not None:
+        return AttitudeSetpoint(np.array(r[0]), r[1], r[2], np.array(r[3]), r[4], r[5],
+                                r[6], r[7], r[8])
+    return _thrust_vector_to_setpoint_py(u_ned_m_s2, yaw_rad, params, curve, zyx_yaw_exact)
+
+
+def attitude_thrust_setpoint(
+    u_ned_m_s2: np.ndarray,
+    yaw_rad: float,
+    params: VehicleParams,
+    curve: ThrustCurve | None = None,
+) -> tuple:
+    """``(q_wxyz, thrust_norm)`` of :func:`thrust_vector_to_setpoint`: what the loop sends,
+    without the rest of the ``AttitudeSetpoint`` (q is a 4-tuple of floats on the compiled
+    path, the (4,) array otherwise; the same numbers)."""
+    curve = params.thrust_curve if curve is None else curve
+    r = _compiled(u_ned_m_s2, yaw_rad, params, curve, False)
+    if r is not None:
+        return r[0], r[1]
+    sp = _thrust_vector_to_setpoint_py(u_ned_m_s2, yaw_rad, params, curve, False)
+    return sp.q_wxyz, float(sp.thrust_norm)
+
+
+def _compiled(u_ned_m_s2, yaw_rad, params, curve, zyx_yaw_exact):
+    """The compiled kernel's result tuple for the loop's case (``u`` a float64 ndarray of
+    shape (3,), ``params`` a ``VehicleParams``, ``curve`` a ``ThrustCurve``), or None (the
+    Python reference decides)."""
     fast = _native.fast
     if fast is not None and type(u_ned_m_s2) is np.ndarray and u_ned_m_s2.shape == (3,) \
             and u_ned_m_s2.dtype == np.float64 and type(curve) is ThrustCurve \
             and type(params) is VehicleParams:           # the control loop's case, every cycle
         ux, uy, uz = u_ned_m_s2.tolist()
-        r = fast(ux, uy, uz, yaw_rad, zyx_yaw_exact, _kernel_consts(params, curve))
-        if r is not None:
-            return AttitudeSetpoint(np.array(r[0]), r[1], r[2], np.array(r[3]), r[4], r[5],
-                                    r[6], r[7], r[8])
-    return _thrust_vector_to_setpoint_py(u_ned_m_s2, yaw_rad, params, curve, zyx_yaw_exact)
+        return fast(ux, uy, uz, yaw_rad, zyx_yaw_exact, _kernel_consts(params, curve))
+    return None
 
 
 # (id(params), id(curve)) -> (params, curve, the kernel's constants). The entry holds both

@@ -338,3 +338,25 @@ def test_fresh_interpreter_without_a_usable_extension(prelude, expected):
     out = subprocess.run([sys.executable, "-c", prelude + _FRESH], capture_output=True,
                          text=True, cwd=pathlib.Path(__file__).parents[2], check=True).stdout
     assert out.startswith(expected), out
+
+
+@pytest.mark.parametrize("which", ["c", "python"])
+@settings(max_examples=300, **HYP)
+@given(u=st.lists(any_float, min_size=3, max_size=3), yaw=any_float)
+def test_attitude_thrust_setpoint_is_the_full_setpoints_q_and_thrust(which, u, yaw):
+    """What the loop sends: the (q, thrust_norm) of thrust_vector_to_setpoint, bit for bit,
+    on the compiled path (q a tuple) and the Python one (q the array)."""
+    if which == "c" and compiled is None:
+        pytest.skip(f"not built: {setpoint_native.UNAVAILABLE_REASON}")
+    saved = setpoint_native.fast
+    if which == "python":
+        setpoint_native.fast = None
+    try:
+        u = np.array(u, dtype=np.float64)
+        full = thrust_vector_to_setpoint(u, yaw, QUADROTOR_0_79KG)
+        q, thrust = attitude.attitude_thrust_setpoint(u, yaw, QUADROTOR_0_79KG)
+    finally:
+        setpoint_native.fast = saved
+    assert type(q) is (tuple if which == "c" else np.ndarray)
+    assert np.asarray(q, dtype=np.float64).tobytes() == full.q_wxyz.tobytes()
+    assert struct.pack("<d", thrust) == struct.pack("<d", full.thrust_norm)
