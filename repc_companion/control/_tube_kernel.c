@@ -356,7 +356,7 @@ static PyObject *covariance_check(PyObject *self, PyObject *const *args, Py_ssiz
  * caller runs the numpy step. */
 
 enum { HIT = 0, NOT_OPTIMAL = 1, BAD_COV = -1, OUTSIDE = -2, EMPTY = -3, NO_BOUNDS = -4,
-       EMPTY_TIGHTENED = -5, BAD_COMMAND = -6, BAD_INPUT = -7 };
+       EMPTY_TIGHTENED = -5, BAD_COMMAND = -6, BAD_INPUT = -7, NOT_PLAIN = -8 };
 
 /* lambda = minv r[idx] (dual test), then the primal rows r - cols lambda (active rows
  * excluded); on success u = u_unc - wcols lambda. 1 optimal, 0 not. */
@@ -807,7 +807,8 @@ PyDoc_STRVAR(hit_run_doc,
 "= [mu0 | dx (N+1, n) | du (N, m) | h | gamma | z = [u_unc; r] | u_seq (Nm), u_app (m),\n"
 "projected, saturated | lam (k)].\n"
 "0: the active set is optimal (the command is in buf); 1: not optimal (mu0 .. z valid);\n"
-"negative: a case the numpy step treats (nothing valid).");
+"negative: a case the numpy step treats (nothing valid), -8 among them: an array argument\n"
+"that is not C-contiguous float64 (int64 for idx) of the expected shape.");
 
 static PyObject *hit_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -833,21 +834,38 @@ static PyObject *hit_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     const Py_ssize_t k = d.k > 0 ? d.k : 0;
     const Py_ssize_t base = n + (N + 1) * n + nu + nu + rows + (nu + rows) + (nu + m + 2);
-    /* qt, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols, wcols, buf */
-    const Py_ssize_t size[RUN_NARGS - 1] = {
-        N * 4 * n * n, n, n * n, N * n, n, N * m, m, m, m, k, k * k, rows * k, nu * k,
-        base + k};
+    /* qt, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols, wcols, buf: their
+     * shapes (the numpy step tests shapes, so the same numbers in another shape are its) */
+    const Py_ssize_t shape[RUN_NARGS - 1][4] = {
+        {3, N, 2 * n, 2 * n}, {1, n}, {2, n, n}, {2, N, n}, {1, n}, {2, N, m}, {1, m}, {1, m},
+        {1, m}, {1, k}, {2, k, k}, {2, rows, k}, {2, nu, k}, {1, base + k}};
     const char kind[RUN_NARGS] = "fffffffffifffw";
     Py_buffer bufs[RUN_NARGS - 1];
     const void *ptr[RUN_NARGS - 1] = {0};
     int held = 0, rc = -100;
     for (int i = 0; i < RUN_NARGS - 1; i++) {
-        int ok = kind[i] == 'i' ? get_i64(args[2 + i], &bufs[i], size[i], "int64 argument")
-                                : get_f64(args[2 + i], &bufs[i], size[i], kind[i] == 'w',
+        const Py_ssize_t *sh = shape[i];
+        Py_ssize_t size = 1;
+        for (int j = 1; j <= sh[0]; j++)
+            size *= sh[j];
+        int ok = kind[i] == 'i' ? get_i64(args[2 + i], &bufs[i], size, "int64 argument")
+                                : get_f64(args[2 + i], &bufs[i], size, kind[i] == 'w',
                                           "float64 argument");
+        if (ok == 0) {
+            int same = bufs[i].ndim == sh[0] && bufs[i].shape != NULL;
+            for (int j = 0; same && j < sh[0]; j++)
+                same = bufs[i].shape[j] == sh[j + 1];
+            if (!same) {
+                PyBuffer_Release(&bufs[i]);
+                PyErr_SetString(PyExc_ValueError, "shape");
+                ok = -1;
+            }
+        }
         if (ok < 0) {
-            PyErr_Format(PyExc_ValueError, "hit_run: argument %d has the wrong size or type",
-                         2 + i);
+            /* not a C-contiguous float64 (int64) buffer of the expected size: the numpy step
+             * takes this cycle (the caller no longer tests every array itself) */
+            PyErr_Clear();
+            rc = NOT_PLAIN;
             goto done;
         }
         held = i + 1;
@@ -963,7 +981,7 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 7
+#define TUBE_KERNEL_API 8
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {

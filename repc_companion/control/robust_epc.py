@@ -424,10 +424,9 @@ class RobustEPC:
             if self._ver is None or HitPath.why_not(self) is not None:
                 return None
             hp = self._hit_path = HitPath(self)
-        n, m, N = hp.n, hp.m, hp.N
+        # (the kernel refuses, code -8, an array that is not a C-contiguous float64 of its
+        # shape: the numpy step then takes the cycle)
         x0, cov = estimate.x, estimate.cov
-        if not (_plain(x0, (n,)) and _plain(cov, (n, n)) and _plain(reference, (N, n))):
-            return None
         v = estimate.meas_cov
         if v is None:
             v = self.s.meas_noise
@@ -445,17 +444,11 @@ class RobustEPC:
             rho, u_comp = hp.zero_rho, hp.zero_u
         else:
             rho, u_comp = correction.rho_hat, correction.u_comp
-            if not (_plain(rho, (n,)) and _plain(u_comp, (m,))):
-                return None
         u_star = self.model.nominal_input(x0)
-        if not _plain(u_star, (m,)):
-            return None
         if input_reference is None or not self.s.feedforward:
             u_ff, shift = hp.zero_ff, hp.zero_u       # u_c at every stage
-        elif _plain(input_reference, (N, m)):
-            u_ff, shift = input_reference, u_star     # the kernel forms u_ff - u* + u_c
         else:
-            return None
+            u_ff, shift = input_reference, u_star     # the kernel forms u_ff - u* + u_c
         return hp, (qt, x0, cov, reference, rho, u_ff, shift, u_comp, u_star)
 
     _v_checked = None   # the last read-only measurement noise V that passed the check

@@ -202,7 +202,11 @@ def _warm(tmp_path):
 
 @pytest.mark.parametrize("case", ["nan_state", "bad_cov", "outside", "nan_reference",
                                   "short_reference", "bad_meas_cov", "nan_correction",
-                                  "nan_input_reference", "short_input_reference"])
+                                  "nan_input_reference", "short_input_reference",
+                                  # arrays of another shape, layout or type (kernel code -8)
+                                  "row_state", "list_state", "fortran_cov", "flat_cov",
+                                  "float32_reference", "transposed_reference",
+                                  "column_correction", "transposed_input_reference"])
 def test_cases_the_kernel_hands_back_run_the_numpy_step(tmp_path, case):
     fast, ref, est, r = _warm(tmp_path)
     x, cov, V = est.x.copy(), est.cov.copy(), est.meas_cov
@@ -225,6 +229,23 @@ def test_cases_the_kernel_hands_back_run_the_numpy_step(tmp_path, case):
         u_ff[2, 1] = np.nan
     elif case == "short_input_reference":
         u_ff = _feedforward(fast, r)[:4]
+    elif case == "row_state":
+        x = x[None, :]
+    elif case == "list_state":
+        x = x.tolist()
+    elif case == "fortran_cov":
+        cov = np.asfortranarray(cov + 1e-6 * np.ones_like(cov))   # symmetric, F-ordered
+    elif case == "flat_cov":
+        cov = cov.reshape(-1)
+    elif case == "float32_reference":
+        r = r.astype(np.float32)
+    elif case == "transposed_reference":
+        r = np.ascontiguousarray(r.T)
+    elif case == "transposed_input_reference":
+        u_ff = np.ascontiguousarray(_feedforward(fast, r).T)
+    elif case == "column_correction":
+        from repc_companion.control.correction import ModelCorrection
+        corr = ModelCorrection(np.zeros((x.shape[0], 1)), np.zeros(3))
     else:
         from repc_companion.control.correction import ModelCorrection
         corr = ModelCorrection(np.full(x.shape, np.nan), np.zeros(3))
