@@ -318,13 +318,16 @@ class ControlCycle:
         if odom is not None:
             x, cov, V, cov_ok, finite = self._estimate(odom)
         hb = inp.heartbeat
-        in_offboard = bool(hb is not None and hb.in_offboard)
-        armed = bool(hb is not None and hb.armed)
+        if hb is not self._hb_seen:        # a new heartbeat (1 Hz): its two flags, once
+            self._hb_seen = hb
+            self._hb_flags = (bool(hb is not None and hb.in_offboard),
+                              bool(hb is not None and hb.armed))
+        in_offboard, armed = self._hb_flags
         landed = True
         if finite and self._ground_z is not None:
-            vn, ve, vd = x[3:6].tolist()
-            landed = (x[2] > self._ground_z - 0.15) and math.sqrt(vn * vn + ve * ve
-                                                                  + vd * vd) < 0.3
+            _pn, _pe, pd, vn, ve, vd = x[:6].tolist()
+            landed = (pd > self._ground_z - 0.15) and math.sqrt(vn * vn + ve * ve
+                                                                + vd * vd) < 0.3
         elif finite:
             landed = not armed
         mission_t = None
@@ -414,6 +417,8 @@ class ControlCycle:
     _mission_t_hint = None
     _to_learn = None
     _tel = None
+    _hb_seen = None                 # the last heartbeat seen and its (in_offboard, armed)
+    _hb_flags = (False, False)
 
     def _fill_telemetry(self) -> None:
         """The last cycle's ``state``, ``control`` and ``tube`` payloads (telemetry fields)."""

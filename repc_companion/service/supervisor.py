@@ -549,6 +549,8 @@ class Supervisor:
                 )
 
     def _watch_acks(self, now_s: float, inp: SupervisorInputs, events: list[Event]) -> None:
+        if not (inp.acked or inp.rejected):    # (mostly: nothing new)
+            return
         self._m.acked |= inp.acked
         for cmd in sorted(inp.rejected, key=lambda c: c.value):
             events.append(
