@@ -196,8 +196,10 @@ class CompanionApp:
         return (state_slot.value.time_usec * 1e-6 + (t_start - state_slot.t_rx_s)
                 - self._hb_t_ap)
 
-    def _now(self, odom_slot, arrival: bool, mono: float) -> float:
-        """Supervisor/mission clock. Deadline mode: monotonic. State mode: the autopilot
+    def _now(self, odom_slot, arrival: bool, mono: float, deadline: float | None) -> float:
+        """Supervisor/mission clock. Deadline mode: the cycle's deadline on the monotonic grid
+        (its start if it has none), so that consecutive cycles are one period apart and the
+        next cycle's reference, formed after the send, is the one it uses. State mode: the autopilot
         clock, so that simulated time rules in lockstep: on a cycle triggered by a sample, the
         sample's own time (the reference is evaluated where the estimate is); on a fallback
         cycle, the sample's time plus the wall time since it arrived. Telemetry and the
@@ -209,7 +211,7 @@ class CompanionApp:
                 t_ap += mono - odom_slot.t_rx_s
             self._t_ap = max(self._t_ap, t_ap)
         if self.s.loop.trigger != "state":
-            return mono
+            return mono if deadline is None else deadline
         return self._t_ap
 
     # ------------------------------------------------------------------ one cycle
@@ -222,7 +224,7 @@ class CompanionApp:
         if arrival and odom_slot is not None:
             deadline = odom_slot.t_rx_s
         hb_slot = conn.latest(codec.Heartbeat)
-        now = self._now(odom_slot, arrival, t_start)
+        now = self._now(odom_slot, arrival, t_start, deadline)
         if hb_slot is not None and hb_slot.value.flavour != self.s.supervisor.autopilot:
             # Mode numbers differ per flavour (PX4's OFFBOARD request is ArduCopter's RTL):
             # an autopilot of the other flavour is never commanded (treated as absent).
