@@ -99,3 +99,42 @@ def test_the_learners_learn_only_while_the_vehicle_flies_our_setpoints(tmp_path)
         counts.append(len(learned))
     # the first cycle has no previous transition; LANDING adds nothing; TAKEOFF learns again
     assert counts == [0, 1, 2, 2, 2, 2, 3, 4]
+
+
+def test_cycles_one_period_apart_use_the_reference_formed_after_the_send(tmp_path):
+    """The mission horizon and learned correction of the next cycle are formed after the
+    send for a mission time one period later. A loop whose clock is on that grid (state
+    samples' time; the deadline in deadline mode, service.app._now) uses them; a clock that
+    is off it by the start's lateness recomputes both on the latency path."""
+    from repc_companion.link import codec
+    from repc_companion.service.cycle import CycleInputs
+    from repc_companion.service.supervisor import Decision, Setpoint, State
+
+    def fly(jitter_s):
+        cyc = _cycle(tmp_path)
+        cyc._ground_z = 0.0
+        cyc._start_mission(np.zeros(9))          # from the ground at the origin
+        rows = []
+        real = cyc._mission_rows
+        cyc._mission_rows = lambda t: rows.append(t) or real(t)
+        tri = np.full(21, np.nan)
+        tri[[0, 6, 11, 15, 18, 20]] = 1e-4
+        t0 = cyc.takeoff_s + 1.0
+        per_cycle = []
+        for k in range(12):
+            t = t0 + k * cyc.dt_s + (jitter_s if k % 2 else 0.0)
+            odom = codec.odometry_from_fields(
+                int(1e6 * t), 1, 1, (0.0, -1.8, -1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.5, 0.0),
+                (0.0, 0.0, 0.0), tuple(tri), tuple(tri), 0, 0, 100)
+            cyc.sup.update = lambda now, inp, t=t: Decision(
+                state=State.MISSION, setpoint=Setpoint.CONTROLLER, command=None, events=(),
+                mission_t_s=t)
+            cyc.sup._state = State.MISSION
+            n0 = len(rows)
+            assert cyc.run(t, CycleInputs(odometry=odom, odometry_age_s=0.001)).setpoint
+            per_cycle.append(len(rows) - n0)       # on the latency path
+            cyc.after_send()
+        return per_cycle[1:]
+
+    assert fly(0.0) == [0] * 11                    # on the grid: formed after the send
+    assert fly(0.0007) == [1] * 11                 # 0.7 ms off it every other cycle
