@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import os
+from collections.abc import Callable
 
 IMPLS = ("auto", "c", "numpy")
 
@@ -70,3 +71,45 @@ class OptionalKernel:
         if impl == "c" and reason:
             raise ValueError(f"impl='c' is not available: {reason}")
         return "numpy" if reason else "c"
+
+
+# ---------------------------------------------------------------- Python-fallback fast paths
+# The link's, vehicle's and service's compiled fast paths have Python code (not numpy) as
+# their reference: their switches are "auto" | "c" | "python", and the environment variable
+# forces the fallback with "python" or "numpy" (the value the numpy kernels' switches take).
+
+FALLBACK_IMPLS = ("auto", "c", "python")
+_FORCE_FALLBACK = ("python", "numpy")
+
+
+def fallback_reason(compiled, unavailable_reason: str, env_var: str) -> str:
+    """Empty when ``auto`` runs the compiled module ``compiled``, else the reason (one
+    phrase): not built or stale (``unavailable_reason``), or ``env_var`` forcing Python."""
+    if compiled is None:
+        return unavailable_reason
+    value = os.environ.get(env_var, "").strip().lower()
+    if value in _FORCE_FALLBACK:
+        return f"{env_var}={value}"
+    return ""
+
+
+def choose_compiled(impl: str, reason: Callable[[], str]) -> bool:
+    """Whether a requested ``impl`` runs the compiled module; ``reason()`` is
+    :func:`fallback_reason` (asked unless ``impl`` is "python"). ``c`` raises ValueError when
+    it cannot run (tests and benchmarks that must measure it)."""
+    if impl not in FALLBACK_IMPLS:
+        raise ValueError(f"impl must be one of {', '.join(FALLBACK_IMPLS)}; got {impl!r}")
+    if impl == "python":
+        return False
+    why = reason()
+    if impl == "c" and why:
+        raise ValueError(f"impl='c' is not available: {why}")
+    return not why
+
+
+def describe_choice(running: bool, reason: Callable[[], str]) -> str:
+    """One phrase for benchmarks: "c", or "python (why)"."""
+    if running:
+        return "c"
+    why = reason()
+    return f"python ({why})" if why else "python (selected)"

@@ -28,22 +28,26 @@ environment forces the Python builder; it is read at import and by :func:`select
 from __future__ import annotations
 
 import math
-import os
 import struct
 import types
 from collections.abc import Callable
 
 import numpy as np
 
-from repc_companion.native import OptionalKernel
+from repc_companion.native import (
+    FALLBACK_IMPLS,
+    OptionalKernel,
+    choose_compiled,
+    describe_choice,
+    fallback_reason,
+)
 
 from . import codec, covariance
 from ._mav import mavlink
 
 API = 4  # the argument lists called here (ODOMETRY_API in _odometry.c)
 ENV_VAR = "REPC_LINK_KERNELS"
-IMPLS = ("auto", "c", "python")
-_FORCE_PYTHON = ("python", "numpy")
+IMPLS = FALLBACK_IMPLS
 
 _KERNEL = OptionalKernel("repc_companion.link._odometry", ENV_VAR,
                          "compiled ODOMETRY builder", api=API)
@@ -112,13 +116,8 @@ attitude_target_frame: Callable[..., bytes | None] | None = None
 
 
 def why_not_compiled() -> str:
-    """Empty when ``auto`` runs the compiled builder, else the reason (one phrase)."""
-    if compiled is None:
-        return UNAVAILABLE_REASON
-    value = os.environ.get(ENV_VAR, "").strip().lower()
-    if value in _FORCE_PYTHON:
-        return f"{ENV_VAR}={value}"
-    return ""
+    """Empty when ``auto`` runs the compiled module, else the reason (one phrase)."""
+    return fallback_reason(compiled, UNAVAILABLE_REASON, ENV_VAR)
 
 
 def select(impl: str = "auto") -> str:
@@ -126,26 +125,16 @@ def select(impl: str = "auto") -> str:
     ``"python"``. ``auto``: compiled when built and not disabled by :data:`ENV_VAR`; ``c``
     raises ValueError when it cannot run (tests and benchmarks that must measure it)."""
     global fast, fast_datagram, attitude_target_frame
-    if impl not in IMPLS:
-        raise ValueError(f"impl must be one of {', '.join(IMPLS)}; got {impl!r}")
-    if impl == "python":
-        reason = "python"
-    else:
-        reason = why_not_compiled()
-        if impl == "c" and reason:
-            raise ValueError(f"impl='c' is not available: {reason}")
-    fast = None if reason else compiled.odometry
-    fast_datagram = None if reason else compiled.odometry_datagram
-    attitude_target_frame = None if reason else compiled.attitude_target_frame
-    return "python" if reason else "c"
+    on = choose_compiled(impl, why_not_compiled)
+    fast = compiled.odometry if on else None
+    fast_datagram = compiled.odometry_datagram if on else None
+    attitude_target_frame = compiled.attitude_target_frame if on else None
+    return "c" if on else "python"
 
 
 def describe() -> str:
     """One phrase for benchmarks: which builder the fast path runs now."""
-    if fast is not None:
-        return "c"
-    reason = why_not_compiled()
-    return f"python ({reason})" if reason else "python (selected)"
+    return describe_choice(fast is not None, why_not_compiled)
 
 
 select()

@@ -19,15 +19,19 @@ is read at import and by :func:`select` (not on every call: this is the 100 Hz p
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 
-from repc_companion.native import OptionalKernel
+from repc_companion.native import (
+    FALLBACK_IMPLS,
+    OptionalKernel,
+    choose_compiled,
+    describe_choice,
+    fallback_reason,
+)
 
 API = 2  # the argument list called here (SETPOINT_API in _setpoint.c)
 ENV_VAR = "REPC_VEHICLE_KERNELS"
-IMPLS = ("auto", "c", "python")
-_FORCE_PYTHON = ("python", "numpy")
+IMPLS = FALLBACK_IMPLS
 
 _KERNEL = OptionalKernel("repc_companion.vehicle._setpoint", ENV_VAR,
                          "compiled attitude setpoint", api=API)
@@ -41,13 +45,8 @@ fast: Callable[..., tuple | None] | None = None
 
 
 def why_not_compiled() -> str:
-    """Empty when ``auto`` runs the compiled setpoint, else the reason (one phrase)."""
-    if compiled is None:
-        return UNAVAILABLE_REASON
-    value = os.environ.get(ENV_VAR, "").strip().lower()
-    if value in _FORCE_PYTHON:
-        return f"{ENV_VAR}={value}"
-    return ""
+    """Empty when ``auto`` runs the compiled module, else the reason (one phrase)."""
+    return fallback_reason(compiled, UNAVAILABLE_REASON, ENV_VAR)
 
 
 def select(impl: str = "auto") -> str:
@@ -55,24 +54,14 @@ def select(impl: str = "auto") -> str:
     ``auto``: compiled when built and not disabled by :data:`ENV_VAR`; ``c`` raises
     ValueError when it cannot run (tests and benchmarks that must measure it)."""
     global fast
-    if impl not in IMPLS:
-        raise ValueError(f"impl must be one of {', '.join(IMPLS)}; got {impl!r}")
-    if impl == "python":
-        reason = "python"
-    else:
-        reason = why_not_compiled()
-        if impl == "c" and reason:
-            raise ValueError(f"impl='c' is not available: {reason}")
-    fast = None if reason else compiled.setpoint
-    return "python" if reason else "c"
+    on = choose_compiled(impl, why_not_compiled)
+    fast = compiled.setpoint if on else None
+    return "c" if on else "python"
 
 
 def describe() -> str:
     """One phrase for benchmarks: what the loop's case runs now."""
-    if fast is not None:
-        return "c"
-    reason = why_not_compiled()
-    return f"python ({reason})" if reason else "python (selected)"
+    return describe_choice(fast is not None, why_not_compiled)
 
 
 select()
