@@ -31,7 +31,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define ODOMETRY_API 4
+#define ODOMETRY_API 5
 
 #define HEADER_LEN 10
 #define PAYLOAD_LEN 233 /* "<Qfff4fffffff21f21fBBBBb" */
@@ -240,31 +240,8 @@ static uint16_t crc_x25(const unsigned char *p, Py_ssize_t len, unsigned char ex
     return crc;
 }
 
-static long crc_extra = -1;   /* ODOMETRY's CRC_EXTRA (configure) */
 static long sat_crc_extra = -1;   /* SET_ATTITUDE_TARGET's CRC_EXTRA (configure) */
 #define MSG_ID 331
-
-static PyObject *odometry_datagram(PyObject *self, PyObject *arg)
-{
-    (void)self;
-    if (odo_type == NULL || crc_extra < 0) {
-        PyErr_SetString(PyExc_RuntimeError, "odometry_datagram: configure() was not called");
-        return NULL;
-    }
-    if (!PyBytes_CheckExact(arg))
-        Py_RETURN_NONE;
-    Py_ssize_t n = PyBytes_GET_SIZE(arg);
-    const unsigned char *f = (const unsigned char *)PyBytes_AS_STRING(arg);
-    /* exactly one unsigned MAVLink 2 ODOMETRY frame with a good CRC; anything else (another
-     * message, several frames, garbage, a signature, a bad CRC) is the generic path's */
-    if (n < HEADER_LEN + 2 || f[0] != 0xFD || f[2] != 0 || n != HEADER_LEN + f[1] + 2
-        || (f[7] | f[8] << 8 | f[9] << 16) != MSG_ID)
-        Py_RETURN_NONE;
-    Py_ssize_t stop = HEADER_LEN + f[1];
-    if (crc_x25(f + 1, stop - 1, (unsigned char)crc_extra) != (f[stop] | f[stop + 1] << 8))
-        Py_RETURN_NONE;
-    return build(f, 0, n);
-}
 
 static PyObject *build(const unsigned char *frame, Py_ssize_t start, Py_ssize_t n)
 {
@@ -376,11 +353,11 @@ static PyObject *configure(PyObject *self, PyObject *args)
     (void)self;
     PyObject *cls, *fields, *fb, *info_seq;
     double nan_in;
-    long extra, sat_extra;
-    if (!PyArg_ParseTuple(args, "O!O!OO!dll", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
-                          &PyTuple_Type, &info_seq, &nan_in, &extra, &sat_extra))
+    long sat_extra;
+    if (!PyArg_ParseTuple(args, "O!O!OO!dl", &PyType_Type, &cls, &PyTuple_Type, &fields, &fb,
+                          &PyTuple_Type, &info_seq, &nan_in, &sat_extra))
         return NULL;
-    if (extra < 0 || extra > 255 || sat_extra < 0 || sat_extra > 255) {
+    if (sat_extra < 0 || sat_extra > 255) {
         PyErr_SetString(PyExc_ValueError, "configure: crc_extra must be a byte");
         return NULL;
     }
@@ -417,7 +394,6 @@ static PyObject *configure(PyObject *self, PyObject *args)
     Py_INCREF(cls);
     Py_XSETREF(odo_type, (PyTypeObject *)cls);
     nan_value = nan_in;
-    crc_extra = extra;
     sat_crc_extra = sat_extra;
     Py_RETURN_NONE;
 }
@@ -715,9 +691,6 @@ static PyObject *attitude_target_frame(PyObject *self, PyObject *const *args,
 static PyMethodDef methods[] = {
     {"odometry", (PyCFunction)(void (*)(void))odometry, METH_FASTCALL,
      "odometry(data, start) -> codec.Odometry, or None: the Python builder decides"},
-    {"odometry_datagram", odometry_datagram, METH_O,
-     "odometry_datagram(data) -> codec.Odometry, or None: data is not exactly one unsigned\n"
-     "MAVLink 2 ODOMETRY frame with a good CRC that odometry() builds (the generic path's)"},
     {"scan_datagram", (PyCFunction)(void (*)(void))scan_datagram, METH_FASTCALL,
      "scan_datagram(data, build_odometry) -> [(kind, start, end, status, value)] or None:\n"
      "frames.split_frames with frames.decode_frame's checks per MAVLink 2 frame"},
@@ -726,8 +699,8 @@ static PyMethodDef methods[] = {
      "attitude_target_frame(q, thrust_norm, type_mask, seq, src_system, src_component,\n"
      "time_boot_ms, target_system, target_component) -> bytes, or None: the Python packs"},
     {"configure", configure, METH_VARARGS,
-     "configure(cls, fields, frombuffer, infos, nan, crc_extra, sat_crc_extra): the objects\n"
-     "odometry() builds with, ODOMETRY's and SET_ATTITUDE_TARGET's CRC_EXTRA"},
+     "configure(cls, fields, frombuffer, infos, nan, sat_crc_extra): the objects odometry()\n"
+     "builds with and SET_ATTITUDE_TARGET's CRC_EXTRA (the hot messages': set_hot)"},
     {"set_hot", set_hot, METH_O,
      "set_hot(pairs): the (message id, crc_extra) of frames.decode_frame's hot messages"},
     {NULL, NULL, 0, NULL},

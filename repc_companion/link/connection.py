@@ -59,7 +59,6 @@ log = logging.getLogger(__name__)
 UDP_MAX_DATAGRAM = 65535  # pymavlink's UDP_MAX_PACKET_LEN
 _RADIO_SOURCE = (ord("3"), ord("D"))  # 3DR radio: pymavlink leaves it out of the loss count
 _ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
-_FIRST_FRAME = (0,)  # the frame starts of a one-frame datagram (_count_seqs)
 
 Listener = Callable[[object, float], None]
 
@@ -375,19 +374,6 @@ class MavlinkConnection:
     def _on_datagram(self, data: bytes, t_rx: float) -> int:
         """Handle one datagram's frames; returns how many chunks it had."""
         c = self.counters
-        fast = _odometry_native.fast_datagram if self._odometry_eager else None
-        if fast is not None:
-            value = fast(data)
-            if value is not None:
-                # Exactly one checked ODOMETRY frame (the state sample): what the loop below
-                # does for it, without framing it in Python (the same counts and value).
-                c.received += 1
-                self._accept(value, t_rx)
-                self._count_seqs(data, _FIRST_FRAME)
-                mav = self._file.mav
-                mav.total_bytes_received += len(data)
-                mav.total_packets_received += 1
-                return 1
         scan = frames.scan()  # framing and checks in C (None: in Python, per frame below)
         chunks = scan(data, self._odometry_eager) if scan is not None else None
         if chunks is None:

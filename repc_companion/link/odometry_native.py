@@ -14,11 +14,9 @@ itself: an unsupported frame (DecodeError), a covariance with a non-zero finite 
 SET_ATTITUDE_TARGET frame of ``codec.attitude_target_values`` and
 ``frames.set_attitude_target_frame``, byte for byte (tests/link/test_odometry_native.py).
 
-``odometry_datagram(data)`` is the same builder for a datagram that is exactly one unsigned
-ODOMETRY frame (a state source's usual datagram): the framing and the CRC are checked in C as
-well, so the reader skips its Python framing for the state sample. Anything else returns None
-and goes the generic way (tests/link/test_fast_path_connection.py: the same counters, slots
-and statistics).
+``scan_datagram(data, build_odometry)`` frames a whole datagram and checks every frame's
+flags and CRC in C, building the ODOMETRY frames with the same builder (``frames.scan``;
+tests/link/test_fast_path_connection.py: the same counters, slots and statistics).
 
 The extension is optional (built by ``pip install`` / ``setup.py build_ext`` with a C
 compiler) and guarded by an API number. ``REPC_LINK_KERNELS=python`` (or ``numpy``) in the
@@ -45,7 +43,7 @@ from repc_companion.native import (
 from . import codec, covariance
 from ._mav import mavlink
 
-API = 4  # the argument lists called here (ODOMETRY_API in _odometry.c)
+API = 5  # the argument lists called here (ODOMETRY_API in _odometry.c)
 ENV_VAR = "REPC_LINK_KERNELS"
 IMPLS = FALLBACK_IMPLS
 
@@ -98,16 +96,11 @@ if compiled is not None:
         compiled = None
     else:
         compiled.configure(codec.Odometry, _FIELDS, np.frombuffer, _INFOS, math.nan,
-                           mavlink.MAVLink_odometry_message.crc_extra,
                            mavlink.MAVLink_set_attitude_target_message.crc_extra)
 
 #: The compiled builder ``fast(datagram, start) -> Odometry | None`` that
 #: :func:`frames.decode_frame` calls for an ODOMETRY frame (None: the Python builder runs).
 fast: Callable[[bytes, int], codec.Odometry | None] | None = None
-#: ``fast_datagram(datagram) -> Odometry | None``: the whole datagram when it is exactly one
-#: unsigned ODOMETRY frame with a good CRC that ``fast`` builds (None: the generic path runs,
-#: which gives the same value). The connection's reader tries it first.
-fast_datagram: Callable[[bytes], codec.Odometry | None] | None = None
 #: ``attitude_target_frame(q, thrust_norm, type_mask, seq, src_system, src_component,
 #: time_boot_ms, target_system, target_component) -> bytes | None``: the unsigned
 #: SET_ATTITUDE_TARGET frame ``codec.attitude_target_values`` + ``frames.set_attitude_target_frame``
@@ -124,10 +117,9 @@ def select(impl: str = "auto") -> str:
     """Choose the builder of the fast path (sets :data:`fast`); returns ``"c"`` or
     ``"python"``. ``auto``: compiled when built and not disabled by :data:`ENV_VAR`; ``c``
     raises ValueError when it cannot run (tests and benchmarks that must measure it)."""
-    global fast, fast_datagram, attitude_target_frame
+    global fast, attitude_target_frame
     on = choose_compiled(impl, why_not_compiled)
     fast = compiled.odometry if on else None
-    fast_datagram = compiled.odometry_datagram if on else None
     attitude_target_frame = compiled.attitude_target_frame if on else None
     return "c" if on else "python"
 

@@ -186,26 +186,26 @@ def test_fast_path_equals_pymavlink_reader_on_mixed_datagrams(link_kernels):
     run(main())
 
 
-@pytest.mark.skipif(odometry_native.fast_datagram is None, reason="compiled builder not built")
-def test_a_state_sample_alone_in_its_datagram_takes_the_compiled_datagram_path(monkeypatch):
-    """``odometry_native.fast_datagram`` builds it (framing and CRC in C); what it declines
-    goes the generic way. The mixed datagrams give the same result as pymavlink's reader,
-    and with the datagram path switched off."""
+@pytest.mark.skipif(frames.scan() is None, reason="compiled builder not built")
+def test_a_state_sample_alone_in_its_datagram_is_built_by_the_compiled_scan(monkeypatch):
+    """``frames.scan`` frames the datagram and builds the sample (framing and CRC in C); what
+    it declines goes the generic way. The mixed datagrams give the same result as
+    pymavlink's reader."""
     built = []
-    real = odometry_native.fast_datagram
+    real = frames.scan()
 
-    def spy(data):
-        value = real(data)
-        built.append(value is not None)
-        return value
+    def spy(data, build_odometry):
+        chunks = real(data, build_odometry)
+        built.append(len(chunks) == 1 and chunks[0][3] == frames.DECODED)
+        return chunks
 
     async def main():
         async with pair() as (fast, slow):
             peer, vo = Peer(), Peer(compid=197)
-            monkeypatch.setattr(odometry_native, "fast_datagram", spy)
+            monkeypatch.setattr(frames, "scan", lambda: spy)
             for data in datagrams(peer, vo):
                 deliver(fast, peer, data)
-            monkeypatch.setattr(odometry_native, "fast_datagram", None)
+            monkeypatch.undo()
             peer2, vo2 = Peer(), Peer(compid=197)
             for data in datagrams(peer2, vo2):
                 deliver(slow, peer2, data)

@@ -169,8 +169,8 @@ def test_compiled_builder_equals_python_builder(t_us, pos, q, vel, rates, pose, 
         assert ref[0] == "ok"
         assert_same(ref[1][1], fast)
     # the whole datagram (one frame): the same builder after framing and CRC in C
-    whole = compiled.odometry_datagram(buf)
-    assert (whole is None) == (fast is None)
+    (_k, _a, _b, status, whole), = compiled.scan_datagram(buf, True)
+    assert (whole is None) == (fast is None) and (status == frames.DECODED) == (fast is not None)
     if whole is not None:
         assert_same(fast, whole)
 
@@ -286,25 +286,34 @@ def test_truncated_frames_and_odd_arguments():
     assert same_both(short) == ("error", "ODOMETRY frame_id 0 not LOCAL_NED/LOCAL_FRD")
 
 
+def _built(data):
+    """The Odometry values the datagram scan built in C (None: not bytes)."""
+    chunks = compiled.scan_datagram(data, True)
+    return None if chunks is None else [v for *_x, st, v in chunks if st == frames.DECODED]
+
+
 @needs_c
-def test_the_datagram_builder_takes_exactly_one_clean_odometry_frame():
+def test_the_scan_builds_the_state_sample_only_from_a_clean_frame():
     buf = frame(_px4_like())
-    assert_same(compiled.odometry_datagram(buf), compiled_or_none(buf))
+    (value,) = _built(buf)
+    assert_same(value, compiled_or_none(buf))
     bad_crc = bytearray(buf)
     bad_crc[-1] ^= 0x01
     flipped = bytearray(buf)
     flipped[12] ^= 0x40                      # a payload bit: the CRC no longer matches
-    signed = bytearray(buf)
-    signed[2] = frames.IFLAG_SIGNED          # (a signature would follow: not this path)
+    flags = bytearray(buf)
+    flags[2] = 0x04                          # an incompat flag other than SIGNED
     att = frames.frame_v2(31, bytes([mavlink.MAVLink_attitude_quaternion_message.crc_extra]),
                           bytes(32), 1, 1, 1)
-    for data in (bytes(bad_crc), bytes(flipped), bytes(signed), buf + buf, buf + b"\x00",
-                 b"\x00" + buf, buf[:-1], att, b"", bytearray(buf)):
-        assert compiled.odometry_datagram(data) is None
+    for data in (bytes(bad_crc), bytes(flipped), bytes(flags), buf[:-1], att, b""):
+        assert _built(data) == []
+    assert _built(bytearray(buf)) is None    # not bytes: the Python path
+    assert len(_built(buf + b"\x00" + buf)) == 2      # around garbage, both
     # a truncated payload (trailing zeros stripped) is still one clean frame
     short = frame(_px4_like()[:230] + bytes(3))     # reset counter, estimator, quality 0
-    assert short[1] == 230 and compiled.odometry_datagram(short) is not None
-    assert_same(compiled.odometry_datagram(short), compiled_or_none(short))
+    assert short[1] == 230
+    (value,) = _built(short)
+    assert_same(value, compiled_or_none(short))
 
 
 @needs_c
