@@ -59,6 +59,22 @@ def flight_metrics(truth: list[dict], control: list[dict], vmax_m_s) -> dict:
             "intermediate_steps_per_lap": per_lap}
 
 
+#: The daemon's control-channel ``mode`` while it flies the mission (its supervisor state).
+MISSION_MODE = "mission"
+
+
+def mission_laps(control: list[dict]) -> list[dict]:
+    """The control messages with ``lap`` = -1 wherever the daemon is not flying the mission.
+
+    The daemon keeps the last lap's index after the mission, while it hands the vehicle back
+    (``mode`` "landing"; the autopilot is already descending in AUTO.LAND). Counted in the
+    last lap, that descent added ~0.3 m of vertical error to lap 3's statistics. Per-lap
+    figures are mission figures; violations still count over the whole controlled span.
+    """
+    return [m if m.get("mode", MISSION_MODE) == MISSION_MODE or m.get("lap", -1) < 0
+            else {**m, "lap": -1} for m in control]
+
+
 # --- Campaign metrics (``repc-companion evaluate``); the demo's keys above stay as they are. ---
 
 #: The six half-planes of the velocity box, in the order of :func:`constraint_row_steps`.

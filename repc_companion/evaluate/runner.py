@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from repc_companion.demo.metrics import mission_laps
 from repc_companion.demo.metrics import rounded_list as _rounded
 from repc_companion.evaluate.plan import RunSpec
 
@@ -121,22 +122,6 @@ def execute(spec: RunSpec, out: Path, fixed_delta_x=None,
         rec = failed_record(spec, text, time.monotonic() - t0)
     write_record(spec.record_path(out), rec)
     return rec
-
-
-#: The daemon's control-channel ``mode`` while it flies the mission (its supervisor state).
-MISSION_MODE = "mission"
-
-
-def mission_laps(control: list[dict]) -> list[dict]:
-    """The control messages with ``lap`` = -1 wherever the daemon is not flying the mission.
-
-    The daemon keeps the last lap's index after the mission, while it hands the vehicle back
-    (``mode`` "landing"; the autopilot is already descending in AUTO.LAND). Counted in the
-    last lap, that descent added ~0.3 m of vertical error to lap 3's statistics. Per-lap
-    figures are mission figures; violations still count over the whole controlled span.
-    """
-    return [m if m.get("mode", MISSION_MODE) == MISSION_MODE or m.get("lap", -1) < 0
-            else {**m, "lap": -1} for m in control]
 
 
 def pad_bound(spec: RunSpec, delta_x) -> list[float]:

@@ -40,13 +40,14 @@ def make_report(log, out, vel_max_m_s=None) -> dict:
     Raises ``flightlog.LogError`` for an unusable log, ImportError without matplotlib."""
     from . import plots as P
     from .flightlog import load_flight
-    from .summary import report_metrics, write_summary
+    from .summary import report_laps, report_metrics, write_summary
 
     P.pyplot()                                  # fail before anything is written
     fl = load_flight(log, vel_max_m_s)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = report_metrics(fl)
+    laps = report_laps(fl)
     draw = {"tracking.png": P.plot_tracking, "velocity_limits.png": P.plot_velocity_limits,
             "controller_index.png": P.plot_controller_index, "timing.png": P.plot_timing,
             "database.png": P.plot_database, "events.png": P.plot_events,
@@ -54,11 +55,11 @@ def make_report(log, out, vel_max_m_s=None) -> dict:
                 lambda f, path: P.plot_per_lap(metrics["intermediate_steps_per_lap"], path)}
     for name in PLOTS:
         draw[name](fl, out / name)
-    write_summary(fl, metrics, list(PLOTS), out / "summary.md")
+    write_summary(fl, metrics, list(PLOTS), out / "summary.md", laps)
     doc = {"log": str(log), "metrics_source": "truth" if fl.has_truth else "estimate",
            "vel_max_m_s": None if fl.vel_max_m_s is None else [float(x) for x in
                                                                 fl.vel_max_m_s],
-           "metrics": metrics, "daemon": fl.summary_event}
+           "metrics": metrics, "laps": laps, "daemon": fl.summary_event}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     return {"metrics": metrics, "plots": [str(out / n) for n in PLOTS],
             "summary": str(out / "summary.md")}

@@ -1,6 +1,7 @@
 """summary.md of one flight: the demo metrics (``demo.metrics.flight_metrics``, from the
-plant's truth when the log has it, from the daemon's estimate otherwise), the daemon's own
-statistics (its closing ``summary`` event) and the list of events."""
+plant's truth when the log has it, from the daemon's estimate otherwise), the per-lap figures
+of the mission (``demo.metrics.flight_details``, the campaign's), the daemon's own statistics
+(its closing ``summary`` event) and the list of events."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 
 import numpy as np
 
-from repc_companion.demo.metrics import flight_metrics
+from repc_companion.demo.metrics import flight_details, flight_metrics, mission_laps
 
 _VIOLATION_KEYS = ("violations", "violating_steps", "max_violation")
 
@@ -25,6 +26,47 @@ def report_metrics(fl) -> dict:
     return m
 
 
+def report_laps(fl) -> list[dict]:
+    """Per mission lap (the hand-back left out, as in the campaign): tracking and cross-track
+    error, intermediate-controller steps and violations (None without known limits), from the
+    same source as :func:`report_metrics`. [] when the mission has no laps (hover) or was
+    not flown."""
+    source = fl.truth if fl.has_truth else fl.state
+    known = fl.vel_max_m_s is not None
+    vmax = fl.vel_max_m_s if known else np.full(3, np.inf)
+    laps = flight_details(source, mission_laps(fl.control), vmax)["laps"]
+    keep = ("lap", "steps", "tracking_rms_m", "cross_track_rms_m", "cross_track_mean_m",
+            "intermediate_steps", "violating_steps", "max_violation")
+    out = []
+    for lap in laps:
+        row = {k: lap[k] for k in keep}
+        if not known:
+            row["violating_steps"] = row["max_violation"] = None
+        out.append(row)
+    return out
+
+
+_LAP_HEADER = ("| lap | control steps | tracking RMS (m) | cross-track RMS (m) | "
+               "cross-track mean N / E / D (m) | intermediate steps | violating steps | "
+               "max violation (m/s) |")
+
+
+def lap_table(laps: list[dict]) -> list[str]:
+    """The per-lap rows of summary.md (``report_laps``' list); a line saying so when empty."""
+    if not laps:
+        return ["No laps: the mission has none (hover) or was not flown."]
+    lines = [_LAP_HEADER, "|---|---|---|---|---|---|---|---|"]
+    for r in laps:
+        mean = r["cross_track_mean_m"]
+        mean_s = ("n/a" if mean is None or any(v is None for v in mean)
+                  else " / ".join(f"{v:+.3f}" for v in mean))
+        lines.append(f"| {r['lap'] + 1} | {r['steps']} | {_cell(r['tracking_rms_m'])} | "
+                     f"{_cell(r['cross_track_rms_m'])} | {mean_s} | "
+                     f"{r['intermediate_steps']} | {_cell(r['violating_steps'])} | "
+                     f"{_cell(r['max_violation'])} |")
+    return lines
+
+
 def _cell(v) -> str:
     if v is None:
         return "n/a"
@@ -39,8 +81,8 @@ def _esc(s: str) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
-def write_summary(fl, metrics: dict, plots: list[str], path) -> str:
-    """Write summary.md; returns its text."""
+def write_summary(fl, metrics: dict, plots: list[str], path, laps: list[dict] = ()) -> str:
+    """Write summary.md; returns its text. ``laps``: :func:`report_laps`' list."""
     cfg = fl.config or {}
     lines = [f"# Flight report: {fl.path}", ""]
     lines.append(f"- vehicle: {fl.vehicle_id}" + (f" (truth channel `{fl.truth_topic}`)"
@@ -65,6 +107,9 @@ def write_summary(fl, metrics: dict, plots: list[str], path) -> str:
     lines += ["", "## Metrics", "", "| metric | value |", "|---|---|"]
     for k, v in metrics.items():
         lines.append(f"| {k} | {_cell(v)} |")
+    lines += ["", "## Per lap (mission only: the take-off and the hand-back are left out)",
+              "", "Cross-track error: the position minus its nearest point on the reference "
+              "path.", "", *lap_table(list(laps))]
     daemon = fl.summary_event
     if daemon:
         lines += ["", "## Daemon statistics (its closing summary event)", "",

@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from repc_companion.demo.metrics import flight_details
+from repc_companion.demo.metrics import flight_details, mission_laps
 from repc_companion.evaluate import claims
-from repc_companion.evaluate.runner import mission_laps
 
 G = 9.80665
 

@@ -1,5 +1,6 @@
-"""`repc-companion report` on a short lockstep SITL flight (hover, seeded, loopback), plus the
-error cases, and `repc-companion monitor --once` against that live flight's telemetry.
+"""`repc-companion report` on a short lockstep SITL flight (one linear_noise lap, seeded,
+loopback), plus the error cases, and `repc-companion monitor --once` against that live
+flight's telemetry.
 
 One flight for the module (~15-30 s wall): the demo's own ``fly`` with ``--log``; the
 monitor runs as a separate process connected to the daemon's Zenoh endpoint meanwhile.
@@ -19,8 +20,9 @@ import numpy as np
 import pytest
 
 from repc_companion.cli import main as cli_main
-from repc_companion.demo.metrics import flight_metrics
+from repc_companion.demo.metrics import flight_details, flight_metrics, mission_laps
 from repc_companion.demo.run import fly, free_port, stop_process
+from repc_companion.report.summary import lap_table
 from repc_companion.telemetry.mcap_log import merge_logs, read_channels, read_metadata
 
 PLOTS = ("tracking.png", "velocity_limits.png", "controller_index.png", "timing.png",
@@ -37,10 +39,11 @@ def flight(tmp_path_factory):
          "peer", "--connect", f"tcp/127.0.0.1:{zport}", "--once", "--timeout", "90"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = root / "flight.mcap"
-    args = argparse.Namespace(scenario="hover", controller="robust-epc", seed=0, log=str(log),
-                              state_dir=None, realtime=False, flavour="px4", timeout=90.0,
-                              json=True, set=["mission.duration_s=4",
-                                              f"telemetry.listen_endpoints=[tcp/127.0.0.1:{zport}]"])
+    args = argparse.Namespace(scenario="linear_noise", controller="robust-epc", seed=0,
+                              log=str(log), state_dir=None, realtime=False, flavour="px4",
+                              timeout=90.0, json=True,
+                              set=["mission.laps=1",
+                                   f"telemetry.listen_endpoints=[tcp/127.0.0.1:{zport}]"])
     try:
         for attempt in (1, 2):   # one retry: a heavily loaded machine can starve the lockstep link
             work = root / f"work{attempt}"
@@ -103,6 +106,17 @@ def test_summary_carries_the_truth_metrics_of_demo_metrics(flight, report):
     assert int(table["violating_steps"]) == want["violating_steps"]
     assert float(table["tracking_rms_m"]) == pytest.approx(want["tracking_rms_m"], rel=1e-3)
     assert got["daemon"]["db_size"] == flight["summary"]["db_size"]
+    # Per lap: the campaign's figures (flight_details over the mission laps), in the table.
+    laps = flight_details(truth, mission_laps(control), cfg["constraints"]["vel_max_m_s"])
+    assert len(got["laps"]) == len(laps["laps"]) >= 1
+    for row, ref in zip(got["laps"], laps["laps"]):
+        assert row == {k: ref[k] for k in row}
+        assert row["cross_track_rms_m"] is not None and row["violating_steps"] is not None
+    rows = re.findall(r"^\| (\d+) \| (\d+) \| ([\d.]+) \| ([\d.]+) \|",
+                      md.split("## Per lap", 1)[1].split("##", 1)[0], re.MULTILINE)
+    assert [int(r[0]) for r in rows] == [lap["lap"] + 1 for lap in laps["laps"]]
+    assert [float(r[3]) for r in rows] == pytest.approx(
+        [lap["cross_track_rms_m"] for lap in laps["laps"]], rel=1e-3)
     # The events list: the daemon's and the plant's.
     assert "| daemon | info | startup |" in md and "| plant |" in md
     assert "mission_finished" in md or "done" in md
@@ -129,7 +143,23 @@ def test_a_log_without_truth_gets_the_estimate_based_report(flight, tmp_path):
     assert cli_main(["report", str(daemon_only), "--out", str(out2)]) == 0
     got2 = json.loads((out2 / "metrics.json").read_text())
     assert got2["metrics"]["violations"] is None and got2["vel_max_m_s"] is None
+    assert got2["laps"] and all(r["violating_steps"] is None and r["max_violation"] is None
+                                for r in got2["laps"])
     assert "violation metrics n/a" in (out2 / "summary.md").read_text()
+
+
+def test_lap_table_rows_and_unknowns():
+    laps = [{"lap": 0, "steps": 521, "tracking_rms_m": 0.1234, "cross_track_rms_m": 0.052,
+             "cross_track_mean_m": [-0.017, 0.005, -0.008], "intermediate_steps": 3,
+             "violating_steps": 0, "max_violation": 0.0},
+            {"lap": 1, "steps": 471, "tracking_rms_m": None, "cross_track_rms_m": None,
+             "cross_track_mean_m": [None, None, None], "intermediate_steps": 0,
+             "violating_steps": None, "max_violation": None}]
+    lines = lap_table(laps)
+    assert lines[0].startswith("| lap | control steps |") and len(lines) == 4
+    assert lines[2] == "| 1 | 521 | 0.1234 | 0.052 | -0.017 / +0.005 / -0.008 | 3 | 0 | 0 |"
+    assert lines[3] == "| 2 | 471 | n/a | n/a | n/a | 0 | n/a | n/a |"
+    assert lap_table([]) == ["No laps: the mission has none (hover) or was not flown."]
 
 
 def _one_line_error(capsys, argv) -> str:
