@@ -186,7 +186,10 @@ class MavlinkConnection:
         self._datagram_port: socket.socket | None = None  # UDP socket we read (fast path)
         self._closed = False
         self._defer_ids: frozenset[int] = frozenset()  # hot ids built after read-done
-        self._deferred: list[tuple] = []  # (builder, arguments, datagram, start, t_rx)
+        # The wake-up's work after the read-done callbacks, in arrival order (set_eager):
+        # (function, arguments) - building a hot message, handing a frame to pymavlink,
+        # booking the sequence numbers of our frames.
+        self._deferred: list[tuple] = []
         self._fionread = bytearray(4)  # FIONREAD's answer (_datagram_waiting)
 
     def set_eager(self, classes) -> None:
@@ -194,8 +197,11 @@ class MavlinkConnection:
         the other hot messages of a wake-up (e.g. ATTITUDE_QUATERNION next to the state
         sample) are checked and unpacked in arrival order as always, but their dataclass is
         built, stored and handed to the listeners right after the callbacks, in the same
-        wake-up: off the state-in -> setpoint-out path. ``None``: everything eager (the
-        default). Counters, slots and sequence statistics are the same either way."""
+        wake-up: off the state-in -> setpoint-out path. So are the frames for pymavlink
+        (e.g. the 1 Hz SYS_STATUS and EXTENDED_SYS_STATE packed with a state sample: its
+        parser costs ~0.3 ms there, cold) and the sequence statistics of our frames, in
+        arrival order. ``None``: everything eager (the default). Counters, slots and
+        sequence statistics are the same either way."""
         if classes is None:
             self._defer_ids = frozenset()
         else:
@@ -310,20 +316,23 @@ class MavlinkConnection:
         finally:
             self._read_done()
             if self._deferred:
-                self._build_deferred()
+                self._run_deferred()
 
-    def _build_deferred(self) -> None:
-        """The deferred hot messages of this wake-up (``set_eager``), in arrival order."""
+    def _run_deferred(self) -> None:
+        """This wake-up's deferred work (``set_eager``), in arrival order."""
         todo, self._deferred = self._deferred, []
-        c = self.counters
-        for build, args, data, a, t_rx in todo:
-            try:
-                value = build(*args)
-            except Exception as e:  # DecodeError or a broken field: never into the loop
-                c.decode_errors += 1
-                self.last_error = f"decode {frames.message_name(data, a)}: {e!r}"
-                continue
-            self._accept(value, t_rx)
+        for fn, args in todo:
+            fn(*args)
+
+    def _build_one(self, build, args, data: bytes, a: int, t_rx: float) -> None:
+        """A deferred hot message: its dataclass, then slots and listeners."""
+        try:
+            value = build(*args)
+        except Exception as e:  # DecodeError or a broken field: never into the loop
+            self.counters.decode_errors += 1
+            self.last_error = f"decode {frames.message_name(data, a)}: {e!r}"
+            return
+        self._accept(value, t_rx)
 
     def _read_datagrams(self) -> None:
         """Reader of the UDP fast path: whole datagrams, framed and decoded by :mod:`.frames`.
@@ -401,7 +410,7 @@ class MavlinkConnection:
                 if status == frames.DEFERRED:
                     c.received += 1
                     seqs.append(a)
-                    self._deferred.append((*value, data, a, t_rx))
+                    self._deferred.append((self._build_one, (*value, data, a, t_rx)))
                     continue
                 if status != frames.NOT_HOT:  # bad CRC or incompat flags
                     c.received += 1
@@ -414,18 +423,29 @@ class MavlinkConnection:
                 errors += 1
                 continue
             if seqs:  # in arrival order with what pymavlink counts itself
-                self._count_seqs(data, seqs)
+                self._book_seqs(data, seqs)
                 seqs = []
             handed += 1
             handed_bytes += b - a
-            self._hand_over(data[a:b], t_rx)
+            if self._defer_ids:
+                self._deferred.append((self._hand_over, (data[a:b], t_rx)))
+            else:
+                self._hand_over(data[a:b], t_rx)
         if seqs:
-            self._count_seqs(data, seqs)
+            self._book_seqs(data, seqs)
         mav = self._file.mav  # pymavlink's receive totals (it counts the handed-over frames)
         mav.total_bytes_received += len(data) - handed_bytes
         mav.total_packets_received += len(chunks) - handed
         mav.total_receive_errors += errors
         return len(chunks)
+
+    def _book_seqs(self, data: bytes, starts: list[int]) -> None:
+        """:meth:`_count_seqs` now, or after the read-done callbacks with the rest of the
+        deferred work (``set_eager``), in arrival order with the frames handed over."""
+        if self._defer_ids:
+            self._deferred.append((self._count_seqs, (data, starts)))
+        else:
+            self._count_seqs(data, starts)
 
     def _count_seqs(self, data: bytes, starts: list[int]) -> None:
         """pymavlink's per-source sequence statistics (``last_seq``, ``mav_loss``,

@@ -258,21 +258,27 @@ def test_read_done_callbacks_see_the_eager_messages_before_the_deferred_ones():
             await conn.open()
             conn.set_eager((codec.Odometry,))
             conn.subscribe(codec.AttitudeQuaternion, lambda v, t: seen.append("att"))
+            conn.subscribe(codec.CommandAck, lambda v, t: seen.append("ack"))
             conn.subscribe_read_done(lambda: seen.append(
                 ("done", conn.latest(codec.Odometry) is not None,
                  conn.latest(codec.Heartbeat) is not None,
                  conn.latest(codec.AttitudeQuaternion) is not None)))
             att = mavlink.MAVLink_attitude_quaternion_message(5, 1, 0, 0, 0, 0, 0, 0, [0] * 4)
-            deliver(conn, peer, peer.pack(att) + peer.pack(heartbeat())
+            # COMMAND_ACK is pymavlink's to parse (not a hot message)
+            ack = mavlink.MAVLink_command_ack_message(176, 0, 0, 0, 255, 191)
+            deliver(conn, peer, peer.pack(att) + peer.pack(heartbeat()) + peer.pack(ack)
                     + peer.pack(odometry(1)))
-            # the state sample and the heartbeat before the callback, the attitude after it
-            assert seen == [("done", True, True, False), "att"]
-            t = {conn.latest(cls).t_rx_s for cls in (codec.AttitudeQuaternion, codec.Odometry)}
+            # the state sample and the heartbeat before the callback; the attitude and the
+            # frame for pymavlink after it, in arrival order
+            assert seen == [("done", True, True, False), "att", "ack"]
+            t = {conn.latest(cls).t_rx_s for cls in (codec.AttitudeQuaternion, codec.Odometry,
+                                                     codec.CommandAck)}
             assert len(t) == 1                 # still the wake-up's time
+            assert not conn._deferred
             conn.set_eager(None)
             seen.clear()
-            deliver(conn, peer, peer.pack(att) + peer.pack(odometry(2)))
-            assert seen == ["att", ("done", True, True, True)]
+            deliver(conn, peer, peer.pack(att) + peer.pack(ack) + peer.pack(odometry(2)))
+            assert seen == ["att", "ack", ("done", True, True, True)]
         finally:
             peer.close()
             await conn.close()
