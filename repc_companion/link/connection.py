@@ -44,6 +44,8 @@ import contextlib
 import fcntl
 import logging
 import socket
+import struct
+import sys
 import termios
 import time
 from collections.abc import Callable
@@ -57,6 +59,11 @@ from .signing import load_signing_key
 log = logging.getLogger(__name__)
 
 UDP_MAX_DATAGRAM = 65535  # pymavlink's UDP_MAX_PACKET_LEN
+# Kernel receive timestamps (Linux SO_TIMESTAMPNS: a struct timespec on CLOCK_REALTIME per
+# datagram) for the state-in latency measured from the datagram's arrival at the host.
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+_TIMESPEC = struct.Struct("@qq")
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 _RADIO_SOURCE = (ord("3"), ord("D"))  # 3DR radio: pymavlink leaves it out of the loss count
 _ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
 
@@ -230,6 +237,7 @@ class MavlinkConnection:
                 self._udp_dest = (socket.gethostbyname(host), int(port))
             if self._udp_fast_path and self._signing_key is None and not f.broadcast:
                 self._datagram_port = f.port
+                self._kernel_stamps = self._enable_stamps(f.port)
         if self._signing_key is not None:
             f.setup_signing(self._signing_key, sign_outgoing=True,
                             allow_unsigned_callback=self._refuse_unsigned)
@@ -309,6 +317,22 @@ class MavlinkConnection:
         benchmarks and tests; the registered reader keeps running as well)."""
         self._reader()()
 
+    @staticmethod
+    def _enable_stamps(port) -> bool:
+        """Ask the kernel for receive timestamps on the UDP fast path (False if it cannot)."""
+        if _SO_TIMESTAMPNS is None or not _ANC_SIZE:
+            return False
+        try:
+            port.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError:
+            return False
+        return True
+
+    _kernel_stamps = False
+    #: The kernel's arrival time of the last datagram read (monotonic s, from its receive
+    #: timestamp), None without timestamps. ``t_rx_s`` of its messages is the wake-up's.
+    last_arrival_s: float | None = None
+
     def _on_datagrams(self) -> None:
         """The UDP fast-path reader, then the read-done callbacks."""
         try:
@@ -347,9 +371,15 @@ class MavlinkConnection:
         f = self._file
         budget = self._max_per_wakeup
         selected = self._reader_fd is not None
+        stamps = self._kernel_stamps
         while budget > 0:
             try:
-                data, addr = port.recvfrom(UDP_MAX_DATAGRAM)
+                if stamps:
+                    data, anc, _flags, addr = port.recvmsg(UDP_MAX_DATAGRAM, _ANC_SIZE)
+                    if anc:
+                        self.last_arrival_s = self._arrival(anc[0][2])
+                else:
+                    data, addr = port.recvfrom(UDP_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
                 return  # drained (a refused earlier send is ignored, as pymavlink does)
             except OSError as e:  # socket trouble: count, never propagate into the loop
@@ -369,6 +399,15 @@ class MavlinkConnection:
                 return
         if self._reader_fd is None and self._loop is not None and not self._closed:
             self._loop.call_soon(self._on_datagrams)  # polled link: go on after the others
+
+    def _arrival(self, stamp: bytes) -> float | None:
+        """The link clock's time of a CLOCK_REALTIME receive timestamp, through the wall
+        clock's offset read now (a wall-clock step between the arrival and now, microseconds
+        apart, would show as one wrong sample); None for a malformed one."""
+        if len(stamp) < _TIMESPEC.size:
+            return None
+        sec, ns = _TIMESPEC.unpack_from(stamp)
+        return self._clock() - (time.time() - (sec + ns * 1e-9))
 
     def _datagram_waiting(self, port) -> bool:
         """Whether the socket holds another (non-empty) datagram (FIONREAD: the size of the

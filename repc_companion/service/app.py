@@ -72,6 +72,10 @@ class CompanionApp:
         # ... and its parts: datagram seen -> cycle start (parse, decode, wake-up), the cycle's
         # computation, the setpoint's encode + send.
         self.parts_us = {"read": Ring(), "compute": Ring(), "send": Ring()}
+        # ... and from the datagram's arrival at the host (the kernel's receive timestamp,
+        # UDP fast path): the same plus the kernel's wake-up of the process ("wake")
+        self.arrival_to_setpoint_us = Ring()
+        self.wake_us = Ring()
         self.query_us = Ring()
         self.late_ms = Ring()
         self.deadline_misses = 0
@@ -286,6 +290,10 @@ class CompanionApp:
                 parts["read"].add((t_start - odom_slot.t_rx_s) * 1e6)
                 parts["compute"].add((t_out - t_start) * 1e6)
                 parts["send"].add((t_sent - t_out) * 1e6)
+                t_arr = conn.last_arrival_s
+                if t_arr is not None and t_arr <= odom_slot.t_rx_s:
+                    self.arrival_to_setpoint_us.add((t_sent - t_arr) * 1e6)
+                    self.wake_us.add((odom_slot.t_rx_s - t_arr) * 1e6)
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
             # repc.v1 extension: where this cycle's latency went, and when (monotonic s)
@@ -539,6 +547,8 @@ class CompanionApp:
                 "state_to_setpoint_us": self.state_to_setpoint_us.summary(),
                 "state_to_setpoint_parts_us": {k: r.summary() for k, r in
                                                self.parts_us.items()},
+                "arrival_to_setpoint_us": self.arrival_to_setpoint_us.summary(),
+                "arrival_wake_us": self.wake_us.summary(),
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
                 "fallback_cycles": self.fallback_cycles, "stale_skipped": self.stale_skipped,
                 "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected,

@@ -499,3 +499,31 @@ def test_udpout_reads_replies_on_the_fast_path():
             peer.close()
             await conn.close()
     run(main())
+
+
+def test_kernel_receive_timestamps_give_the_arrival_before_the_wake_up():
+    """The fast path reads the kernel's receive timestamp of each datagram: the arrival at
+    the host, before the process was woken (the wake-up is ``t_rx_s``). The pymavlink reader
+    has none."""
+    async def main():
+        async with pair() as (fast, slow):
+            peer = Peer()
+            try:
+                assert fast.last_arrival_s is None
+                t_send = time.monotonic()
+                peer.sock.sendto(peer.pack(odometry(1)), fast.local_address)
+                time.sleep(0.05)                 # it has arrived; read 50 ms later
+                fast.read_now()
+                slot = fast.latest(codec.Odometry)
+                arrival = fast.last_arrival_s
+                assert slot is not None and arrival is not None
+                assert t_send - 1e-3 <= arrival <= t_send + 0.045
+                assert slot.t_rx_s - arrival >= 0.045          # the wait is seen
+                deliver(fast, peer, peer.pack(odometry(2)))
+                assert fast.last_arrival_s > arrival
+                assert fast.last_arrival_s <= fast.latest(codec.Odometry).t_rx_s + 1e-6
+                deliver(slow, peer, peer.pack(odometry(3)))
+                assert slow.last_arrival_s is None
+            finally:
+                peer.close()
+    run(main())

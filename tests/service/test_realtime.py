@@ -42,6 +42,8 @@ def test_realtime_60s_flight_timing(tmp_path, trigger):
           f"\n  cycle_us (compute) {d['cycle_us']}"
           f"\n  state_to_setpoint_us {d.get('state_to_setpoint_us')}"
           f"\n  parts (read / compute / send) {d.get('state_to_setpoint_parts_us')}"
+          f"\n  arrival_to_setpoint_us (from the kernel's receive timestamp) "
+          f"{d.get('arrival_to_setpoint_us')}\n  arrival -> wake-up {d.get('arrival_wake_us')}"
           f"\n  compiled hits {d.get('compiled_hits')} of {d['hits']} hits, {d['misses']} misses"
           f"\n  gc {d.get('gc')}"
           f"\n  query_us {d['query_us']}"
