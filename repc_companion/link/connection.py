@@ -60,9 +60,10 @@ log = logging.getLogger(__name__)
 
 UDP_MAX_DATAGRAM = 65535  # pymavlink's UDP_MAX_PACKET_LEN
 # Kernel receive timestamps (Linux SO_TIMESTAMPNS: a struct timespec on CLOCK_REALTIME per
-# datagram) for the state-in latency measured from the datagram's arrival at the host.
+# datagram) for the state-in latency measured from the datagram's arrival at the host. The
+# timespec is two C longs (8 bytes each on 64-bit, 4 on 32-bit ARM such as the ODROID-XU4).
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
-_TIMESPEC = struct.Struct("@qq")
+_TIMESPEC = struct.Struct("@ll")
 _ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 _RADIO_SOURCE = (ord("3"), ord("D"))  # 3DR radio: pymavlink leaves it out of the loss count
 _ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
