@@ -377,8 +377,8 @@ class MavlinkConnection:
             try:
                 if stamps:
                     data, anc, _flags, addr = port.recvmsg(UDP_MAX_DATAGRAM, _ANC_SIZE)
-                    if anc:
-                        self.last_arrival_s = self._arrival(anc[0][2])
+                    # (none for this datagram: no stale time of an earlier one either)
+                    self.last_arrival_s = self._arrival(anc[0][2]) if anc else None
                 else:
                     data, addr = port.recvfrom(UDP_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):

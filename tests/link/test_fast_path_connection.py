@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from repc_companion.link import codec, frames, odometry_native
+from repc_companion.link import codec, connection, frames, odometry_native
 from repc_companion.link._mav import mavlink
 from repc_companion.link.connection import MavlinkConnection
 
@@ -522,6 +522,10 @@ def test_kernel_receive_timestamps_give_the_arrival_before_the_wake_up():
                 deliver(fast, peer, peer.pack(odometry(2)))
                 assert fast.last_arrival_s > arrival
                 assert fast.last_arrival_s <= fast.latest(codec.Odometry).t_rx_s + 1e-6
+                # a datagram without a timestamp: none, not the previous datagram's
+                fast._file.port.setsockopt(socket.SOL_SOCKET, connection._SO_TIMESTAMPNS, 0)
+                deliver(fast, peer, peer.pack(odometry(4)))
+                assert fast.latest(codec.Odometry).count == 3 and fast.last_arrival_s is None
                 deliver(slow, peer, peer.pack(odometry(3)))
                 assert slow.last_arrival_s is None
             finally:
