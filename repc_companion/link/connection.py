@@ -330,9 +330,19 @@ class MavlinkConnection:
         return True
 
     _kernel_stamps = False
-    #: The kernel's arrival time of the last datagram read (monotonic s, from its receive
-    #: timestamp), None without timestamps. ``t_rx_s`` of its messages is the wake-up's.
-    last_arrival_s: float | None = None
+    _last_stamp: bytes | None = None   # the last datagram's raw receive timestamp
+
+    @property
+    def last_arrival_s(self) -> float | None:
+        """The kernel's arrival time of the last datagram read (the link clock's seconds),
+        None without a timestamp. ``t_rx_s`` of its messages is the wake-up's. Converted
+        when asked (after the send), not in the reader: the wall clock's offset to the link
+        clock is read then (a wall-clock step in between would show as one wrong sample)."""
+        stamp = self._last_stamp
+        if stamp is None or len(stamp) < _TIMESPEC.size:
+            return None
+        sec, ns = _TIMESPEC.unpack_from(stamp)
+        return self._clock() - (time.time() - (sec + ns * 1e-9))
 
     def _on_datagrams(self) -> None:
         """The UDP fast-path reader, then the read-done callbacks."""
@@ -378,7 +388,7 @@ class MavlinkConnection:
                 if stamps:
                     data, anc, _flags, addr = port.recvmsg(UDP_MAX_DATAGRAM, _ANC_SIZE)
                     # (none for this datagram: no stale time of an earlier one either)
-                    self.last_arrival_s = self._arrival(anc[0][2]) if anc else None
+                    self._last_stamp = anc[0][2] if anc else None
                 else:
                     data, addr = port.recvfrom(UDP_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
@@ -400,15 +410,6 @@ class MavlinkConnection:
                 return
         if self._reader_fd is None and self._loop is not None and not self._closed:
             self._loop.call_soon(self._on_datagrams)  # polled link: go on after the others
-
-    def _arrival(self, stamp: bytes) -> float | None:
-        """The link clock's time of a CLOCK_REALTIME receive timestamp, through the wall
-        clock's offset read now (a wall-clock step between the arrival and now, microseconds
-        apart, would show as one wrong sample); None for a malformed one."""
-        if len(stamp) < _TIMESPEC.size:
-            return None
-        sec, ns = _TIMESPEC.unpack_from(stamp)
-        return self._clock() - (time.time() - (sec + ns * 1e-9))
 
     def _datagram_waiting(self, port) -> bool:
         """Whether the socket holds another (non-empty) datagram (FIONREAD: the size of the
@@ -463,29 +464,26 @@ class MavlinkConnection:
                 errors += 1
                 continue
             if seqs:  # in arrival order with what pymavlink counts itself
-                self._book_seqs(data, seqs)
+                self._later(self._count_seqs, data, seqs)
                 seqs = []
             handed += 1
             handed_bytes += b - a
-            if self._defer_ids:
-                self._deferred.append((self._hand_over, (data[a:b], t_rx)))
-            else:
-                self._hand_over(data[a:b], t_rx)
+            self._later(self._hand_over, data[a:b], t_rx)
         if seqs:
-            self._book_seqs(data, seqs)
+            self._later(self._count_seqs, data, seqs)
         mav = self._file.mav  # pymavlink's receive totals (it counts the handed-over frames)
         mav.total_bytes_received += len(data) - handed_bytes
         mav.total_packets_received += len(chunks) - handed
         mav.total_receive_errors += errors
         return len(chunks)
 
-    def _book_seqs(self, data: bytes, starts: list[int]) -> None:
-        """:meth:`_count_seqs` now, or after the read-done callbacks with the rest of the
-        deferred work (``set_eager``), in arrival order with the frames handed over."""
+    def _later(self, fn, *args) -> None:
+        """``fn(*args)`` after the read-done callbacks with the rest of the deferred work,
+        in arrival order (``set_eager``); now when everything is eager."""
         if self._defer_ids:
-            self._deferred.append((self._count_seqs, (data, starts)))
+            self._deferred.append((fn, args))
         else:
-            self._count_seqs(data, starts)
+            fn(*args)
 
     def _count_seqs(self, data: bytes, starts: list[int]) -> None:
         """pymavlink's per-source sequence statistics (``last_seq``, ``mav_loss``,

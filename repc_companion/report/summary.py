@@ -14,12 +14,19 @@ from repc_companion.demo.metrics import flight_details, flight_metrics, mission_
 _VIOLATION_KEYS = ("violations", "violating_steps", "max_violation")
 
 
+def _source_and_limits(fl):
+    """The samples the metrics come from (the truth, else the estimate) and the velocity
+    limits (3,) (unbounded when unknown: the violation figures are then reported as None)."""
+    source = fl.truth if fl.has_truth else fl.state
+    vmax = fl.vel_max_m_s if fl.vel_max_m_s is not None else np.full(3, np.inf)
+    return source, vmax
+
+
 def report_metrics(fl) -> dict:
     """``flight_metrics`` over the truth (or the estimate), plus where they came from.
 
     Without known limits the violation metrics are None (not zero)."""
-    source = fl.truth if fl.has_truth else fl.state
-    vmax = fl.vel_max_m_s if fl.vel_max_m_s is not None else np.full(3, np.inf)
+    source, vmax = _source_and_limits(fl)
     m = flight_metrics(source, fl.control, vmax)
     if fl.vel_max_m_s is None:
         m.update(dict.fromkeys(_VIOLATION_KEYS))
@@ -31,9 +38,8 @@ def report_laps(fl) -> list[dict]:
     error, intermediate-controller steps and violations (None without known limits), from the
     same source as :func:`report_metrics`. [] when the mission has no laps (hover) or was
     not flown."""
-    source = fl.truth if fl.has_truth else fl.state
+    source, vmax = _source_and_limits(fl)
     known = fl.vel_max_m_s is not None
-    vmax = fl.vel_max_m_s if known else np.full(3, np.inf)
     laps = flight_details(source, mission_laps(fl.control), vmax)["laps"]
     keep = ("lap", "steps", "tracking_rms_m", "cross_track_rms_m", "cross_track_mean_m",
             "intermediate_steps", "violating_steps", "max_violation")

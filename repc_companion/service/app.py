@@ -75,7 +75,7 @@ class CompanionApp:
         # ... and from the datagram's arrival at the host (the kernel's receive timestamp,
         # UDP fast path): the same plus the kernel's wake-up of the process ("wake")
         self.arrival_to_setpoint_us = Ring()
-        self.wake_us = Ring()
+        self.arrival_wake_us = Ring()
         self.query_us = Ring()
         self.late_ms = Ring()
         self.deadline_misses = 0
@@ -293,7 +293,7 @@ class CompanionApp:
                 t_arr = conn.last_arrival_s
                 if t_arr is not None and t_arr <= odom_slot.t_rx_s:
                     self.arrival_to_setpoint_us.add((t_sent - t_arr) * 1e6)
-                    self.wake_us.add((odom_slot.t_rx_s - t_arr) * 1e6)
+                    self.arrival_wake_us.add((odom_slot.t_rx_s - t_arr) * 1e6)
             self.query_us.add(out.control["query_us"])
             out.control["cycle_us"] = cyc
             # repc.v1 extension: where this cycle's latency went, and when (monotonic s)
@@ -548,7 +548,7 @@ class CompanionApp:
                 "state_to_setpoint_parts_us": {k: r.summary() for k, r in
                                                self.parts_us.items()},
                 "arrival_to_setpoint_us": self.arrival_to_setpoint_us.summary(),
-                "arrival_wake_us": self.wake_us.summary(),
+                "arrival_wake_us": self.arrival_wake_us.summary(),
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
                 "fallback_cycles": self.fallback_cycles, "stale_skipped": self.stale_skipped,
                 "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected,
