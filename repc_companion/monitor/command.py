@@ -84,7 +84,7 @@ def parse_options(args) -> dict:
 
 def _complete(st: MonitorState) -> bool:
     return st.state is not None and st.control is not None and (
-        st.snapshot is not None or st.db is not None)
+        st.snapshot is not None or st.db is not None) and st.recent_rx_s is not None
 
 
 def run(args) -> int:
@@ -111,6 +111,7 @@ def run(args) -> int:
             stop.wait(0.5)
     out = sys.stdout
     found_at = None
+    events_asked = False
     last_plain = -math.inf
     try:
         query = sub.query_snapshot_async(timeout_s=min(2.0, o["timeout_s"]))
@@ -123,6 +124,12 @@ def run(args) -> int:
                 fold(st, item)
             if st.found and found_at is None:
                 found_at = now
+            # What happened before we joined (or while the daemon was away): its last events.
+            if st.found and st.alive is not False and not events_asked:
+                sub.query_events_async(timeout_s=2.0)
+                events_asked = True
+            elif st.alive is False:
+                events_asked = False      # the daemon went away: ask again when it is back
             # The daemon came up after us, or had no snapshot yet: ask again (1 Hz) until
             # there is a snapshot or a db message.
             if (found_at is not None and st.snapshot is None and st.db is None

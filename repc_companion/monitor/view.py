@@ -2,7 +2,10 @@
 
 Items are the tuples of ``repc_companion.telemetry.subscriber`` (``("sample", channel,
 payload_bytes, t_rx)``, ``("alive", bool, t_rx)``, ``("snapshot", payload | None,
-error | None, t_rx)``); ``t_rx`` is the consumer's monotonic clock. A payload that is not
+error | None, t_rx)``, ``("recent_events", payload | None, error | None, t_rx)``); ``t_rx``
+is the consumer's monotonic clock. The ``recent_events`` answer (the daemon's last events)
+is merged into the live ones without duplicates, so a monitor that joined late shows what
+it missed. A payload that is not
 repc.v1 JSON of the channel's type, or whose fields have the wrong shape, is counted in
 ``malformed`` and otherwise ignored: :func:`fold` never raises on input.
 """
@@ -71,6 +74,7 @@ class MonitorState:
     snapshot_error: str | None = None
     snapshot_rx_s: float | None = None
     events: collections.deque = field(default_factory=lambda: collections.deque(maxlen=6))
+    recent_rx_s: float | None = None                             # events/recent answered
     cycles: collections.deque = field(default_factory=lambda: collections.deque(maxlen=WINDOW))
     hits_total: int = 0
     misses_total: int = 0
@@ -138,6 +142,19 @@ def _event(m: dict) -> dict:
             "severity": str(m.get("severity", "")), "message": str(m.get("message", ""))}
 
 
+def _merge_events(st: MonitorState, history: list[dict]) -> None:
+    """The live events plus ``history``, once each, in daemon-time order (last maxlen)."""
+    seen, merged = set(), []
+    for e in [*history, *st.events]:
+        key = (e["t_s"], e["kind"], e["message"])
+        if key not in seen:
+            seen.add(key)
+            merged.append(e)
+    merged.sort(key=lambda e: -math.inf if e["t_s"] is None else e["t_s"])
+    st.events.clear()
+    st.events.extend(merged)          # the deque keeps the newest maxlen
+
+
 def _bad(st: MonitorState, what: str) -> None:
     st.malformed += 1
     st.malformed_by[what] += 1
@@ -162,6 +179,14 @@ def fold(st: MonitorState, item) -> MonitorState:
                 if m.get("type") != "db_snapshot":
                     raise ValueError("not a db_snapshot")
                 st.snapshot, st.snapshot_error = _db(m), None
+        elif kind == "recent_events":
+            _, payload, err, t = item
+            st.recent_rx_s = float(t)
+            if payload is not None:       # an error reply (an older daemon): nothing to add
+                m = parse(payload)
+                if m.get("type") != "events_recent" or not isinstance(m.get("events"), list):
+                    raise ValueError("not an events_recent")
+                _merge_events(st, [_event(e) for e in m["events"]])
         elif kind == "sample":
             _fold_sample(st, item)
         else:

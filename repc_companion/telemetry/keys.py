@@ -1,7 +1,8 @@
 """Zenoh key expressions of one vehicle (DESIGN.md section 5). Pure.
 
 ``repc/<vehicle_id>/{state,control,tube,db,events}`` (publications), ``repc/<vehicle_id>/db/
-snapshot`` (queryable), ``repc/<vehicle_id>/alive`` (liveliness token). The same strings are
+snapshot`` and ``repc/<vehicle_id>/events/recent`` (queryables), ``repc/<vehicle_id>/alive``
+(liveliness token). The same strings are
 the MCAP topics of the flight log (plus ``repc/<vehicle_id>/truth`` from the plant).
 """
 
@@ -26,6 +27,7 @@ class VehicleKeys:
     db: str
     events: str
     db_snapshot: str
+    events_recent: str
     alive: str
     truth: str
 
@@ -56,6 +58,7 @@ def vehicle_keys(vehicle_id: str) -> VehicleKeys:
         db=f"{base}/db",
         events=f"{base}/events",
         db_snapshot=f"{base}/db/snapshot",
+        events_recent=f"{base}/events/recent",
         alive=f"{base}/alive",
         truth=f"{base}/truth",
     )

@@ -4,7 +4,9 @@
 queue (oldest dropped and counted when full) and sets a wake-up flag: a few microseconds.
 A background thread opens the Zenoh session (so a slow or failing ``zenoh.open`` never delays
 the daemon either), declares the publishers (congestion control DROP, express), the
-liveliness token ``alive`` and the ``db/snapshot`` queryable, then encodes and puts.
+liveliness token ``alive`` and the ``db/snapshot`` and ``events/recent`` queryables, then
+encodes and puts. ``events/recent`` answers the last ``events_history`` events, so a monitor
+that joins late (or reconnects) catches up on what it missed.
 
 If the session cannot be opened (bad endpoint, router down in client mode, bad json5
 fragment) the publisher degrades to a counting no-op; :meth:`TelemetryPublisher.status`
@@ -23,7 +25,7 @@ import zenoh
 
 from .drain import drain
 from .keys import CHANNELS, vehicle_keys
-from .schema import event_message, to_json_bytes
+from .schema import event_message, events_recent_message, to_json_bytes
 from .settings import TelemetrySettings, zenoh_config_fragments
 
 STARTING, UP, DEGRADED, DISABLED, CLOSED = "starting", "up", "degraded", "disabled", "closed"
@@ -67,6 +69,8 @@ class TelemetryPublisher:
         self._state = DISABLED if not settings.enabled else STARTING
         self._error = ""
         self._snapshot: Mapping | None = None
+        self._recent_events: collections.deque = collections.deque(
+            maxlen=settings.events_history)
         self._tube_period = 1.0 / settings.tube_max_hz if settings.tube_max_hz > 0 else 0.0
         self._last_tube = -float("inf")
         self._last_db_revision: object = object()
@@ -78,6 +82,7 @@ class TelemetryPublisher:
         self.put_errors = 0
         self.publish_errors = 0  # exceptions inside publish_* (bad payload); never raised
         self.snapshot_queries = 0
+        self.events_queries = 0
         self.last_put_error = ""
         self._degraded_reported = False
         self._thread: threading.Thread | None = None
@@ -125,6 +130,7 @@ class TelemetryPublisher:
             "last_put_error": self.last_put_error,
             "publish_errors": self.publish_errors,
             "snapshot_queries": self.snapshot_queries,
+            "events_queries": self.events_queries,
         }
 
     def degraded_event(self, t_s: float) -> dict | None:
@@ -207,7 +213,10 @@ class TelemetryPublisher:
         return self._enqueue("db", payload)
 
     def publish_event(self, payload: Mapping) -> bool:
-        """Queue an ``events`` payload (:func:`.schema.event_message`)."""
+        """Queue an ``events`` payload (:func:`.schema.event_message`) and keep it for the
+        ``events/recent`` queryable (by reference: do not mutate it afterwards)."""
+        with self._lock:
+            self._recent_events.append(payload)
         return self._enqueue("events", payload)
 
     def set_db_snapshot(self, payload: Mapping) -> None:
@@ -230,6 +239,15 @@ class TelemetryPublisher:
         except Exception as e:
             self._error = self._error or f"snapshot reply: {e!r}"
 
+    def _on_events_query(self, query) -> None:
+        self.events_queries += 1
+        with self._lock:
+            events = list(self._recent_events)
+        try:
+            query.reply(self.keys.events_recent, to_json_bytes(events_recent_message(events)))
+        except Exception as e:
+            self._error = self._error or f"events reply: {e!r}"
+
     def _open(self):
         s = self.settings
         session = zenoh.open(build_zenoh_config(s))
@@ -245,6 +263,8 @@ class TelemetryPublisher:
                 )
                 entities.append(pubs[ch])
             entities.append(session.declare_queryable(self.keys.db_snapshot, self._on_query))
+            entities.append(session.declare_queryable(self.keys.events_recent,
+                                                      self._on_events_query))
             entities.append(session.liveliness().declare_token(self.keys.alive))
         except Exception:
             session.close()

@@ -279,3 +279,13 @@ def event_message(t_s: float, *, kind: str, message: str, severity: str = "info"
     d.update(kind=str(kind), severity=severity, message=str(message),
              data=jsonable(dict(data)) if data is not None else {})
     return d
+
+
+def events_recent_message(events: Sequence[Mapping]) -> dict:
+    """The ``events/recent`` reply: the last events (:func:`event_message` dicts, oldest
+    first). ``t_s`` is the newest event's (None when there is none yet)."""
+    events = list(events)
+    d = _head("events_recent", 0.0)
+    d.update(t_s=events[-1]["t_s"] if events else None)
+    d.update(size=len(events), events=events)
+    return d

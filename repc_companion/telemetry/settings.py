@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from .keys import vehicle_keys
 
 MODES = ("peer", "client", "router")
+CONNECT_RETRY = "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +38,9 @@ class TelemetrySettings:
         Raw json5 fragments inserted last (TLS, ACL, ...).
     queue_size : int
         Bound of the publish queue (oldest dropped first).
+    events_history : int
+        Events kept for the ``events/recent`` queryable (a monitor that joins late, or
+        reconnects, catches up on what it missed; oldest dropped first).
     tube_max_hz : float
         Rate limit of ``tube`` (0 = unlimited).
     express : bool
@@ -53,6 +57,7 @@ class TelemetrySettings:
     multicast_scouting: bool = False
     json5_overrides: tuple[tuple[str, str], ...] = ()
     queue_size: int = 512
+    events_history: int = 256
     tube_max_hz: float = 10.0
     express: bool = True
     close_timeout_s: float = 2.0
@@ -61,8 +66,10 @@ class TelemetrySettings:
         vehicle_keys(self.vehicle_id)
         if self.mode not in MODES:
             raise ValueError(f"telemetry mode must be one of {MODES}, got {self.mode!r}")
-        if self.queue_size < 1:
-            raise ValueError("queue_size must be >= 1")
+        for name in ("queue_size", "events_history"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"telemetry.{name} must be an integer >= 1, got {v!r}")
         if self.tube_max_hz < 0 or self.close_timeout_s <= 0:
             raise ValueError("tube_max_hz must be >= 0 and close_timeout_s > 0")
 
@@ -74,6 +81,10 @@ def zenoh_config_fragments(s: TelemetrySettings) -> list[tuple[str, str]]:
         ("scouting/multicast/enabled", json.dumps(bool(s.multicast_scouting))),
         ("listen/endpoints", json.dumps(list(s.listen_endpoints))),
         ("connect/endpoints", json.dumps(list(s.connect_endpoints))),
+        # Zenoh's default retry backs off to 4 s: a monitor started before the daemon (or a
+        # daemon whose router restarted) would miss up to 4 s of telemetry. Retry a
+        # connect endpoint every 0.1 s, backing off to 1 s (a json5 override still wins).
+        ("connect/retry", CONNECT_RETRY),
     ]
     frags.extend((str(k), str(v)) for k, v in s.json5_overrides)
     return frags

@@ -4,15 +4,18 @@
 endpoint by default, multicast scouting off like the daemon; client mode for a daemon on
 another host), subscribes ``repc/<id>/**``, watches the ``alive`` liveliness token (with
 history: a token declared before we started is reported too) and queries ``db/snapshot``
-on request. Nothing is parsed here: every callback appends a small tuple to a thread-safe
-queue, which the consumer drains (:meth:`drain`) and folds (``repc_companion.monitor.view``).
+and ``events/recent`` on request. Nothing is parsed here: every callback appends a small
+tuple to a thread-safe queue, which the consumer drains (:meth:`drain`) and folds
+(``repc_companion.monitor.view``).
 
 Queue items (``t_rx`` is ``time.monotonic()`` at arrival):
 
 - ``("sample", channel, payload_bytes, t_rx)`` for ``state``, ``control``, ``tube``, ``db``,
   ``events`` (and any other key under the vehicle: channel is the key's tail);
 - ``("alive", True | False, t_rx)``: liveliness token put / delete (the daemon went away);
-- ``("snapshot", payload_bytes | None, error_text | None, t_rx)``: a ``db/snapshot`` answer.
+- ``("snapshot", payload_bytes | None, error_text | None, t_rx)``: a ``db/snapshot`` answer;
+- ``("recent_events", payload_bytes | None, error_text | None, t_rx)``: an ``events/recent``
+  answer (the daemon's last events: what a monitor that joined late missed).
 """
 
 from __future__ import annotations
@@ -145,25 +148,40 @@ class TelemetrySubscriber:
             self._items.clear()
         return items
 
-    def query_snapshot(self, timeout_s: float = 2.0) -> tuple:
-        """Ask ``db/snapshot`` once (blocks up to ``timeout_s``); the queue item it also
-        pushes: ``("snapshot", payload | None, error | None, t_rx)``."""
+    def _query(self, key: str, kind: str, timeout_s: float) -> tuple:
         payload, err = None, "no reply"
         try:
-            for reply in self._session.get(self.keys.db_snapshot, timeout=timeout_s):
+            for reply in self._session.get(key, timeout=timeout_s):
                 if reply.ok is not None:
                     payload, err = reply.ok.payload.to_bytes(), None
                     break
                 err = reply.err.payload.to_bytes().decode("utf-8", "replace")
         except Exception as exc:
             err = f"query failed: {exc}"
-        item = ("snapshot", payload, err, time.monotonic())
+        item = (kind, payload, err, time.monotonic())
         self._push(item)
         return item
 
-    def query_snapshot_async(self, timeout_s: float = 2.0) -> threading.Thread:
-        """:meth:`query_snapshot` on a daemon thread (the answer arrives in the queue)."""
-        t = threading.Thread(target=self.query_snapshot, args=(timeout_s,),
-                             name="repc-monitor-snapshot", daemon=True)
+    def _query_async(self, key: str, kind: str, timeout_s: float) -> threading.Thread:
+        t = threading.Thread(target=self._query, args=(key, kind, timeout_s),
+                             name=f"repc-monitor-{kind}", daemon=True)
         t.start()
         return t
+
+    def query_snapshot(self, timeout_s: float = 2.0) -> tuple:
+        """Ask ``db/snapshot`` once (blocks up to ``timeout_s``); the queue item it also
+        pushes: ``("snapshot", payload | None, error | None, t_rx)``."""
+        return self._query(self.keys.db_snapshot, "snapshot", timeout_s)
+
+    def query_snapshot_async(self, timeout_s: float = 2.0) -> threading.Thread:
+        """:meth:`query_snapshot` on a daemon thread (the answer arrives in the queue)."""
+        return self._query_async(self.keys.db_snapshot, "snapshot", timeout_s)
+
+    def query_events(self, timeout_s: float = 2.0) -> tuple:
+        """Ask ``events/recent`` once (the daemon's last events, for a monitor that joined
+        late); pushes and returns ``("recent_events", payload | None, error | None, t_rx)``."""
+        return self._query(self.keys.events_recent, "recent_events", timeout_s)
+
+    def query_events_async(self, timeout_s: float = 2.0) -> threading.Thread:
+        """:meth:`query_events` on a daemon thread (the answer arrives in the queue)."""
+        return self._query_async(self.keys.events_recent, "recent_events", timeout_s)

@@ -38,6 +38,7 @@ def live_daemon():
     ep = f"tcp/127.0.0.1:{port}"
     pub = TelemetryPublisher(TelemetrySettings(vehicle_id=VID, listen_endpoints=(ep,)))
     assert pub.wait_ready(5.0)
+    pub.publish_event(schema.event_message(0.0, kind="startup", message="before any monitor"))
     stop = threading.Event()
 
     def loop():
@@ -52,12 +53,13 @@ def live_daemon():
                 query_us=42.0, cycle_us=777.0, mode="mission"))
             pub.publish_tube(schema.tube_message(
                 t, delta_x=np.full((26, 6), 0.05), delta_u=np.zeros((25, 3)), alpha=0.05))
+            if k % 250 == 0:
+                pub.publish_event(schema.event_message(t, kind="tick", message=f"k {k}"))
             if k % 25 == 0:
                 entries = [schema.db_entry(i, [0], 1.0, 1, 0.0) for i in range(17)]
                 msg = schema.db_message(t, revision=k // 25, capacity=300, entries=entries)
                 pub.publish_db(msg)
                 pub.set_db_snapshot({**msg, "type": "db_snapshot"})
-                pub.publish_event(schema.event_message(t, kind="tick", message=f"k {k}"))
                 pub.publish_state({"schema": "repc.v0", "junk": k})          # malformed
                 pub.publish_control({"schema": "repc.v1", "type": "control",
                                      "controller_index": "x"})             # malformed
@@ -94,6 +96,8 @@ def test_once_prints_the_screen_with_mode_db_size_and_cycle_times(mode):
     assert "cycle us  p50 777  p99 777" in text and "query us  p50 42  p99 42" in text
     assert "hit rate  100.0 %" in text
     assert "tube k=0  pos 0.050 0.050 0.050 m" in text
+    # published before the monitor started: only the events/recent answer can show it
+    assert re.search(r"0\.00 info +startup +before any monitor", text), text
 
 
 def _read_pty(fd, proc, until, timeout_s):

@@ -146,3 +146,21 @@ def test_snapshot_answer_and_error():
     text = "\n".join(render(st, 2.0))
     assert "snapshot 1 entries rev 5" in text
     assert "database  size 1 / 300  rev 5" in text    # db is on change only: snapshot until then
+
+
+def test_recent_events_fill_in_what_a_late_monitor_missed_once_each_in_order():
+    ev = [schema.event_message(float(t), kind=k, message=k) for t, k in
+          enumerate(["startup", "armed", "takeoff_complete", "mission_finished", "done"])]
+    st = MonitorState(VID)
+    st.events = type(st.events)(maxlen=4)
+    fold(st, ("sample", "events", b(ev[3]), 10.0))      # joined late: only the last two live
+    fold(st, ("sample", "events", b(ev[4]), 11.0))
+    fold(st, ("recent_events", b(schema.events_recent_message(ev[:4])), None, 11.5))
+    assert [e["kind"] for e in st.events] == ["armed", "takeoff_complete",
+                                              "mission_finished", "done"]
+    assert st.malformed == 0
+    fold(st, ("recent_events", None, "no reply", 12.0))  # an older daemon: nothing changes
+    fold(st, ("recent_events", b(schema.events_recent_message([])), None, 12.0))
+    assert len(st.events) == 4 and st.malformed == 0
+    fold(st, ("recent_events", b(ev[0]), None, 13.0))     # not an events_recent: counted
+    assert st.malformed == 1 and len(st.events) == 4

@@ -117,7 +117,17 @@ def test_zenoh_subscriber_process_receives_telemetry_and_snapshot(flights):
     assert 1 <= z["snapshot"]["size"] == z["snapshot"]["entries"] <= flights["robust"]["db_size"]
     assert z["snapshot"]["layout"]
     assert z["alive"].get("put", 0) >= 1                  # liveliness token seen
-    assert "mission_finished" in z["event_kinds"]
+    # Every event reached Zenoh (none dropped). The subscriber may join after the first
+    # ones (lockstep flies ~10x real time): what it saw live is in the flight log's order,
+    # the last ``events/recent`` answer is the flight log's events up to that moment, and
+    # between the two it has the end of the mission.
+    logged = flights["robust"]["event_kinds"]
+    assert flights["robust"]["daemon"]["telemetry"]["dropped"]["events"] == 0
+    rest = iter(logged)
+    assert all(k in rest for k in z["event_kinds"]), (z["event_kinds"], logged)
+    recent = z["recent_kinds"]
+    assert recent and recent == logged[:len(recent)], (recent, logged)
+    assert "mission_finished" in {*z["event_kinds"], *recent}, (z["event_kinds"], recent)
 
 
 def test_database_persists_across_a_restart_and_the_second_flight_misses_less(flights):

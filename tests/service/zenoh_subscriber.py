@@ -4,10 +4,12 @@
         [--timeout 120]
 
 Opens a session in peer mode connecting to the daemon's listen endpoint (multicast scouting
-off), subscribes ``repc/<id>/**``, queries ``repc/<id>/db/snapshot`` every 0.5 s (keeping the
-last answer), watches the ``alive`` liveliness token, and on SIGTERM/SIGINT or the
-timeout prints one JSON object: message counts per channel, the snapshot's size/revision,
-liveliness puts/deletes and the event kinds seen.
+off, the product's connect retry), subscribes ``repc/<id>/**``, queries
+``repc/<id>/db/snapshot`` and ``repc/<id>/events/recent`` every 0.2 s (keeping the last
+answers), watches the ``alive`` liveliness token, and on SIGTERM/SIGINT or the timeout
+prints one JSON object: message counts per channel, the snapshot's size/revision,
+liveliness puts/deletes, the event kinds seen live and those of the last ``events/recent``
+answer.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import threading
 import time
 
 import zenoh
+
+from repc_companion.telemetry.settings import CONNECT_RETRY
 
 
 def main(argv=None) -> int:
@@ -38,6 +42,7 @@ def main(argv=None) -> int:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
+    conf.insert_json5("connect/retry", CONNECT_RETRY)
     prefix = f"repc/{a.vehicle}/"
     counts: collections.Counter = collections.Counter()
     bad = collections.Counter()
@@ -66,6 +71,7 @@ def main(argv=None) -> int:
             alive[str(sample.kind).rsplit(".", 1)[-1].lower()] += 1
 
     snapshot = None
+    recent_kinds: list[str] = []
     queries = errors = 0
     t_end = time.monotonic() + a.timeout
     with zenoh.open(conf) as session:
@@ -83,13 +89,19 @@ def main(argv=None) -> int:
                                     "layout": msg.get("layout") is not None}
                 else:
                     errors += 1
-            stop.wait(0.5)
+            for reply in session.get(prefix + "events/recent", timeout=1.0):
+                if reply.ok is not None:
+                    msg = json.loads(reply.ok.payload.to_bytes())
+                    if msg.get("type") == "events_recent" and msg["events"]:
+                        recent_kinds = [e.get("kind") for e in msg["events"]]
+            stop.wait(0.2)
         sub.undeclare()
         lsub.undeclare()
     with lock:
         out = {"counts": dict(counts), "bad": dict(bad), "snapshot": snapshot,
                "snapshot_queries": queries, "snapshot_errors": errors,
-               "alive": dict(alive), "event_kinds": event_kinds}
+               "alive": dict(alive), "event_kinds": event_kinds,
+               "recent_kinds": recent_kinds}
     print(json.dumps(out), flush=True)
     return 0
 

@@ -112,6 +112,43 @@ def test_snapshot_queryable_answers_latest():
         assert pub.snapshot_queries >= 2
 
 
+def test_events_recent_answers_the_last_events_oldest_first_bounded():
+    """A monitor that joins late asks ``events/recent``: the last ``events_history`` events
+    in the order they were published, also those published before its session existed."""
+    with publisher(events_history=4) as (pub, ep):
+        assert pub.wait_ready(3.0)
+        key = f"repc/{VID}/events/recent"
+        kinds = [f"k{i}" for i in range(7)]
+        for i, k in enumerate(kinds[:3]):
+            pub.publish_event(schema.event_message(float(i), kind=k, message=f"m{i}"))
+        with peer_session(ep) as s:
+            def answer():
+                return [schema.parse(r.ok.payload.to_bytes()) for r in s.get(key, timeout=2.0)
+                        if r.ok is not None]
+
+            assert wait_until(lambda: answer() != [], timeout_s=3.0)
+            (m,) = answer()
+            assert m["type"] == "events_recent" and m["schema"] == "repc.v1"
+            assert [e["kind"] for e in m["events"]] == kinds[:3] and m["size"] == 3
+            assert m["t_s"] == 2.0 and m["events"][1]["message"] == "m1"
+            for i, k in enumerate(kinds[3:], start=3):
+                pub.publish_event(schema.event_message(float(i), kind=k, message=f"m{i}"))
+            (m,) = answer()
+            assert [e["kind"] for e in m["events"]] == kinds[-4:]   # the oldest dropped
+            assert pub.status()["events_queries"] >= 2
+
+
+def test_events_recent_is_empty_before_any_event():
+    with publisher() as (pub, ep), peer_session(ep) as s:
+        assert pub.wait_ready(3.0)
+        key = f"repc/{VID}/events/recent"
+        got = []
+        assert wait_until(lambda: got.extend(
+            schema.parse(r.ok.payload.to_bytes()) for r in s.get(key, timeout=2.0)
+            if r.ok is not None) or got, timeout_s=3.0)
+        assert got[0]["events"] == [] and got[0]["size"] == 0 and got[0]["t_s"] is None
+
+
 def test_liveliness_token_seen_and_withdrawn():
     port = free_port()
     s = TelemetrySettings(vehicle_id=VID, listen_endpoints=(f"tcp/127.0.0.1:{port}",))

@@ -6,6 +6,7 @@ import pytest
 
 from repc_companion.telemetry import schema
 from repc_companion.telemetry.keys import vehicle_keys
+from repc_companion.telemetry.publisher import build_zenoh_config
 from repc_companion.telemetry.settings import TelemetrySettings, zenoh_config_fragments
 
 NAN = math.nan
@@ -79,8 +80,14 @@ def test_settings_fragments_and_validation():
     assert frags["mode"] == '"peer"' and frags["scouting/multicast/enabled"] == "false"
     assert json.loads(frags["listen/endpoints"]) == ["tcp/127.0.0.1:7447"]
     assert frags["transport/link/tls/root_ca_certificate"] == '"/tmp/ca.pem"'
+    # a connect endpoint is retried every 0.1-1 s, not Zenoh's default backoff to 4 s
+    assert "period_max_ms: 1000" in frags["connect/retry"]
+    assert build_zenoh_config(s) is not None                 # zenoh accepts every fragment
     with pytest.raises(ValueError):
         TelemetrySettings(mode="mesh")
+    for bad in (0, -1, 2.5, "many", True):
+        with pytest.raises(ValueError, match=rf"telemetry.events_history .*got {bad!r}"):
+            TelemetrySettings(events_history=bad)
     with pytest.raises(ValueError):
         TelemetrySettings(vehicle_id="a/b")
 
