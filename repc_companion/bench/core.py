@@ -9,6 +9,9 @@ tight and paced. Figures: p50/p99 of the database decision (all, hits; a miss co
 plus the intermediate controller), daqp, OSQP and the whole step (bounds + QP build +
 decision), hit rate after lap 2, and max |u_database - u_daqp| over hits. ``tube_kernel``
 says which implementation of the box bounds ran ("c": the compiled kernel, or "numpy").
+``--varying-v`` gives every step a new measurement noise V (the configured one scaled by
+1-1.2, as a real autopilot's reported covariance changes every sample; the SITL plant's stays
+at the floor, so V is constant there).
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ def add_arguments(p) -> None:
                    help="fewer laps and paced samples (a smoke run, not the reported figures)")
     p.add_argument("--no-paced", action="store_true", help="tight loop only")
     p.add_argument("--capacity", type=int, default=None, help="database capacity override")
+    p.add_argument("--varying-v", action="store_true",
+                   help="a new measurement noise V every step (as from a real autopilot)")
 
 
 def _pct(values) -> dict:
@@ -45,9 +50,10 @@ def _pct(values) -> dict:
             "p99": round(float(np.percentile(v, 99)), 2)}
 
 
-def fly(case: Case, seed: int, paced: bool, record: bool):
+def fly(case: Case, seed: int, paced: bool, record: bool, varying_v: bool = False):
     """One closed loop. Returns per-step rows (and the QPs when ``record``)."""
     rng = np.random.default_rng(seed)
+    v_rng = np.random.default_rng(seed + 1)      # apart: the same flight with or without
     ctrl = RobustEPC(case.model, case.settings)
     x = case.x0.astype(float).copy()
     steps = round(case.duration_s / DT_S)
@@ -57,7 +63,9 @@ def fly(case: Case, seed: int, paced: bool, record: bool):
     for k in range(steps):
         t = k * DT_S
         sig = case.estimate_sigma(x)
-        est = Estimate(x + rng.normal(0.0, 1.0, n) * sig, np.diag(sig ** 2))
+        meas = (case.settings.meas_noise * (1.0 + 0.2 * v_rng.uniform())) if varying_v \
+            else None
+        est = Estimate(x + rng.normal(0.0, 1.0, n) * sig, np.diag(sig ** 2), meas_cov=meas)
         ref = case.reference(t, case.settings.horizon)
         pacer.wait()
         res = ctrl.step(est, ref)
@@ -90,13 +98,14 @@ def replay(qps, backend, paced: bool):
     return times, sols
 
 
-def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None) -> list[dict]:
+def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None,
+             varying_v: bool = False) -> list[dict]:
     case = CASES[name](**({"laps": 2} if quick and name != "ground_robot" else {}))
     if capacity:
         import dataclasses
         case.settings = dataclasses.replace(case.settings, capacity=capacity)
     out = []
-    ctrl, rows, qps = fly(case, seed, paced=False, record=True)
+    ctrl, rows, qps = fly(case, seed, paced=False, record=True, varying_v=varying_v)
     _, daqp_sols = replay(qps, DaqpBackend(), paced=False)
     diff = 0.0
     for row, ref in zip(rows, daqp_sols):
@@ -105,7 +114,7 @@ def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None) 
     modes = [False, True] if paced_too else [False]
     for paced in modes:
         if paced:
-            ctrl_p, rows_p, _ = fly(case, seed, paced=True, record=False)
+            ctrl_p, rows_p, _ = fly(case, seed, paced=True, record=False, varying_v=varying_v)
         else:
             ctrl_p, rows_p = ctrl, rows
         sample = qps if not (paced and quick) else qps[:: max(1, len(qps) // 300)]
@@ -125,7 +134,7 @@ def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None) 
             "max_abs_diff": diff,
             "derived": ctrl_p.stats["derived"], "added": ctrl_p.stats["added"],
             # which box-bound / covariance-check implementation ran (control/kernels.py)
-            "tube_kernel": ctrl_p.kernel_impl,
+            "tube_kernel": ctrl_p.kernel_impl, "varying_v": varying_v,
         })
     return out
 
@@ -135,7 +144,8 @@ def run(args) -> int:
     names = args.case or list(CASES)
     results = []
     for name in names:
-        results.extend(run_case(name, args.seed, args.quick, not args.no_paced, args.capacity))
+        results.extend(run_case(name, args.seed, args.quick, not args.no_paced, args.capacity,
+                                args.varying_v))
     if args.json:
         print(json.dumps(results, indent=1))
         return 0

@@ -1,19 +1,23 @@
 /* Compiled box bounds of the tube (DESIGN.md 2.3-2.4, eqs. 3, 7, 8) in one call.
  *
- * The fast belief propagation of ``tube.BeliefPropagator`` writes Sigma_1..Sigma_N as
- * Sigma_k = X_k Y_k^-1 with [X_k; Y_k] = Pi_k [Sigma_0; I] (Pi_k cached per model version and
- * measurement noise). This kernel does the per-cycle part for the box tightening:
+ * The belief recursion of ``tube.propagate_belief`` (eq. 3 under the ancillary loop,
+ * A_k = A - B K_k), with C a row selection (C x = x[sel]: the state source measures some of
+ * the states, as position and velocity here):
  *
- *   for k = 1..N:  [X; Y] = Pi_{k-1} [Sigma_0; I];  Sigma_k = X Y^-1 (Gaussian elimination
- *                  with partial pivoting on [Y^T | X^T], i.e. Y^T Sigma_k^T = X^T),
- *                  symmetrized 0.5 (Sigma_k + Sigma_k^T)
+ *   for k = 0..N-1:  P = A_k Sigma_k A_k^T + W
+ *                    L = P[sel, sel] + V = Lc Lc^T (Cholesky)
+ *                    Sigma_{k+1} = P - Y^T Y,  Y = Lc^-1 P[sel, :]   (= P - P C^T L^-1 C P)
+ *                    (P and Sigma formed on the upper triangle and mirrored)
  *   dx[k] = sqrt(level * max(diag Sigma_k, 0))                    k = 0..N (eq. 7)
  *   du[k] = sqrt(level * max(diag(K_k Sigma_k K_k^T), 0))         k = 0..N-1 (eq. 8)
  *
- * with Sigma_0 itself at k = 0. It returns False (and the caller runs the direct recursion)
- * when a Sigma_k has a non-finite entry, a diagonal below -1e-12, or Y is exactly singular:
- * the same conditions as the numpy fast path. Plain CPython API + buffer protocol, no numpy C
- * API; the numpy code in tube.py is the reference the tests compare against.
+ * with Sigma_0 itself at k = 0. The products skip the zero entries of A_k (the model's
+ * position and velocity rows are sparse), and nothing depends on V but the 6 x 6 Cholesky, so
+ * a V that changes every cycle (a real autopilot's reported covariance) costs the same as a
+ * constant one. It returns False (and the caller runs numpy) when a Sigma_k has a non-finite
+ * entry or a diagonal below -1e-12, or L is not positive definite. Plain CPython API + buffer
+ * protocol, no numpy C API; the numpy code in tube.py is the reference the tests compare
+ * against.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -32,6 +36,23 @@ static int get_f64(PyObject *obj, Py_buffer *v, Py_ssize_t n, int writable, cons
         f++;
     if (v->itemsize != 8 || f[0] != 'd' || f[1] != '\0' || v->len != n * 8) {
         PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous float64, got %zd bytes",
+                     name, n, v->len);
+        PyBuffer_Release(v);
+        return -1;
+    }
+    return 0;
+}
+
+/* A contiguous int64 buffer of exactly n items. */
+static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
+{
+    if (PyObject_GetBuffer(obj, v, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) < 0)
+        return -1;
+    const char *f = v->format ? v->format : "B";
+    while (*f == '@' || *f == '=' || *f == '<')
+        f++;
+    if (v->itemsize != 8 || (f[0] != 'q' && f[0] != 'l') || f[1] != '\0' || v->len != n * 8) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous int64, got %zd bytes",
                      name, n, v->len);
         PyBuffer_Release(v);
         return -1;
@@ -90,160 +111,188 @@ static int stage_bounds(const double *restrict t, const double *restrict gain, d
     return 0;
 }
 
-/* Gaussian elimination with partial pivoting (the LU of Y^T applied to the right-hand sides)
- * on aug = [Y^T | X^T] (n, 2n) in place; on success aug[:, n:] = Y^-T X^T = Sigma^T. */
-static int solve_aug(double *restrict aug, Py_ssize_t n)
+/* Scratch of direct_box for n states and p measured ones (doubles). */
+#define BOX_WORK(n, p) (4 * (n) * (n) + (n) + (p) * (p) + (p) * (n))
+
+/* s (n, n): its upper triangle mirrored into the lower one. */
+static void mirror_upper(double *restrict s, Py_ssize_t n)
 {
-    Py_ssize_t w = 2 * n;
-    for (Py_ssize_t c = 0; c < n; c++) {
-        Py_ssize_t p = c;
-        double best = fabs(aug[c * w + c]);
-        for (Py_ssize_t r = c + 1; r < n; r++) {
-            double v = fabs(aug[r * w + c]);
-            if (v > best) {
-                best = v;
-                p = r;
-            }
-        }
-        if (!(best > 0.0))
-            return -1; /* exactly singular (or NaN) Y: numpy's solve raises here too */
-        if (p != c)
-            for (Py_ssize_t j = c; j < w; j++) {
-                double t = aug[c * w + j];
-                aug[c * w + j] = aug[p * w + j];
-                aug[p * w + j] = t;
-            }
-        const double *restrict prow = aug + c * w;
-        double inv = 1.0 / prow[c];
-        for (Py_ssize_t r = c + 1; r < n; r++) {
-            double *restrict row = aug + r * w;
-            double l = row[c] * inv;
-            if (l != 0.0) {
+    for (Py_ssize_t i = 1; i < n; i++)
+        for (Py_ssize_t j = 0; j < i; j++)
+            s[i * n + j] = s[j * n + i];
+}
+
+/* One step of eq. 3 on s (n, n), symmetric: s <- P - Y^T Y with P = A_k s A_k^T + W and
+ * Y = Lc^-1 P[sel, :], both formed on the upper triangle and mirrored (exactly symmetric).
+ * t, tt (n, n), lc (p, p), y (p, n) scratch; -1 when L = P[sel, sel] + V is not positive
+ * definite (or not finite). */
+static int direct_step(const double *restrict ak, const double *restrict w,
+                       const long long *restrict sel, Py_ssize_t p, const double *restrict v,
+                       double *restrict s, double *restrict t, double *restrict tt,
+                       double *restrict lc, double *restrict y, Py_ssize_t n)
+{
+    /* t = A_k s, row by row over the nonzero entries of A_k */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double *restrict row = t + i * n;
+        for (Py_ssize_t c = 0; c < n; c++)
+            row[c] = 0.0;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double a = ak[i * n + j];
+            if (a == 0.0)
+                continue;
+            const double *restrict sj = s + j * n;
 #pragma omp simd
-                for (Py_ssize_t j = c + 1; j < w; j++)
-                    row[j] -= l * prow[j];
-            }
+            for (Py_ssize_t c = 0; c < n; c++)
+                row[c] += a * sj[c];
         }
     }
-    for (Py_ssize_t r = n - 1; r >= 0; r--) {
-        double *restrict row = aug + r * w;
-        Py_ssize_t j = r + 1;
-        for (; j + 2 <= n; j += 2) {
-            double u0 = row[j], u1 = row[j + 1];
-            const double *restrict s0 = aug + j * w + n, *restrict s1 = s0 + w;
+    /* tt = t^T = s A_k^T (s symmetric); P = A_k tt + W into s, upper triangle */
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t j = 0; j < n; j++)
+            tt[j * n + i] = t[i * n + j];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double *restrict row = s + i * n;
+        for (Py_ssize_t c = i; c < n; c++)
+            row[c] = w[i * n + c];
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double a = ak[i * n + j];
+            if (a == 0.0)
+                continue;
+            const double *restrict tj = tt + j * n;
+#pragma omp simd
+            for (Py_ssize_t c = i; c < n; c++)
+                row[c] += a * tj[c];
+        }
+    }
+    mirror_upper(s, n);
+    if (p == 0)
+        return 0;
+    /* Lc Lc^T = P[sel, sel] + V, and Y = Lc^-1 P[sel, :] by forward substitution */
+    for (Py_ssize_t a = 0; a < p; a++) {
+        for (Py_ssize_t b = 0; b <= a; b++) {
+            double acc = s[sel[a] * n + sel[b]] + v[a * p + b];
+            for (Py_ssize_t q = 0; q < b; q++)
+                acc -= lc[a * p + q] * lc[b * p + q];
+            if (a == b) {
+                if (!(acc > 0.0))
+                    return -1;
+                lc[a * p + a] = sqrt(acc);
+            } else {
+                lc[a * p + b] = acc / lc[b * p + b];
+            }
+        }
+        double *restrict ya = y + a * n;
+        memcpy(ya, s + sel[a] * n, (size_t)n * sizeof(double));
+        for (Py_ssize_t q = 0; q < a; q++) {
+            double l = lc[a * p + q];
+            const double *restrict yq = y + q * n;
 #pragma omp simd
             for (Py_ssize_t c = 0; c < n; c++)
-                row[n + c] -= u0 * s0[c] + u1 * s1[c];
+                ya[c] -= l * yq[c];
         }
-        for (; j < n; j++) {
-            double u = row[j];
-            const double *restrict sol = aug + j * w + n;
-#pragma omp simd
-            for (Py_ssize_t c = 0; c < n; c++)
-                row[n + c] -= u * sol[c];
-        }
-        double inv = 1.0 / row[r];
+        double inv = 1.0 / lc[a * p + a];
 #pragma omp simd
         for (Py_ssize_t c = 0; c < n; c++)
-            row[n + c] *= inv;
+            ya[c] *= inv;
+    }
+    /* s = P - Y^T Y, upper triangle */
+    for (Py_ssize_t a = 0; a < p; a++) {
+        const double *restrict ya = y + a * n;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double yi = ya[i];
+            if (yi == 0.0)
+                continue;
+            double *restrict row = s + i * n;
+#pragma omp simd
+            for (Py_ssize_t c = i; c < n; c++)
+                row[c] -= yi * ya[c];
+        }
+    }
+    mirror_upper(s, n);
+    return 0;
+}
+
+/* The box bounds of Sigma_0..Sigma_N: acl (N, n, n) = A - B K_k, w (n, n), sel (p,), v (p, p),
+ * s0 (n, n), gains (N, m, n); writes dx (N + 1, n), du (N, m). work: BOX_WORK(n, p). */
+static int direct_box(const double *restrict acl, const double *restrict w,
+                      const long long *restrict sel, Py_ssize_t p, const double *restrict v,
+                      const double *restrict s0, const double *restrict gains, double level,
+                      double *restrict dx, double *restrict du, Py_ssize_t N, Py_ssize_t n,
+                      Py_ssize_t m, double *restrict work)
+{
+    double *s = work, *t = s + n * n, *tt = t + n * n, *sym = tt + n * n, *ks = sym + n * n,
+           *lc = ks + n, *y = lc + p * p;
+    if (stage_bounds(s0, N > 0 ? gains : NULL, level, dx, du, n, m, sym, ks, 0) < 0)
+        return -1;
+    /* Sigma_0 symmetrized (the estimator's is, to rounding; the products use s = s^T) */
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t j = 0; j < n; j++)
+            s[i * n + j] = 0.5 * (s0[i * n + j] + s0[j * n + i]);
+    for (Py_ssize_t k = 1; k <= N; k++) {
+        if (direct_step(acl + (k - 1) * n * n, w, sel, p, v, s, t, tt, lc, y, n) < 0)
+            return -1;
+        if (stage_bounds(s, k < N ? gains + k * m * n : NULL, level, dx + k * n, du + k * m,
+                         n, m, sym, ks, 0) < 0)
+            return -1;
     }
     return 0;
 }
 
-/* qt (N, 2n, 2n): Q_k = Pi_k^T with its column halves swapped ([Y^T | X^T] = [S0^T I] Q_k). */
-static int box_kernel(const double *restrict qt, const double *restrict s0,
-                      const double *restrict gains, double level, double *restrict dx,
-                      double *restrict du, Py_ssize_t N, Py_ssize_t n, Py_ssize_t m,
-                      double *restrict work)
+static int sel_ok(const long long *sel, Py_ssize_t p, Py_ssize_t n)
 {
-    Py_ssize_t w = 2 * n;
-    double *aug = work, *sym = work + w * n, *ks = sym + n * n;
-    if (stage_bounds(s0, N > 0 ? gains : NULL, level, dx, du, n, m, sym, ks, 0) < 0)
-        return -1;
-    for (Py_ssize_t k = 1; k <= N; k++) {
-        const double *restrict q = qt + (k - 1) * w * w;
-        /* aug row r = Q[n + r, :] + sum_l Sigma_0[l, r] Q[l, :]  (= [Y^T | X^T] row r) */
-        for (Py_ssize_t r = 0; r < n; r++) {
-            double *restrict row = aug + r * w;
-            memcpy(row, q + (n + r) * w, (size_t)w * sizeof(double));
-            Py_ssize_t l = 0;
-            /* four terms per pass: a store-to-load chain through row[] per term otherwise */
-            for (; l + 4 <= n; l += 4) {
-                double a0 = s0[l * n + r], a1 = s0[(l + 1) * n + r],
-                       a2 = s0[(l + 2) * n + r], a3 = s0[(l + 3) * n + r];
-                const double *restrict q0 = q + l * w, *restrict q1 = q0 + w,
-                                       *restrict q2 = q1 + w, *restrict q3 = q2 + w;
-#pragma omp simd
-                for (Py_ssize_t c = 0; c < w; c++)
-                    row[c] += (a0 * q0[c] + a1 * q1[c]) + (a2 * q2[c] + a3 * q3[c]);
-            }
-            for (; l < n; l++) {
-                double a = s0[l * n + r];
-                const double *restrict ql = q + l * w;
-#pragma omp simd
-                for (Py_ssize_t c = 0; c < w; c++)
-                    row[c] += a * ql[c];
-            }
-        }
-        if (solve_aug(aug, n) < 0)
-            return -1;
-        /* Sigma^T sits in aug[:, n:]: compact it to (n, n) in sym's place via ks-free copy */
-        for (Py_ssize_t r = 0; r < n; r++)
-            memmove(aug + r * n, aug + r * w + n, (size_t)n * sizeof(double));
-        if (stage_bounds(aug, k < N ? gains + k * m * n : NULL, level, dx + k * n, du + k * m,
-                         n, m, sym, ks, 1) < 0)
-            return -1;
-    }
-    return 0;
+    for (Py_ssize_t a = 0; a < p; a++)
+        if (sel[a] < 0 || sel[a] >= n)
+            return 0;
+    return 1;
 }
 
 PyDoc_STRVAR(box_bounds_doc,
-"box_bounds(qt, sigma0, gains, dx, du, level, N, n, m) -> bool\n\n"
-"qt (N, 2n, 2n) = Pi_k^T with column halves swapped, sigma0 (n, n), gains (N, m, n)\n"
-"contiguous float64; writes dx (N + 1, n) and du (N, m). False when a Sigma_k is not\n"
-"finite, has a diagonal < -1e-12 or Y_k is singular (the caller then runs the direct\n"
-"recursion); dx, du are then partly written.");
+"box_bounds(acl, w, sel, v, sigma0, gains, dx, du, level, N, n, m, p) -> bool\n\n"
+"acl (N, n, n) = A - B K_k, w (n, n), sel int64 (p,) (C = I[sel]), v (p, p), sigma0 (n, n),\n"
+"gains (N, m, n) contiguous float64; writes dx (N + 1, n) and du (N, m). False when a\n"
+"Sigma_k is not finite or has a diagonal < -1e-12, or P[sel, sel] + V is not positive\n"
+"definite (the caller then runs numpy); dx, du are then partly written.");
 
 static PyObject *box_bounds(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 9) {
-        PyErr_SetString(PyExc_TypeError, "box_bounds takes 9 arguments");
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "box_bounds takes 13 arguments");
         return NULL;
     }
-    double level = PyFloat_AsDouble(args[5]);
-    Py_ssize_t N = PyLong_AsSsize_t(args[6]), n = PyLong_AsSsize_t(args[7]),
-               m = PyLong_AsSsize_t(args[8]);
+    double level = PyFloat_AsDouble(args[8]);
+    Py_ssize_t N = PyLong_AsSsize_t(args[9]), n = PyLong_AsSsize_t(args[10]),
+               m = PyLong_AsSsize_t(args[11]), p = PyLong_AsSsize_t(args[12]);
     if (PyErr_Occurred())
         return NULL;
-    if (N < 0 || n < 1 || m < 0 || n > 4096) {
+    if (N < 0 || n < 1 || m < 0 || p < 0 || p > n || n > 4096) {
         PyErr_SetString(PyExc_ValueError, "box_bounds: bad dimensions");
         return NULL;
     }
-    Py_buffer b[5];
+    Py_buffer b[8];
+    const Py_ssize_t size[8] = {N * n * n, n * n, p, p * p, n * n, N * m * n, (N + 1) * n,
+                                N * m};
+    const char *name[8] = {"acl", "w", "sel", "v", "sigma0", "gains", "dx", "du"};
     int held = 0, rc = -2;
     double *work = NULL;
-    if (get_f64(args[0], &b[0], N * 4 * n * n, 0, "qt") < 0)
+    for (int i = 0; i < 8; i++) {
+        int ok = i == 2 ? get_i64(args[i], &b[i], size[i], name[i])
+                        : get_f64(args[i], &b[i], size[i], i >= 6, name[i]);
+        if (ok < 0)
+            goto done;
+        held++;
+    }
+    if (!sel_ok(b[2].buf, p, n)) {
+        PyErr_SetString(PyExc_ValueError, "box_bounds: sel out of range");
         goto done;
-    held++;
-    if (get_f64(args[1], &b[1], n * n, 0, "sigma0") < 0)
-        goto done;
-    held++;
-    if (get_f64(args[2], &b[2], N * m * n, 0, "gains") < 0)
-        goto done;
-    held++;
-    if (get_f64(args[3], &b[3], (N + 1) * n, 1, "dx") < 0)
-        goto done;
-    held++;
-    if (get_f64(args[4], &b[4], N * m, 1, "du") < 0)
-        goto done;
-    held++;
-    work = malloc((size_t)(3 * n * n + n) * sizeof(double));
+    }
+    work = malloc((size_t)BOX_WORK(n, p) * sizeof(double));
     if (work == NULL) {
         PyErr_NoMemory();
         goto done;
     }
-    rc = box_kernel(b[0].buf, b[1].buf, b[2].buf, level, b[3].buf, b[4].buf, N, n, m, work);
+    rc = direct_box(b[0].buf, b[1].buf, b[2].buf, p, b[3].buf, b[4].buf, b[5].buf, level,
+                    b[6].buf, b[7].buf, N, n, m, work);
 done:
     free(work);
     while (held > 0)
@@ -474,17 +523,19 @@ static int widths_negative(const double *restrict lim, Py_ssize_t stages, Py_ssi
 }
 
 struct hit_dims {
-    Py_ssize_t N, n, m, rx, ru, tube, npx, npu, k, has_sat;
+    Py_ssize_t N, n, m, rx, ru, tube, npx, npu, k, has_sat, p;
 };
 
 struct hit_bufs {
     const long long *col_x, *col_u, *pairs_x, *pairs_u, *idx;
-    const double *coef_x, *coef_u, *gx_lim, *gu_lim, *tol_x, *pcoef_x, *pcoef_u, *qt, *gains,
+    const double *coef_x, *coef_u, *gx_lim, *gu_lim, *tol_x, *pcoef_x, *pcoef_u, *gains,
         *a, *b, *e, *fh, *fgx, *fgu, *punc, *sat, *x0, *cov, *ref, *rho, *u_ref, *u_star,
         *minv, *cols, *wcols;
     double *mu0, *dx, *du, *h, *gamma, *z, *lam, *u_seq, *u_app, *flags, *work;
     const double *fhx, *pzx, *shift, *u_comp;
     double *ext, *u_ref_w;
+    const double *acl, *wproc, *vmeas;  /* A - B K_k (N, n, n), W (n, n), V (p, p) */
+    const long long *sel;               /* C = I[sel] (p,) */
     double level, eps_p, eps_d;
 };
 
@@ -492,8 +543,8 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
 {
     const Py_ssize_t N = d->N, n = d->n, m = d->m, rx = d->rx, ru = d->ru;
     const Py_ssize_t nu = N * m, rows = N * rx + N * ru, nv = n + N * n + N * m;
-    double *work = b->work;          /* 3 n^2 + n (box) | v (nv) | w (2n) | ra (k) | g0 (rx) */
-    double *v = work + 3 * n * n + n, *w = v + nv, *ra = w + 2 * n,
+    double *work = b->work;     /* BOX_WORK (box) | v (nv) | w (2n) | ra (k) | g0 (rx) ... */
+    double *v = work + BOX_WORK(n, d->p), *w = v + nv, *ra = w + 2 * n,
            *g0 = ra + (d->k > 0 ? d->k : 0);
     double *lo = g0 + rx, *hi = lo + n;
     for (Py_ssize_t i = 0; i < n; i++)
@@ -555,7 +606,8 @@ static int hit_kernel(const struct hit_dims *d, struct hit_bufs *b)
     }
     b->flags[0] = inside ? 0.0 : 1.0;
     /* the tube (eqs. 3, 7, 8) and its rule */
-    if (box_kernel(b->qt, b->cov, b->gains, b->level, b->dx, b->du, N, n, m, work) < 0)
+    if (direct_box(b->acl, b->wproc, b->sel, d->p, b->vmeas, b->cov, b->gains, b->level,
+                   b->dx, b->du, N, n, m, work) < 0)
         return NO_BOUNDS;
     if (d->tube == 1) { /* monotone */
         for (Py_ssize_t k = 1; k <= N; k++)
@@ -670,30 +722,13 @@ static int hit_command(const struct hit_dims *d, struct hit_bufs *b)
     return isfinite(s) ? HIT : BAD_COMMAND;
 }
 
-/* A contiguous int64 buffer of exactly n items. */
-static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
-{
-    if (PyObject_GetBuffer(obj, v, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) < 0)
-        return -1;
-    const char *f = v->format ? v->format : "B";
-    while (*f == '@' || *f == '=' || *f == '<')
-        f++;
-    if (v->itemsize != 8 || (f[0] != 'q' && f[0] != 'l') || f[1] != '\0' || v->len != n * 8) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous int64, got %zd bytes",
-                     name, n, v->len);
-        PyBuffer_Release(v);
-        return -1;
-    }
-    return 0;
-}
-
 /* The hit path's constant arrays, bound once per model version (``hit_plan``): acquiring a
  * numpy buffer costs ~1 us right after the loop's sleep, and a cycle used to acquire 46. */
-#define PLAN_NARGS 25   /* dims, consts, then the arrays below */
-#define PLAN_NBUF 23
+#define PLAN_NARGS 28   /* dims, consts, then the arrays below */
+#define PLAN_NBUF 26
 enum { P_COL_X, P_COEF_X, P_COL_U, P_COEF_U, P_GX_LIM, P_GU_LIM, P_TOL_X, P_PAIRS_X, P_PCOEF_X,
        P_PAIRS_U, P_PCOEF_U, P_GAINS, P_A, P_B, P_E, P_FH, P_FGX, P_FGU, P_PUNC, P_SAT, P_FHX,
-       P_PZX, P_EXT };
+       P_PZX, P_EXT, P_ACL, P_W, P_SEL };
 
 typedef struct {
     PyObject_HEAD
@@ -724,9 +759,10 @@ static PyTypeObject HitPlanType = {
 PyDoc_STRVAR(hit_plan_doc,
 "hit_plan(dims, consts, col_x, coef_x, col_u, coef_u, gx_lim, gu_lim, tol_x, pairs_x,\n"
 "         pcoef_x, pairs_u, pcoef_u, gains, a, b, e, fh, fgx, fgu, p_unc, sat, fhx, pzx,\n"
-"         ext) -> HitPlan\n\n"
+"         ext, acl, w, sel) -> HitPlan\n\n"
 "dims int64 (10,): N, n, m, rx, ru, tube (0 paper, 1 monotone, 2 anchored), box pairs of\n"
-"the state and input rows, (unused), has_sat. consts float64 (3,): level, eps_primal,\n"
+"the state and input rows, p (measured states), has_sat. acl (N, n, n) = A - B K_k, w (n, n)\n"
+"the process noise, sel int64 (p,): the belief recursion's C = I[sel]. consts float64 (3,): level, eps_primal,\n"
 "eps_dual. The arrays are held (not copied) while the plan lives: they must not change,\n"
 "except ext (writable, 1 + Nn + Nm + Nm + Nm + rows) = [valid, ref, u_ref, h_ext, z_ext],\n"
 "the kernel's cache of the reference part of h and z, reused while ref and u_ref are the\n"
@@ -737,18 +773,19 @@ static PyObject *hit_plan(PyObject *self, PyObject *const *args, Py_ssize_t narg
 {
     (void)self;
     if (nargs != PLAN_NARGS) {
-        PyErr_SetString(PyExc_TypeError, "hit_plan takes 25 arguments");
+        PyErr_SetString(PyExc_TypeError, "hit_plan takes 28 arguments");
         return NULL;
     }
     Py_buffer bd;
     if (get_i64(args[0], &bd, 10, "dims") < 0)
         return NULL;
     const long long *di = bd.buf;
-    struct hit_dims d = {di[0], di[1], di[2], di[3], di[4], di[5], di[6], di[7], -1, di[9]};
+    struct hit_dims d = {di[0], di[1], di[2], di[3], di[4], di[5], di[6], di[7], -1, di[9],
+                         di[8]};
     PyBuffer_Release(&bd);
     const Py_ssize_t N = d.N, n = d.n, m = d.m, rx = d.rx, ru = d.ru;
     if (N < 1 || n < 1 || m < 1 || rx < 0 || ru < 0 || n > 512 || N > 4096 || d.npx < 0
-        || d.npu < 0) {
+        || d.npu < 0 || d.p < 0 || d.p > n) {
         PyErr_SetString(PyExc_ValueError, "hit_plan: bad dimensions");
         return NULL;
     }
@@ -763,8 +800,8 @@ static PyObject *hit_plan(PyObject *self, PyObject *const *args, Py_ssize_t narg
         rx, rx, ru, ru, rx, ru, rx, 2 * d.npx, 2 * d.npx, 2 * d.npu, 2 * d.npu,
         N * m * n, n * n, n * m, n, nu * nv, N * rx * 2 * n, N * ru * m, (nu + rows) * nu,
         d.has_sat ? 2 * m : 0, nu * 2 * n, (nu + rows) * 2 * n,
-        1 + N * n + N * m + nu + nu + rows};
-    const char kind[PLAN_NBUF + 1] = "ififfffififfffffffffffw";
+        1 + N * n + N * m + nu + nu + rows, N * n * n, n * n, d.p};
+    const char kind[PLAN_NBUF + 1] = "ififfffififfffffffffffwffi";
     HitPlan *p = PyObject_New(HitPlan, &HitPlanType);
     if (p == NULL)
         return NULL;
@@ -785,7 +822,12 @@ static PyObject *hit_plan(PyObject *self, PyObject *const *args, Py_ssize_t narg
         }
         p->held = i + 1;
     }
-    p->work = malloc((size_t)(3 * n * n + n + nv + 2 * n + rows + rx + 2 * n + N * m)
+    if (!sel_ok(p->bufs[P_SEL].buf, d.p, n)) {
+        PyErr_SetString(PyExc_ValueError, "hit_plan: sel out of range");
+        Py_DECREF(p);
+        return NULL;
+    }
+    p->work = malloc((size_t)(BOX_WORK(n, d.p) + nv + 2 * n + rows + rx + 2 * n + N * m)
                      * sizeof(double));
     if (p->work == NULL) {
         Py_DECREF(p);
@@ -797,12 +839,13 @@ static PyObject *hit_plan(PyObject *self, PyObject *const *args, Py_ssize_t narg
 #define RUN_NARGS 15
 
 PyDoc_STRVAR(hit_run_doc,
-"hit_run(plan, k, qt, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols,\n"
+"hit_run(plan, k, v, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols,\n"
 "        wcols, buf) -> int\n\n"
 "One cycle of the hit path for the plan's model version and one candidate active set of\n"
 "size k (idx int64 (k,), minv (k, k), cols (rows, k), wcols (Nm, k); k = -1: no candidate,\n"
-"with empty arrays: only the QP is formed). The per-stage input reference in deviations\n"
-"from u* is u_ref = (u_ff - shift) + u_comp (u_ff (N, m), shift (m,), u_comp (m,)).\n"
+"with empty arrays: only the QP is formed), for the measurement noise v (p, p). The\n"
+"per-stage input reference in deviations from u* is u_ref = (u_ff - shift) + u_comp\n"
+"(u_ff (N, m), shift (m,), u_comp (m,)).\n"
 "Writes buf (writable, n + (N+1) n + Nm + Nm + rows + (Nm + rows) + (Nm + m + 2) + max(k, 0))\n"
 "= [mu0 | dx (N+1, n) | du (N, m) | h | gamma | z = [u_unc; r] | u_seq (Nm), u_app (m),\n"
 "projected, saturated | lam (k)].\n"
@@ -834,10 +877,10 @@ static PyObject *hit_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     const Py_ssize_t k = d.k > 0 ? d.k : 0;
     const Py_ssize_t base = n + (N + 1) * n + nu + nu + rows + (nu + rows) + (nu + m + 2);
-    /* qt, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols, wcols, buf: their
+    /* v, x0, cov, ref, rho, u_ff, u_star, shift, u_comp, idx, minv, cols, wcols, buf: their
      * shapes (the numpy step tests shapes, so the same numbers in another shape are its) */
     const Py_ssize_t shape[RUN_NARGS - 1][4] = {
-        {3, N, 2 * n, 2 * n}, {1, n}, {2, n, n}, {2, N, n}, {1, n}, {2, N, m}, {1, m}, {1, m},
+        {2, d.p, d.p}, {1, n}, {2, n, n}, {2, N, n}, {1, n}, {2, N, m}, {1, m}, {1, m},
         {1, m}, {1, k}, {2, k, k}, {2, rows, k}, {2, nu, k}, {1, base + k}};
     const char kind[RUN_NARGS] = "fffffffffifffw";
     Py_buffer bufs[RUN_NARGS - 1];
@@ -880,7 +923,7 @@ static PyObject *hit_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         .pairs_u = PB(P_PAIRS_U), .idx = ptr[9],
         .coef_x = PB(P_COEF_X), .coef_u = PB(P_COEF_U), .gx_lim = PB(P_GX_LIM),
         .gu_lim = PB(P_GU_LIM), .tol_x = PB(P_TOL_X), .pcoef_x = PB(P_PCOEF_X),
-        .pcoef_u = PB(P_PCOEF_U), .qt = ptr[0], .gains = PB(P_GAINS), .a = PB(P_A),
+        .pcoef_u = PB(P_PCOEF_U), .gains = PB(P_GAINS), .a = PB(P_A),
         .b = PB(P_B), .e = PB(P_E), .fh = PB(P_FH), .fgx = PB(P_FGX), .fgu = PB(P_FGU),
         .punc = PB(P_PUNC), .sat = PB(P_SAT), .x0 = ptr[1], .cov = ptr[2], .ref = ptr[3],
         .rho = ptr[4], .u_ref = ptr[5], .u_star = ptr[6], .minv = ptr[10], .cols = ptr[11],
@@ -888,8 +931,9 @@ static PyObject *hit_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         .mu0 = mu0, .dx = dx, .du = du, .h = h, .gamma = gamma, .z = z, .lam = lam,
         .u_seq = out, .u_app = out + nu, .flags = out + nu + m, .work = work,
         .fhx = PB(P_FHX), .pzx = PB(P_PZX), .shift = ptr[7], .u_comp = ptr[8],
-        .ext = PB(P_EXT), .u_ref_w = work + 3 * n * n + n + (n + N * n + N * m) + 2 * n + rows
-                                     + rx + 2 * n,
+        .ext = PB(P_EXT), .u_ref_w = work + BOX_WORK(n, d.p) + (n + N * n + N * m) + 2 * n
+                                     + rows + rx + 2 * n,
+        .acl = PB(P_ACL), .wproc = PB(P_W), .sel = PB(P_SEL), .vmeas = ptr[0],
         .level = p->level, .eps_p = p->eps_p, .eps_d = p->eps_d};
 #undef PB
     rc = hit_kernel(&d, &b);
@@ -981,7 +1025,7 @@ static struct PyModuleDef tube_module = {
 
 /* Bumped with every change of a function's arguments; kernels.py refuses another value
  * (a stale build after an update then runs numpy instead of raising in the loop). */
-#define TUBE_KERNEL_API 8
+#define TUBE_KERNEL_API 9
 
 PyMODINIT_FUNC PyInit__tube_kernel(void)
 {

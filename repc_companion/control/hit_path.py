@@ -67,8 +67,8 @@ class HitPath:
         belief = getattr(ctrl, "_belief", None)
         if belief is None:
             return "no model version yet (the first cycle builds it)"
-        if not belief.ok:
-            return "belief propagation without the fast products"
+        if belief.sel is None:
+            return "a measurement matrix C that is not a row selection"
         return None
 
     def __init__(self, ctrl):
@@ -85,6 +85,8 @@ class HitPath:
         self.gu_lim = np.ascontiguousarray(ctrl._gu_lim, dtype=float)
         self.tol_x = np.ascontiguousarray(ctrl._tol_x, dtype=float)
         self.gains = np.ascontiguousarray(ctrl._gains, dtype=float)
+        belief = ctrl._belief                 # the belief recursion's A_k, W and C = I[sel]
+        self.acl, self.w, self.sel = belief.acl, belief.w_c, belief.sel
         a, b, e = ctrl.disc.affine_zoh
         self.a, self.b, self.e = (np.ascontiguousarray(v, dtype=float) for v in (a, b, e))
         self.fh = np.ascontiguousarray(prob.Fh)
@@ -105,7 +107,8 @@ class HitPath:
         self.consts = np.array([ctrl.level_sq, ctrl.db.eps_primal, ctrl.db.eps_dual])
         self._dims = np.array([N, n, m, self.col_x.shape[0], self.col_u.shape[0],
                                _TUBES[s.tube], self.pairs_x.shape[0] // 2,
-                               self.pairs_u.shape[0] // 2, 0, int(sat is not None)],
+                               self.pairs_u.shape[0] // 2, self.sel.shape[0],
+                               int(sat is not None)],
                               dtype=np.int64)
         self.zero_rho, self.zero_u = np.zeros(n), np.zeros(m)   # no correction
         self.zero_ff = np.zeros((N, m))                          # no feed-forward
@@ -120,14 +123,14 @@ class HitPath:
             self._dims, self.consts, self.col_x, self.coef_x, self.col_u, self.coef_u,
             self.gx_lim, self.gu_lim, self.tol_x, self.pairs_x, self.pcoef_x, self.pairs_u,
             self.pcoef_u, self.gains, self.a, self.b, self.e, self.fh, self.fgx, self.fgu,
-            self.p_unc, self.sat, self.fhx, self.pzx, self.ext)
+            self.p_unc, self.sat, self.fhx, self.pzx, self.ext, self.acl, self.w, self.sel)
 
-    def run(self, qt, x0, cov, ref, rho, u_ff, shift, u_comp, u_star, candidates, eps):
+    def run(self, v, x0, cov, ref, rho, u_ff, shift, u_comp, u_star, candidates, eps):
         """One cycle for the first optimal candidate.
 
         Parameters
         ----------
-        qt : (N, 2n, 2n) the belief products for this cycle's V (``BeliefPropagator``)
+        v : (p, p) this cycle's measurement noise V (C-contiguous float64)
         x0 : (n,), cov : (n, n), ref : (N, n), rho : (n,), u_star : (m,)
         u_ff : (N, m), shift : (m,), u_comp : (m,)
             The per-stage input reference in deviations from u* is (u_ff - shift) + u_comp:
@@ -149,7 +152,7 @@ class HitPath:
             eid, (idx, minv, cols, wcols) = -1, _NO_CANDIDATE
             k = -1
         buf = np.empty(o[-1] + max(k, 0))
-        code = kernels.compiled.hit_run(self._plan, k, qt, x0, cov, ref, rho, u_ff, u_star,
+        code = kernels.compiled.hit_run(self._plan, k, v, x0, cov, ref, rho, u_ff, u_star,
                                         shift, u_comp, idx, minv, cols, wcols, buf)
         mu0, dx, du, h, gamma, z, out = [buf[o[i]:o[i + 1]] for i in range(7)]
         lam = buf[o[-1]:]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from repc_companion.native import IMPLS, OptionalKernel
 
-API = 8  # the argument lists this module calls (TUBE_KERNEL_API in _tube_kernel.c)
+API = 9  # the argument lists this module calls (TUBE_KERNEL_API in _tube_kernel.c)
 ENV_VAR = "REPC_CONTROL_KERNELS"
 
 _KERNEL = OptionalKernel("repc_companion.control._tube_kernel", ENV_VAR,

@@ -437,9 +437,6 @@ class RobustEPC:
                 return None
             if not v.flags.writeable:     # a read-only V cannot change: checked once
                 self._v_checked = v
-        qt = self._belief.compiled_products(v)
-        if qt is None:
-            return None
         if correction is None:
             rho, u_comp = hp.zero_rho, hp.zero_u
         else:
@@ -449,7 +446,7 @@ class RobustEPC:
             u_ff, shift = hp.zero_ff, hp.zero_u       # u_c at every stage
         else:
             u_ff, shift = input_reference, u_star     # the kernel forms u_ff - u* + u_c
-        return hp, (qt, x0, cov, reference, rho, u_ff, shift, u_comp, u_star)
+        return hp, (v, x0, cov, reference, rho, u_ff, shift, u_comp, u_star)
 
     _v_checked = None   # the last read-only measurement noise V that passed the check
 

@@ -180,6 +180,17 @@ def _covariance_problem_reference(sigma: np.ndarray, sym_tol: float = 1e-9,
     return None
 
 
+def _row_selection(c, n: int):
+    """The int64 indices sel with C = I[sel] (each row of C one 1.0, the rest 0), else None."""
+    c = np.asarray(c, dtype=float)
+    if c.ndim != 2 or c.shape[1] != n:
+        return None
+    sel = np.argmax(c, axis=1) if c.shape[0] else np.zeros(0, dtype=np.int64)
+    if c.shape[0] and not np.array_equal(c, np.eye(n)[sel]):
+        return None
+    return np.ascontiguousarray(sel, dtype=np.int64)
+
+
 class BeliefPropagator:
     """Fast belief propagation for one model version: the same recursion as
     ``propagate_belief`` written as a linear fractional map.
@@ -196,8 +207,10 @@ class BeliefPropagator:
     exceeds ``growth_max`` (precision: about eps times that, relative), or the result is not a
     valid covariance.
 
-    ``box`` gives only the box bounds (eqs. 7-8) of the same Sigma_k, through the compiled
-    kernel when it is there (``impl``); ``propagate`` gives the full Sigma_k (numpy).
+    ``box`` gives only the box bounds (eqs. 7-8) of the same Sigma_k; with the compiled kernel
+    (``impl``) and C a row selection it runs the direct recursion in C instead (no cached
+    products: its cost does not depend on V changing, and it needs none of the conditions
+    above). ``propagate`` gives the full Sigma_k (numpy).
 
     Parameters
     ----------
@@ -216,6 +229,11 @@ class BeliefPropagator:
         N, n = gains.shape[0], a.shape[0]
         self.N, self.n = N, n
         acl = a[None] - np.einsum("ij,kjl->kil", b, gains)
+        # The compiled direct recursion: A_k, W, and C as the indices of the states it
+        # measures (None when C is not a row selection; then the products below are used).
+        self.acl = np.ascontiguousarray(acl, dtype=float)
+        self.w_c = np.ascontiguousarray(w, dtype=float)
+        self.sel = _row_selection(c, n)
         self.ok = bool(np.all(np.linalg.cond(acl) < cond_max))
         if self.ok:
             ainv = np.linalg.inv(acl)
@@ -269,21 +287,12 @@ class BeliefPropagator:
         if key != self._v_key:
             self._pi = self._products(v)
             self._v_key = key
-            if self._pi is not None and self.impl == "c":
-                # The kernel's layout: Q_k = Pi_k^T with its column halves swapped, so that
-                # [Y_k^T | X_k^T] = [Sigma_0^T  I] Q_k row by row (contiguous, vectorized).
-                n = self.n
-                qt = np.transpose(self._pi, (0, 2, 1))
-                self._qt = np.ascontiguousarray(np.concatenate([qt[:, :, n:], qt[:, :, :n]],
-                                                               axis=2))
         return self._pi is not None
 
-    def compiled_products(self, v):
-        """The compiled kernel's cached products for noise ``v`` ((N, 2n, 2n), see ``box``),
-        or None when the fast path does not apply to it (or the kernel is not used)."""
-        if self.impl != "c" or not self._update_v(v):
-            return None
-        return self._qt
+    @property
+    def compiled(self) -> bool:
+        """The compiled direct recursion applies (the kernel is used and C is a selection)."""
+        return self.impl == "c" and self.sel is not None
 
     def _fast(self, sigma0):
         """Sigma_0..Sigma_N (N + 1, n, n) by X_k Y_k^-1, or None when the direct recursion
@@ -316,27 +325,37 @@ class BeliefPropagator:
         """The box bounds of Sigma_0..Sigma_N (eqs. 3, 7, 8) without forming Sigma in Python.
 
         Returns (dx (N + 1, n), du (N, m), fast): dx = sqrt(level * diag Sigma_k),
-        du = sqrt(level * diag(K_k Sigma_k K_k^T)); ``fast`` is False when the direct
-        recursion ran (the same fallback conditions as ``propagate``). The full Sigma_k of
-        this call are available lazily from ``last_sigma()``.
+        du = sqrt(level * diag(K_k Sigma_k K_k^T)); ``fast`` is False when numpy's direct
+        recursion ran (the fallback: the compiled recursion refused, e.g. P[sel, sel] + V not
+        positive definite, or the conditions of ``propagate``). The full Sigma_k of this call
+        are available lazily from ``last_sigma()``.
         """
         self._last = (sigma0, v)  # as passed (not copied: the cycle's own arrays)
+        if self.compiled:
+            dx = np.empty((self.N + 1, self.n))
+            du = np.empty((self.N, self.gains.shape[1]))
+            try:
+                ok = kernels.compiled.box_bounds(
+                    self.acl, self.w_c, self.sel, np.ascontiguousarray(v, dtype=float),
+                    np.ascontiguousarray(sigma0, dtype=float), self.gains, dx, du,
+                    float(level), self.N, self.n, self.gains.shape[1], self.sel.shape[0])
+            except ValueError:    # an array of the wrong size: numpy's recursion says which
+                ok = False
+            if ok:
+                return dx, du, True
         if self._update_v(v):
-            if self.impl == "c":
-                s0 = sigma0 if sigma0.flags.c_contiguous and sigma0.dtype == np.float64 \
-                    else np.ascontiguousarray(sigma0, dtype=float)
-                dx = np.empty((self.N + 1, self.n))
-                du = np.empty((self.N, self.gains.shape[1]))
-                if kernels.compiled.box_bounds(self._qt, s0, self.gains, dx, du, float(level),
-                                               self.N, self.n, self.gains.shape[1]):
-                    return dx, du, True
-                sigma = None
-            else:
-                sigma = self._fast(sigma0)
+            sigma = self._fast(sigma0)
             if sigma is not None:
                 return box_bounds(sigma, level), diag_bounds(
                     input_variances(self.gains, sigma), level), True
-        sigma = propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        try:
+            sigma = propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
+        except np.linalg.LinAlgError:
+            # C P C^T + V numerically singular (a covariance beyond float64's range against
+            # V): no finite bound past stage 0, so the tightened sets are empty.
+            dx = np.full((self.N + 1, self.n), np.inf)
+            dx[0] = box_bounds(sigma0, level)
+            return dx, np.full((self.N, self.gains.shape[1]), np.inf), False
         return box_bounds(sigma, level), diag_bounds(input_variances(self.gains, sigma),
                                                      level), False
 

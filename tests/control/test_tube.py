@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2, norm
 
+from repc_companion.control import kernels
 from repc_companion.control.lqr import dare_gain, finite_horizon_lqr
 from repc_companion.control.tube import (
     BeliefPropagator,
@@ -338,3 +339,22 @@ def test_belief_propagator_equals_recursion_many(seed, singular):
         got = bp.propagate(s0, v * scale)
         ref = propagate_belief(a, b, gains, s0, w, c, v * scale)
         assert _rel_err(got, ref) <= 1e-10
+
+
+@pytest.mark.parametrize("impl", ["c", "numpy"])
+def test_box_with_a_numerically_singular_innovation_gives_infinite_bounds(impl):
+    """C P C^T + V singular (exact measurements of a state nothing perturbs): the recursion
+    cannot go on, and ``box`` says so with infinite bounds past stage 0 (empty tightened
+    sets: the controller's status), never an exception in the control loop."""
+    if impl == "c" and kernels.compiled is None:
+        pytest.skip(kernels.UNAVAILABLE_REASON)
+    n, N = 3, 5
+    a, b = np.eye(n), np.zeros((n, 1))
+    gains = np.zeros((N, 1, n))
+    c, v = np.eye(n)[[0]], np.zeros((1, 1))
+    s0 = np.diag([0.0, 1e-2, 1e-2])
+    dx, du, fast = BeliefPropagator(a, b, gains, np.zeros((n, n)), c, impl=impl).box(
+        s0, v, 9.0)
+    assert not fast
+    np.testing.assert_allclose(dx[0], np.sqrt(9.0 * np.diag(s0)))
+    assert np.isinf(dx[1:]).all() and np.isinf(du).all()

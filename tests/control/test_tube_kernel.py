@@ -2,8 +2,10 @@
 
 The whole control suite runs on the compiled kernel by default; run it with
 ``REPC_CONTROL_KERNELS=numpy`` for the numpy path (both are run before a commit). Here: the
-two implementations side by side on seeded random systems, hypothesis cases, the fallback
-flag, bad arguments, and one closed loop flown with each.
+compiled direct recursion against numpy's (``tube.propagate_belief``, the reference) and the
+numpy fast path on seeded random systems whose C is a row selection, hypothesis cases, a V
+that changes every call, the fallback flag, bad arguments, and one closed loop flown with
+each. A C that is not a selection keeps the numpy path.
 """
 
 from __future__ import annotations
@@ -44,36 +46,90 @@ def _rel(x, y):
     return float(np.max(np.abs(x - y))) / scale if y.size else 0.0
 
 
-def _both(a, b, gains, w, c, s0, v, level):
-    out = []
-    for impl in ("c", "numpy"):
-        bp = BeliefPropagator(a, b, gains, w, c, impl=impl)
-        assert bp.impl == impl
-        out.append(bp.box(s0, v, level))
+def _selection_system(rng, singular):
+    """``_random_system`` with C = I[sel], sel a random subset (any order) of the states."""
+    a, b, gains, w, _c, _v, s0 = _random_system(rng, singular=singular)
+    n = a.shape[0]
+    p = int(rng.integers(0, n + 1))
+    sel = rng.permutation(n)[:p]
+    lv = rng.normal(size=(p, p))
+    return a, b, gains, w, np.eye(n)[sel], lv @ lv.T + 1e-3 * np.eye(p), s0
+
+
+def _reference(a, b, gains, w, c, s0, v, level):
+    """Eqs. 7-8 of numpy's direct recursion (the reference)."""
+    sig = propagate_belief(a, b, gains, s0, w, c, v)
+    return box_bounds(sig, level), diag_bounds(input_variances(gains, sig), level)
+
+
+def _solve_ld(m, r):
+    """m^-1 r in long double (Gaussian elimination, partial pivoting; m small)."""
+    m, r = m.copy(), r.copy()
+    k = m.shape[0]
+    for c in range(k):
+        piv = c + int(np.argmax(np.abs(m[c:, c])))
+        m[[c, piv]], r[[c, piv]] = m[[piv, c]], r[[piv, c]]
+        for i in range(c + 1, k):
+            f = m[i, c] / m[c, c]
+            m[i, c:] -= f * m[c, c:]
+            r[i] -= f * r[c]
+    out = np.zeros_like(r)
+    for i in reversed(range(k)):
+        out[i] = (r[i] - m[i, i + 1:] @ out[i + 1:]) / m[i, i]
     return out
 
 
-def _assert_same(got, ref, tol=1e-10):
-    (dx_c, du_c, fast_c), (dx_n, du_n, fast_n) = got, ref
-    assert fast_c == fast_n
-    assert dx_c.shape == dx_n.shape and du_c.shape == du_n.shape
-    assert _rel(dx_c, dx_n) <= tol, _rel(dx_c, dx_n)
-    assert _rel(du_c, du_n) <= tol, _rel(du_c, du_n)
+def _reference_ld(a, b, gains, w, c, s0, v, level):
+    """Eqs. 3, 7, 8 in long double: a yardstick for both float64 implementations."""
+    ld = np.longdouble
+    a, b, gains, w, c, v = (np.asarray(x, dtype=ld) for x in (a, b, gains, w, c, v))
+    s = np.asarray(s0, dtype=ld)
+    s = (s + s.T) / 2
+    dx, du = [], []
+    for k in range(gains.shape[0] + 1):
+        dx.append(np.sqrt(np.maximum(np.diag(s), 0) * level))
+        if k == gains.shape[0]:
+            break
+        du.append(np.sqrt(np.maximum(np.diag(gains[k] @ s @ gains[k].T), 0) * level))
+        acl = a - b @ gains[k]
+        p = acl @ s @ acl.T + w
+        if c.shape[0]:
+            pct = p @ c.T
+            s = p - pct @ _solve_ld(c @ pct + v, pct.T)
+        s = (s + s.T) / 2
+    return (np.array(dx, dtype=float), np.array(du, dtype=float).reshape(gains.shape[0], -1))
+
+
+def _assert_close(got, ref, tol=1e-10):
+    for x, y in zip(got[:2], ref[:2]):
+        assert x.shape == y.shape
+        assert _rel(x, y) <= tol, _rel(x, y)
+
+
+def _check(a, b, gains, w, c, s0, v, level):
+    """The compiled box is as accurate as numpy's direct recursion (the reference): against
+    a long-double computation its error is within 1e-10, or within 20x numpy's own on the
+    ill-conditioned systems where numpy's exceeds that too (3000 seeded systems: median
+    error 1.2e-15 against numpy's 1.0e-15; of the 661 off by > 1e-12, both alike, C's error
+    is 0.09-18x numpy's and larger in 67)."""
+    bp = BeliefPropagator(a, b, gains, w, c, impl="c")
+    assert bp.compiled
+    got = bp.box(s0, v, level)
+    assert got[2]                                      # the kernel took it
+    truth = _reference_ld(a, b, gains, w, c, s0, v, level)
+    ref = _reference(a, b, gains, w, c, s0, v, level)
+    for x, y, t in zip(got[:2], ref, truth):
+        err_c, err_np = _rel(x, t), _rel(y, t)
+        assert err_c <= max(1e-10, 20 * err_np), (err_c, err_np)
+    return got
 
 
 @needs_c
 @pytest.mark.parametrize("seed", range(40))
 def test_c_equals_numpy_seeded_random_systems(seed):
     rng = np.random.default_rng(seed)
-    a, b, gains, w, c, v, s0 = _random_system(rng, singular=bool(seed % 4 == 3))
-    level = float(rng.uniform(0.5, 30.0))
-    got, ref = _both(a, b, gains, w, c, s0, v, level)
-    _assert_same(got, ref)
-    # and both are eqs. 7-8 of the direct recursion
-    sig = propagate_belief(a, b, gains, s0, w, c, v)
-    np.testing.assert_allclose(got[0], box_bounds(sig, level), rtol=1e-9, atol=1e-300)
-    np.testing.assert_allclose(got[1], diag_bounds(input_variances(gains, sig), level),
-                               rtol=1e-9, atol=1e-12 * max(1.0, float(got[1].max())))
+    a, b, gains, w, c, v, s0 = _selection_system(rng, singular=bool(seed % 4 == 3))
+    _check(a, b, gains, w, c, s0, v, float(rng.uniform(0.5, 30.0)))
 
 
 @needs_c
@@ -82,14 +138,27 @@ def test_c_equals_numpy_seeded_random_systems(seed):
        scale=st.sampled_from([1.0, 1e-3, 1e2]))
 def test_c_equals_numpy_hypothesis(seed, singular, scale):
     rng = np.random.default_rng(seed)
-    a, b, gains, w, c, v, s0 = _random_system(rng, singular=singular)
-    _assert_same(*_both(a, b, gains, w, c, s0 * scale, v, 9.2))
+    a, b, gains, w, c, v, s0 = _selection_system(rng, singular=singular)
+    _check(a, b, gains, w, c, s0 * scale, v, 9.2)
+
+
+@needs_c
+@pytest.mark.parametrize("seed", range(10))
+def test_general_measurement_matrix_keeps_the_numpy_path(seed):
+    rng = np.random.default_rng(seed)
+    a, b, gains, w, c, v, s0 = _random_system(rng, singular=False)
+    if c.shape[0] == 0:
+        c, v = rng.normal(size=(1, a.shape[0])), np.eye(1)
+    bp = BeliefPropagator(a, b, gains, w, c, impl="c")
+    assert not bp.compiled                       # a dense C is not a row selection
+    got = bp.box(s0, v, 4.0)
+    _assert_close(got, _reference(a, b, gains, w, c, s0, v, 4.0), 1e-8)
 
 
 @needs_c
 def test_c_equals_numpy_product_settings():
     """The product quadrotor (double integrator per axis, N = 25), all measurement layouts,
-    the cached products reused for several V."""
+    a new V every call."""
     s = quad_settings()
     a, b = double_integrator_ab(s.dt_s, 3)
     gains = finite_horizon_lqr(a, b, s.q, s.r, 25)
@@ -101,23 +170,53 @@ def test_c_equals_numpy_product_settings():
             v = np.diag(rng.uniform(1e-5, 1e-2, size=c.shape[0]))
             s0 = l0 @ l0.T
             got, ref = (bp.box(s0, v, 16.8) for bp in bps)
-            _assert_same(got, ref)
-            assert got[2]
+            assert got[2] and ref[2]
+            _assert_close(got, _reference(a, b, gains, s.process_noise, c, s0, v, 16.8))
+            _assert_close(got, ref, 1e-9)
             # Sigma stays available lazily (the box path does not form it)
             np.testing.assert_allclose(bps[0].last_sigma(), bps[1].propagate(s0, v),
                                        rtol=1e-12, atol=0)
 
 
+def _refused(a, b, gains, w, sel, v, s0):
+    """Why numpy's direct recursion says the kernel must refuse (None: it must not): a
+    non-finite entry or a diagonal < -1e-12 in some Sigma_k, or an L_k = P_k[sel, sel] + V
+    that is not positive definite (within 1e-9 of its largest eigenvalue: too close to call)."""
+    s = 0.5 * (s0 + s0.T)
+    for k in range(gains.shape[0] + 1):
+        if not np.isfinite(s).all():
+            return "not finite"
+        if np.diag(s).min() < -1e-12:
+            return "negative diagonal"
+        if k == gains.shape[0]:
+            return None
+        acl = a - b @ gains[k]
+        p = acl @ s @ acl.T + w
+        ell = p[np.ix_(sel, sel)] + v
+        if sel.size:
+            ev = np.linalg.eigvalsh(0.5 * (ell + ell.T))
+            if ev.min() <= 1e-9 * max(1.0, abs(ev).max()):
+                return "L not positive definite"
+            pct = p[:, sel]
+            s = p - pct @ np.linalg.solve(ell, pct.T)
+        else:
+            s = p
+        s = 0.5 * (s + s.T)
+    return None
+
+
 @needs_c
 @settings(max_examples=60, **HYP)
 @given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["indefinite", "nan", "inf",
-                                                              "negdiag", "zero"]))
+                                                              "negdiag", "zero", "v_negative"]))
 def test_fallback_flag_equals_numpy(seed, kind):
-    """The kernel's flag (not finite, a diagonal < -1e-12, singular Y) is the numpy fast
-    path's fallback condition; the values agree whenever neither falls back."""
+    """The kernel refuses (and the caller runs numpy) exactly when numpy's recursion shows a
+    non-finite or negative-diagonal Sigma_k or an L_k that is not positive definite; the
+    values agree whenever it accepts."""
     rng = np.random.default_rng(seed)
-    a, b, gains, w, c, v, s0 = _random_system(rng, singular=False)
-    n = a.shape[0]
+    a, b, gains, w, c, v, s0 = _selection_system(rng, singular=False)
+    n, (N, m) = a.shape[0], gains.shape[:2]
+    sel = np.argmax(c, axis=1).astype(np.int64) if c.shape[0] else np.zeros(0, np.int64)
     if kind == "indefinite":
         lam = rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3)
         q, _ = np.linalg.qr(rng.normal(size=(n, n)))
@@ -131,25 +230,28 @@ def test_fallback_flag_equals_numpy(seed, kind):
     elif kind == "negdiag":
         s0 = s0.copy()
         s0[n - 1, n - 1] = -1e-9
-    else:
+    elif kind == "zero":
         s0 = np.zeros((n, n))
-    bp_c = BeliefPropagator(a, b, gains, w, c, impl="c")
-    bp_n = BeliefPropagator(a, b, gains, w, c, impl="numpy")
-    if not bp_c._update_v(v):
-        return  # no fast path for this system: both run the direct recursion
-    bp_n._update_v(v)
-    N, m = gains.shape[0], gains.shape[1]
+    elif sel.size:
+        v = -np.eye(sel.size) * 10.0 ** rng.uniform(-3, 3)     # an impossible V
+    acl = np.ascontiguousarray(a[None] - np.einsum("ij,kjl->kil", b, gains))
     dx, du = np.empty((N + 1, n)), np.empty((N, m))
-    ok_c = kernels.compiled.box_bounds(bp_c._qt, np.ascontiguousarray(s0), bp_c.gains, dx, du,
-                                       4.0, N, n, m)
+    ok = kernels.compiled.box_bounds(acl, np.ascontiguousarray(w), sel,
+                                     np.ascontiguousarray(v), np.ascontiguousarray(s0),
+                                     np.ascontiguousarray(gains), dx, du, 4.0, N, n, m,
+                                     sel.size)
     with np.errstate(all="ignore"):  # the numpy reference on NaN/Inf input
-        sig = bp_n._fast(s0)
-    assert ok_c == (sig is not None)
-    if ok_c:
-        np.testing.assert_allclose(dx, box_bounds(sig, 4.0), rtol=1e-9,
-                                   atol=1e-12 * max(1.0, float(np.abs(dx).max())))
+        why = _refused(a, b, gains, w, sel, v, s0)
+        if ok:
+            ref = _reference(a, b, gains, w, c, s0, v, 4.0)
     if kind in ("nan", "inf", "negdiag"):
-        assert not ok_c
+        assert not ok
+    if why is None:
+        assert ok
+    if ok:
+        _assert_close((dx, du), ref, 1e-8)
+    elif why is None:
+        raise AssertionError("refused a case numpy's recursion takes")
 
 
 def _cov_cases(rng, count):
@@ -195,20 +297,28 @@ def test_covariance_problem_equals_reference(impl):
 @needs_c
 def test_kernel_rejects_bad_buffers():
     bb = kernels.compiled.box_bounds
-    n, m, N = 3, 1, 4
-    qt, s0, g = np.zeros((N, 2 * n, 2 * n)), np.eye(n), np.zeros((N, m, n))
+    n, m, N, p = 3, 1, 4, 2
+    acl, w, s0, g = np.zeros((N, n, n)), np.eye(n), np.eye(n), np.zeros((N, m, n))
+    sel, v = np.array([0, 2], dtype=np.int64), np.eye(p)
     dx, du = np.empty((N + 1, n)), np.empty((N, m))
+    assert bb(acl, w, sel, v, s0, g, dx, du, 1.0, N, n, m, p)
     with pytest.raises(ValueError):
-        bb(qt[:, :, :-1].copy(), s0, g, dx, du, 1.0, N, n, m)      # wrong size
+        bb(acl[:, :, :-1].copy(), w, sel, v, s0, g, dx, du, 1.0, N, n, m, p)   # wrong size
     with pytest.raises(ValueError):
-        bb(qt, s0.astype(np.float32), g, dx, du, 1.0, N, n, m)     # wrong dtype
+        bb(acl, w, sel, v, s0.astype(np.float32), g, dx, du, 1.0, N, n, m, p)  # wrong dtype
+    with pytest.raises(ValueError):
+        bb(acl, w, sel.astype(float), v, s0, g, dx, du, 1.0, N, n, m, p)       # sel not int
+    with pytest.raises(ValueError):
+        bb(acl, w, np.array([0, 3]), v, s0, g, dx, du, 1.0, N, n, m, p)        # sel range
+    with pytest.raises(ValueError):
+        bb(acl, w, sel, v, s0, g, dx, du, 1.0, N, n, m, n + 1)                 # p > n
     with pytest.raises((ValueError, BufferError)):
-        bb(qt, s0[:, ::-1], g, dx, du, 1.0, N, n, m)               # not contiguous
+        bb(acl, w, sel, v, s0[:, ::-1], g, dx, du, 1.0, N, n, m, p)            # not contiguous
     with pytest.raises((ValueError, TypeError, BufferError)):
         dx.flags.writeable = False
-        bb(qt, s0, g, dx, du, 1.0, N, n, m)                         # read-only output
+        bb(acl, w, sel, v, s0, g, dx, du, 1.0, N, n, m, p)                      # read-only out
     with pytest.raises(TypeError):
-        bb(qt, s0, g)
+        bb(acl, w, sel)
     cc = kernels.compiled.covariance_check
     with pytest.raises(ValueError):
         cc(np.zeros((2, 3)), 2, 1e-9, 1e-12)
