@@ -342,10 +342,11 @@ def test_belief_propagator_equals_recursion_many(seed, singular):
 
 
 @pytest.mark.parametrize("impl", ["c", "numpy"])
-def test_box_with_a_numerically_singular_innovation_gives_infinite_bounds(impl):
+def test_box_with_a_numerically_singular_innovation_gives_infinite_bounds(impl, monkeypatch):
     """C P C^T + V singular (exact measurements of a state nothing perturbs): the recursion
     cannot go on, and ``box`` says so with infinite bounds past stage 0 (empty tightened
     sets: the controller's status), never an exception in the control loop."""
+    monkeypatch.delenv(kernels.ENV_VAR, raising=False)   # the test picks the implementation
     if impl == "c" and kernels.compiled is None:
         pytest.skip(kernels.UNAVAILABLE_REASON)
     n, N = 3, 5
