@@ -86,7 +86,7 @@ class HitPath:
         self.tol_x = np.ascontiguousarray(ctrl._tol_x, dtype=float)
         self.gains = np.ascontiguousarray(ctrl._gains, dtype=float)
         belief = ctrl._belief                 # the belief recursion's A_k, W and C = I[sel]
-        self.acl, self.w, self.sel = belief.acl, belief.w_c, belief.sel
+        self.acl, self.w, self.sel = belief.acl, belief.w, belief.sel
         a, b, e = ctrl.disc.affine_zoh
         self.a, self.b, self.e = (np.ascontiguousarray(v, dtype=float) for v in (a, b, e))
         self.fh = np.ascontiguousarray(prob.Fh)

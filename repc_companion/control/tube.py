@@ -222,6 +222,7 @@ class BeliefPropagator:
                  pi_max: float = 1e9, impl: str = "auto"):
         self.pi_max = pi_max
         gains = np.ascontiguousarray(gains, dtype=float)
+        w = np.ascontiguousarray(w, dtype=float)      # the compiled recursion reads it too
         self.a, self.b, self.gains, self.w, self.c = a, b, gains, w, c
         # Box bounds: "c" (compiled kernel, one call) or "numpy" (kernels.resolve).
         self.impl = kernels.resolve(impl)
@@ -232,7 +233,6 @@ class BeliefPropagator:
         # The compiled direct recursion: A_k, W, and C as the indices of the states it
         # measures (None when C is not a row selection; then the products below are used).
         self.acl = np.ascontiguousarray(acl, dtype=float)
-        self.w_c = np.ascontiguousarray(w, dtype=float)
         self.sel = _row_selection(c, n)
         self.ok = bool(np.all(np.linalg.cond(acl) < cond_max))
         if self.ok:
@@ -336,7 +336,7 @@ class BeliefPropagator:
             du = np.empty((self.N, self.gains.shape[1]))
             try:
                 ok = kernels.compiled.box_bounds(
-                    self.acl, self.w_c, self.sel, np.ascontiguousarray(v, dtype=float),
+                    self.acl, self.w, self.sel, np.ascontiguousarray(v, dtype=float),
                     np.ascontiguousarray(sigma0, dtype=float), self.gains, dx, du,
                     float(level), self.N, self.n, self.gains.shape[1], self.sel.shape[0])
             except ValueError:    # an array of the wrong size: numpy's recursion says which
