@@ -341,8 +341,9 @@ def test_resolve_and_env(monkeypatch):
     assert kernels.resolve("auto") == ("c" if kernels.compiled is not None else "numpy")
 
 
-def _fly(monkeypatch, impl, steps=250, **kw):
-    """A seeded noisy 20 m waypoint flight of the product quadrotor; per-step results."""
+def _fly(monkeypatch, impl, steps=250, vary_v=False, **kw):
+    """A seeded noisy 20 m waypoint flight of the product quadrotor; per-step results.
+    ``vary_v``: a new measurement noise V every step (as a real autopilot reports)."""
     if impl == "numpy":
         monkeypatch.setenv(kernels.ENV_VAR, "numpy")
     else:
@@ -355,8 +356,10 @@ def _fly(monkeypatch, impl, steps=250, **kw):
     cov = np.diag([1e-4] * 3 + [4e-4] * 3)
     ref = np.tile(np.array([20.0, 0.0, -1.0, 0.0, 0.0, 0.0]), (s.horizon, 1))
     out = []
+    v_rng = np.random.default_rng(4)
     for _ in range(steps):
-        est = Estimate(x + rng.normal(size=6) * np.sqrt(np.diag(cov)), cov)
+        meas = s.meas_noise * (1.0 + 0.2 * v_rng.uniform()) if vary_v else None
+        est = Estimate(x + rng.normal(size=6) * np.sqrt(np.diag(cov)), cov, meas_cov=meas)
         res = ctrl.step(est, ref)
         out.append(res)
         x = ctrl.disc.predict(x, res.u_applied) + rng.normal(size=6) * 1e-4
@@ -375,3 +378,17 @@ def test_closed_loop_identical_for_both_implementations(monkeypatch, tube):
         np.testing.assert_allclose(ra.u_applied, rb.u_applied, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(ra.delta_x, rb.delta_x, rtol=1e-10, atol=1e-14)
         np.testing.assert_allclose(ra.delta_u, rb.delta_u, rtol=1e-10, atol=1e-14)
+
+
+@needs_c
+def test_closed_loop_with_a_new_v_every_step_runs_the_compiled_hit_path(monkeypatch):
+    """A V that changes every cycle (a real autopilot's covariance) still goes through the
+    compiled hit path, cycle after cycle, and flies as the numpy step does."""
+    a = _fly(monkeypatch, "c", vary_v=True)
+    b = _fly(monkeypatch, "numpy", vary_v=True)
+    assert [r.status for r in a] == [r.status for r in b]
+    compiled = sum("hit_path_us" in r.timings_us for r in a)
+    assert compiled > 0.8 * sum(r.hit for r in a) > 0, compiled
+    for ra, rb in zip(a, b):
+        np.testing.assert_allclose(ra.u_applied, rb.u_applied, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(ra.delta_x, rb.delta_x, rtol=1e-10, atol=1e-14)
