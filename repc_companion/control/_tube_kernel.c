@@ -60,20 +60,16 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *name)
     return 0;
 }
 
-/* The bounds of one stage from its covariance s (n, n), symmetrized as 0.5 (t + t^T) from
- * t = Sigma^T (t = s itself at stage 0, where Sigma_0 is used as given); 0, or -1 if not
- * finite or a diagonal < -1e-12. gain (m, n) or NULL (last stage: no input bound). */
-static int stage_bounds(const double *restrict t, const double *restrict gain, double level,
+/* The bounds of one stage from its covariance sym (n, n) (Sigma_0 as given at stage 0);
+ * 0, or -1 if not finite or a diagonal < -1e-12. gain (m, n) or NULL (last stage: no input
+ * bound); ks (n) scratch. */
+static int stage_bounds(const double *restrict sym, const double *restrict gain, double level,
                         double *restrict dx, double *restrict du, Py_ssize_t n, Py_ssize_t m,
-                        double *restrict sym, double *restrict ks, int symmetrize)
+                        double *restrict ks)
 {
     int bad = 0;
-    for (Py_ssize_t i = 0; i < n; i++)
-        for (Py_ssize_t j = 0; j < n; j++) {
-            double v = symmetrize ? 0.5 * (t[i * n + j] + t[j * n + i]) : t[i * n + j];
-            sym[i * n + j] = v;
-            bad |= !isfinite(v);
-        }
+    for (Py_ssize_t i = 0; i < n * n; i++)
+        bad |= !isfinite(sym[i]);
     if (bad)
         return -1;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -112,7 +108,7 @@ static int stage_bounds(const double *restrict t, const double *restrict gain, d
 }
 
 /* Scratch of direct_box for n states and p measured ones (doubles). */
-#define BOX_WORK(n, p) (4 * (n) * (n) + (n) + (p) * (p) + (p) * (n))
+#define BOX_WORK(n, p) (3 * (n) * (n) + (n) + (p) * (p) + (p) * (n))
 
 /* s (n, n): its upper triangle mirrored into the lower one. */
 static void mirror_upper(double *restrict s, Py_ssize_t n)
@@ -220,9 +216,9 @@ static int direct_box(const double *restrict acl, const double *restrict w,
                       double *restrict dx, double *restrict du, Py_ssize_t N, Py_ssize_t n,
                       Py_ssize_t m, double *restrict work)
 {
-    double *s = work, *t = s + n * n, *tt = t + n * n, *sym = tt + n * n, *ks = sym + n * n,
+    double *s = work, *t = s + n * n, *tt = t + n * n, *ks = tt + n * n,
            *lc = ks + n, *y = lc + p * p;
-    if (stage_bounds(s0, N > 0 ? gains : NULL, level, dx, du, n, m, sym, ks, 0) < 0)
+    if (stage_bounds(s0, N > 0 ? gains : NULL, level, dx, du, n, m, ks) < 0)
         return -1;
     /* Sigma_0 symmetrized (the estimator's is, to rounding; the products use s = s^T) */
     for (Py_ssize_t i = 0; i < n; i++)
@@ -232,7 +228,7 @@ static int direct_box(const double *restrict acl, const double *restrict w,
         if (direct_step(acl + (k - 1) * n * n, w, sel, p, v, s, t, tt, lc, y, n) < 0)
             return -1;
         if (stage_bounds(s, k < N ? gains + k * m * n : NULL, level, dx + k * n, du + k * m,
-                         n, m, sym, ks, 0) < 0)
+                         n, m, ks) < 0)
             return -1;
     }
     return 0;
