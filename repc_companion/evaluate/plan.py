@@ -69,7 +69,10 @@ def _v(name, controller, adaptation="lwpr", **kw) -> Variant:
 ROBUST = _v("robust-epc", "robust-epc")
 EPC = _v("epc", "epc")
 RMPC = _v("rmpc", "rmpc")
-REACTIVE = _v("reactive", "reactive")
+#: The paper's reactive baseline is L1 adaptive control: the LQR/PD feedback with the L1
+#: disturbance observer's compensation (sect. 3.2: "the proportional and derivative gains for
+#: the L1 adaptive controller used as a baseline also match this LQR formulation").
+REACTIVE = _v("reactive", "reactive", "observer")
 FIXED = tuple(_v(f"fixed-bound-x{s:.2f}", "fixed-bound", fixed_scale=s) for s in FIXED_SCALES)
 
 

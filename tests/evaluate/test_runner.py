@@ -78,3 +78,7 @@ def test_plan_caps_and_overrides():
     fan_kinds = {s.variant.adaptation for s in specs if s.scenario == "fan_wind_circle"
                  and s.variant.controller == "robust-epc"}
     assert fan_kinds == {"issgpr", "lwpr", "none"}
+    # The reactive baseline is the paper's L1 adaptive control: LQR feedback + the L1 observer.
+    reactive = [s for s in specs if s.variant.controller == "reactive"]
+    assert reactive and all("adaptation.kind=observer" in s.variant.overrides()
+                            for s in reactive)
