@@ -184,8 +184,9 @@ class RobustEPC:
         return dm
 
     # ------------------------------------------------------------ bounds
-    def _bounds(self, sigma0, a, b, meas_cov):
-        """Tightened limits per stage and the delta bounds (eqs. 3, 7-9)."""
+    def _bounds(self, sigma0, a, b, meas_cov, offset0=None):
+        """Tightened limits per stage and the delta bounds (eqs. 3, 7-9). ``offset0`` (n,):
+        x0 - mu0 of eq. 19's projection (None: none), used by the marginal tightening."""
         s = self.s
         N, n, m = s.horizon, self.model.n, self.model.m
         if s.uncertainty == "none":
@@ -239,7 +240,26 @@ class RobustEPC:
                 gu_t = self._gu_lim - np.maximum.accumulate(self._gu_lim - gu_t, axis=0)
             elif s.tube == "anchored":
                 gx_t[0] = np.minimum(gx_t[0], g0)
+            if offset0 is not None:
+                gx_t = gx_t - self._offset_margin(a, b, offset0)
         return gx_t, gu_t, dx, du
+
+    def _offset_margin(self, a, b, offset0):
+        """(N, rows) margin of the projection offset (beyond the paper; BUGS.md #15b).
+
+        Eq. 19 moves mu_0 inside the tightened stage-0 set, but the state stays at x0: the
+        deviation x - mu starts at e_0 = x0 - mu0 and, under the ancillary law, its mean
+        evolves as e_{k+1} = (A - B K_k) e_k. The tube covers the zero-mean part only, so the
+        marginal tightening (which has no chi2 margin to hide it) also subtracts
+        max(0, g_j^T e_k) from row j at stage k = 1..N. Never credited: a negative term is 0.
+        """
+        N = self.s.horizon
+        e = np.asarray(offset0, dtype=float)
+        out = np.empty((N, self._gx.shape[0]))
+        for k in range(N):
+            e = a @ e - b @ (self._gains[k] @ e)
+            out[k] = self._gx @ e
+        return np.maximum(out, 0.0)
 
     # ------------------------------------------------------------ eq. 19
     def _initial_mean(self, x0, g0_tight):
@@ -347,7 +367,9 @@ class RobustEPC:
         mu0, where = (x0, "inside") if s.controller == "reactive" else \
             self._initial_mean(x0, g0)
         dm = self._model_caches(mu0, u_star)
-        gx_t, gu_t, dx, du = self._bounds(cov, dm.A, dm.B, meas_cov)
+        gx_t, gu_t, dx, du = self._bounds(
+            cov, dm.A, dm.B, meas_cov,
+            x0 - mu0 if where == "projected" and s.tightening == "marginal" else None)
         t2 = time.perf_counter_ns()
         c_tilde = dm.c0 + corr.rho_hat                                # eq. 2
         timings = {"bounds_us": (t2 - t1) / 1e3}

@@ -204,7 +204,8 @@ class BeliefPropagator:
     so Sigma_1..Sigma_N = X_k Y_k^-1 with [X_k; Y_k] = Pi_k [Sigma_0; I]. The products Pi_k are
     cached per measurement noise V; a cycle costs one batched product and one batched solve.
     Falls back to the direct recursion when A_k is (nearly) singular, when prod ||A_k^-1||
-    exceeds ``growth_max`` (precision: about eps times that, relative), or the result is not a
+    exceeds ``growth_max`` (precision: about eps times that, relative), when the products
+    grow past ``pi_max`` (precision: within 40 eps max|Pi|, relative), or the result is not a
     valid covariance.
 
     ``box`` gives only the box bounds (eqs. 7-8) of the same Sigma_k; with the compiled kernel
@@ -219,7 +220,7 @@ class BeliefPropagator:
     """
 
     def __init__(self, a, b, gains, w, c, cond_max: float = 1e8, growth_max: float = 1e5,
-                 pi_max: float = 1e9, impl: str = "auto"):
+                 pi_max: float = 1e6, impl: str = "auto"):
         self.pi_max = pi_max
         gains = np.ascontiguousarray(gains, dtype=float)
         w = np.ascontiguousarray(w, dtype=float)      # the compiled recursion reads it too
@@ -270,8 +271,10 @@ class BeliefPropagator:
             acc = m[k] @ acc
             pi[k] = acc
         # Growth through the measurement term costs digits too (less than through A_k^-T): the
-        # fast path is kept while max|Pi| <= pi_max (checked per V; the quadrotor at 100 Hz
-        # reaches ~1e8 with V = 1e-6 and keeps full precision).
+        # fast path is kept while max|Pi| <= pi_max (checked per V). Measured on 3000 random
+        # systems against a long-double recursion: relative error <= 40 eps max|Pi|, i.e.
+        # <= 1e-8 at pi_max = 1e6 (1e9 allowed 3.7e-6). The quadrotor at 100 Hz reaches
+        # 6e5 with V = 1e-4 at full precision (7e-16).
         if not np.abs(pi).max() <= self.pi_max:
             return None
         return pi

@@ -115,6 +115,43 @@ def belief_recursion(acl_list, sigma0, w, c, v):
     return np.array(out)
 
 
+def _solve_ld(m, r):
+    """m^-1 r in long double (Gaussian elimination, partial pivoting; m small)."""
+    m, r = m.copy(), r.copy()
+    k = m.shape[0]
+    for c in range(k):
+        piv = c + int(np.argmax(np.abs(m[c:, c])))
+        m[[c, piv]], r[[c, piv]] = m[[piv, c]], r[[piv, c]]
+        for i in range(c + 1, k):
+            f = m[i, c] / m[c, c]
+            m[i, c:] -= f * m[c, c:]
+            r[i] -= f * r[c]
+    out = np.zeros_like(r)
+    for i in reversed(range(k)):
+        out[i] = (r[i] - m[i, i + 1:] @ out[i + 1:]) / m[i, i]
+    return out
+
+
+def belief_recursion_ld(a, b, gains, w, c, s0, v):
+    """Eq. 3 with the ancillary loop in long double: Sigma_0..Sigma_N (N+1, n, n), a yardstick
+    for the float64 implementations (symmetrized each stage)."""
+    ld = np.longdouble
+    a, b, gains, w, c, v = (np.asarray(x, dtype=ld) for x in (a, b, gains, w, c, v))
+    s = np.asarray(s0, dtype=ld)
+    s = (s + s.T) / 2
+    out = [s]
+    for k in range(gains.shape[0]):
+        acl = a - b @ gains[k]
+        p = acl @ s @ acl.T + w
+        s = p
+        if c.shape[0]:
+            pct = p @ c.T
+            s = p - pct @ _solve_ld(c @ pct + v, pct.T)
+        s = (s + s.T) / 2
+        out.append(s)
+    return np.array(out)
+
+
 def independent_condensed(a, b, c_tilde, q, r, q_terminal, horizon, gx, gx_tight, gu, gu_tight,
                           x_star, u_star, ref_abs, u_c):
     """(H, h, Gamma, gamma) of eq. 12 by simulating x_{k+1} = A x_k + B u_k + c~ in deviations.

@@ -236,8 +236,7 @@ def _kf_loop(mode, steps, seed, fixed=None, **extra):
 _KF_CASES = [
     pytest.param("robust-epc", "box", id="robust-epc-belief"),
     pytest.param("fixed-bound", "box", id="fixed-bound-at-delta0"),
-    pytest.param("robust-epc", "marginal", id="robust-epc-belief-marginal",
-                 marks=pytest.mark.xfail(strict=True, reason="BUGS.md #15")),
+    pytest.param("robust-epc", "marginal", id="robust-epc-belief-marginal"),
 ]
 
 

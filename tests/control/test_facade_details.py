@@ -328,6 +328,46 @@ def _assert_hit_is_qp_with_bounds(s, ctrl, res, ref, dx, du, label, check_h):
 
 
 @pytest.mark.parametrize("tightening", ["box", "marginal"])
+def test_projection_offset_tightens_marginal_rows(tightening):
+    """x0 beyond the tightened stage-0 set is projected (eq. 19) but the state stays there:
+    the marginal tightening also subtracts max(0, g_j^T e_k), e_{k+1} = (A - B K_k) e_k from
+    e_0 = x0 - mu0 (BUGS.md #15b); the box tightening is the paper's (no such term). The
+    hit is quadprog on the QP rebuilt with exactly those limits."""
+    s = quad_settings(tightening=tightening)
+    ctrl = RobustEPC(quad_model(), s)
+    x = np.array([0, 0, 0, 0.99, -0.99, 0.0])   # both beyond 1 - delta_0
+    ref = np.tile([0.0, 0, 0, 3.0, -3.0, 0], (25, 1))
+    ctrl.step(Estimate(x, COV), ref)
+    res = ctrl.step(Estimate(x, COV), ref)
+    assert res.hit
+    e0 = x - res.mu0
+    assert e0[3] > 0.01 and e0[4] < -0.01 and np.all(e0[[0, 1, 2, 5]] == 0)
+    var_x, var_u = _tube(s, COV)
+    k = np.sqrt(chi2.ppf(1 - s.alpha, 6)) if tightening == "box" else norm.ppf(1 - s.alpha)
+    dx = k * np.sqrt(var_x)
+    dx[1] = np.maximum(dx[1], dx[0])
+    a, b, _ = _plant(s)
+    G, g = s.state_constraints.G, s.state_constraints.g
+    margin = np.zeros((s.horizon, G.shape[0]))
+    if tightening == "marginal":
+        e = e0
+        for j, kk in enumerate(riccati_gains(a, b, s.q, s.r, s.horizon)):
+            e = (a - b @ kk) @ e
+            margin[j] = np.maximum(G @ e, 0.0)
+        # it is the +v_n and -v_e rows that get it, by about the offset
+        assert margin[0].max() > 0.9 * abs(e0[3])
+    gx_t = g[None] - dx[1:] @ np.abs(G).T - margin
+    gu_t = s.input_constraints.g[None] - k * np.sqrt(var_u) @ np.abs(s.input_constraints.G).T
+    u_star = np.array([0, 0, -G_M_S2])
+    e_c = _plant(s)[2]
+    H, h, Gq, gq = independent_condensed(
+        a, b, a @ res.mu0 + b @ u_star + e_c - res.mu0, s.q, s.r, s.q, s.horizon, G, gx_t,
+        s.input_constraints.G, gu_t, res.mu0, u_star, ref, np.zeros(3))
+    assert_u_close(res.u_sequence, qp_reference(H, h, Gq, gq), f"{tightening} projected")
+    np.testing.assert_allclose(ctrl.last_qp[1], gq, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("tightening", ["box", "marginal"])
 @pytest.mark.parametrize("meas", ["full", "position"])
 def test_monotone_tube_is_the_running_maximum(tightening, meas):
     """tube='monotone' (a BUGS.md #10 fix option): reported state and input bounds are the

@@ -28,7 +28,7 @@ from repc_companion.control.tube import (
     propagate_belief,
 )
 
-from ._ctl import double_integrator_ab, quad_model, quad_settings
+from ._ctl import belief_recursion_ld, double_integrator_ab, quad_model, quad_settings
 from .test_tube import _random_system
 
 HYP = dict(derandomize=True, deadline=None)
@@ -62,42 +62,14 @@ def _reference(a, b, gains, w, c, s0, v, level):
     return box_bounds(sig, level), diag_bounds(input_variances(gains, sig), level)
 
 
-def _solve_ld(m, r):
-    """m^-1 r in long double (Gaussian elimination, partial pivoting; m small)."""
-    m, r = m.copy(), r.copy()
-    k = m.shape[0]
-    for c in range(k):
-        piv = c + int(np.argmax(np.abs(m[c:, c])))
-        m[[c, piv]], r[[c, piv]] = m[[piv, c]], r[[piv, c]]
-        for i in range(c + 1, k):
-            f = m[i, c] / m[c, c]
-            m[i, c:] -= f * m[c, c:]
-            r[i] -= f * r[c]
-    out = np.zeros_like(r)
-    for i in reversed(range(k)):
-        out[i] = (r[i] - m[i, i + 1:] @ out[i + 1:]) / m[i, i]
-    return out
-
-
 def _reference_ld(a, b, gains, w, c, s0, v, level):
     """Eqs. 3, 7, 8 in long double: a yardstick for both float64 implementations."""
-    ld = np.longdouble
-    a, b, gains, w, c, v = (np.asarray(x, dtype=ld) for x in (a, b, gains, w, c, v))
-    s = np.asarray(s0, dtype=ld)
-    s = (s + s.T) / 2
-    dx, du = [], []
-    for k in range(gains.shape[0] + 1):
-        dx.append(np.sqrt(np.maximum(np.diag(s), 0) * level))
-        if k == gains.shape[0]:
-            break
-        du.append(np.sqrt(np.maximum(np.diag(gains[k] @ s @ gains[k].T), 0) * level))
-        acl = a - b @ gains[k]
-        p = acl @ s @ acl.T + w
-        if c.shape[0]:
-            pct = p @ c.T
-            s = p - pct @ _solve_ld(c @ pct + v, pct.T)
-        s = (s + s.T) / 2
-    return (np.array(dx, dtype=float), np.array(du, dtype=float).reshape(gains.shape[0], -1))
+    sig = belief_recursion_ld(a, b, gains, w, c, s0, v)
+    g = np.asarray(gains, dtype=np.longdouble)
+    dx = [np.sqrt(np.maximum(np.diag(sk), 0) * level) for sk in sig]
+    du = [np.sqrt(np.maximum(np.diag(g[k] @ sig[k] @ g[k].T), 0) * level)
+          for k in range(g.shape[0])]
+    return (np.array(dx, dtype=float), np.array(du, dtype=float).reshape(g.shape[0], -1))
 
 
 def _assert_close(got, ref, tol=1e-10):
