@@ -1,6 +1,11 @@
 """MAVLink endpoint of the plant (system 1, component 1, MAVLink 2 over pymavlink): telemetry
 streams scheduled on simulated time, incoming messages dispatched to the autopilot logic.
 Unknown or malformed input is counted (``counters``) and ignored, never raised.
+
+It also carries the position source's own ODOMETRY (component 197, as a VIO / motion-capture
+bridge on the vehicle's network sends it): its own MAVLink sender (own sequence numbers, the
+autopilot sender's signing state), one message per new measurement throttled to
+``telemetry.vo_odometry_rate_hz``, in the step's datagram before the step marker.
 """
 
 from __future__ import annotations
@@ -65,6 +70,19 @@ class MavlinkEndpoint:
         self.rates_hz = dict(self._defaults)
         self.setpoints = 0  # SET_ATTITUDE_TARGET received since last reset_setpoints()
         self.diag_only = world.scenario.telemetry.odometry_cov_diagonal_only
+        # The position source: another component of the same system, its own sequence numbers;
+        # the signing state object is shared, so it signs exactly when and as the autopilot does
+        # (one key, one monotonic timestamp).
+        self.vo_mav = mavlink.MAVLink(
+            None, srcSystem=self.mav.srcSystem, srcComponent=tm.VO_COMPONENT_ID
+        )
+        self.vo_mav.signing = self.mav.signing
+        vo_hz = world.scenario.telemetry.vo_odometry_rate_hz
+        # whole control periods between two sent measurements (0 = off), rounded as the rates
+        self.vo_every = max(1, round(1.0 / (vo_hz * world.dt_s))) if vo_hz > 0 else 0
+        self._vo_meas_step = -1  # step of the newest measurement looked at
+        self._vo_sent_step = -(10**9)  # step of the newest measurement sent
+        self._vo_msg = None  # its message (encoded once; packed again only while frozen at 0)
 
     # --------------------------------------------------------------------- output
     def _send(self, msg) -> None:
@@ -79,14 +97,41 @@ class MavlinkEndpoint:
             return tm.odometry(self.mav, self.world, self.diag_only)
         return BUILDERS[msg_id](self.mav, self.world)
 
+    def _vo_due(self):
+        """The position source's ODOMETRY due now, or None: a new measurement at least
+        ``vo_every`` steps after the last one sent; while time is frozen at t = 0 (lockstep,
+        before the first setpoint) the t = 0 one again, with the state it is re-sent with."""
+        if not self.vo_every:
+            return None
+        w = self.world
+        step = w.last_meas_step
+        if step != self._vo_meas_step:
+            self._vo_meas_step = step
+            if step - self._vo_sent_step < self.vo_every:
+                return None
+            self._vo_sent_step = step
+            self._vo_msg = tm.vo_odometry(self.vo_mav, w)
+        elif w.step_index != 0 or self._vo_msg is None:
+            return None
+        return self._vo_msg
+
+    def _pack_vo(self, msg) -> bytes:
+        # packed where it goes in the datagram: signing timestamps stay in wire order
+        vo = self.vo_mav
+        frame = msg.pack(vo)
+        vo.seq = (vo.seq + 1) % 256
+        return frame
+
     def send_streams(self) -> None:
         """Send every stream due at the world's current step (rates are whole-step divisors),
         packed into ONE UDP datagram as PX4 does, the step marker (ODOMETRY for PX4,
-        LOCAL_POSITION_NED for ArduPilot) last; in lockstep the marker goes out every step."""
+        LOCAL_POSITION_NED for ArduPilot) last and the position source's ODOMETRY (component
+        197) just before it; in lockstep the marker goes out every step."""
         k = self.world.step_index
         mav = self.mav
         chunks = []
         marker = self.step_marker
+        vo = self._vo_due()
         for msg_id in sorted(self.rates_hz, key=lambda m: (m == marker, m)):
             hz = self.rates_hz[msg_id]
             if hz <= 0:
@@ -97,8 +142,13 @@ class MavlinkEndpoint:
                 else max(1, round(1.0 / (hz * self.world.dt_s)))
             )
             if k % every == 0:
+                if msg_id == marker and vo is not None:
+                    chunks.append(self._pack_vo(vo))
+                    vo = None
                 chunks.append(self._build(msg_id).pack(mav))
                 mav.seq = (mav.seq + 1) % 256
+        if vo is not None:  # no marker in this datagram
+            chunks.append(self._pack_vo(vo))
         if not chunks:
             return
         try:

@@ -132,6 +132,8 @@ class Telemetry(_Frozen):
     local_position_ned_rate_hz: float = Field(default=50.0, ge=0, le=100.0)
     local_position_ned_cov_rate_hz: float = Field(default=10.0, ge=0, le=100.0)
     ekf_status_report_rate_hz: float = Field(default=5.0, ge=0, le=100.0)
+    # The position source's own ODOMETRY (component 197, one per new measurement; 0 = off).
+    vo_odometry_rate_hz: float = Field(default=100.0, ge=0, le=100.0)
 
 
 class WaypointLaps(_Frozen):

@@ -6,6 +6,9 @@ NED (not body). pose_covariance / velocity_covariance are the upper triangles (r
 the 6x6 [x, y, z, roll, pitch, yaw] and [vx, vy, vz, p, q, r] covariances; the estimator's p-v
 cross terms cannot be carried by ODOMETRY (they are in LOCAL_POSITION_NED_COV). With
 ``diagonal_only`` only the diagonal is filled and the rest is NaN, as PX4 does.
+
+:func:`vo_odometry` is the position source's own ODOMETRY (what a VIO / motion-capture bridge
+sends, component 197): the measurement itself with its measurement covariance and quality.
 """
 
 from __future__ import annotations
@@ -144,6 +147,55 @@ def odometry(mav, world: World, diagonal_only: bool):
         0,
         mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT,
         int(world.last_meas.quality),
+    )
+
+
+VO_COMPONENT_ID = mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY  # 197
+VO_ESTIMATOR_TYPE = {
+    "mocap": mavlink.MAV_ESTIMATOR_TYPE_MOCAP,  # 6
+    "vo": mavlink.MAV_ESTIMATOR_TYPE_VIO,  # 3
+}
+_DIAG6 = [i for i, (r, c) in enumerate(zip(*np.triu_indices(6))) if r == c]  # 0 6 11 15 18 20
+_NAN3 = (math.nan, math.nan, math.nan)
+_NAN21 = [math.nan] * 21  # "unknown" covariance (NaN in the first element; all NaN here)
+
+
+def _diag21(v0: float, v1: float, v2: float, tail_var: float) -> list[float]:
+    """upper_triangle(diag(v0, v1, v2, tail, tail, tail)) without the 6x6 detour."""
+    out = [0.0] * 21
+    for i, v in zip(_DIAG6, (v0, v1, v2, tail_var, tail_var, tail_var)):
+        out[i] = v
+    return out
+
+
+def vo_odometry(mav, world: World):
+    """The position source's ODOMETRY of its newest measurement (``world.last_meas``), taken
+    at step ``world.last_meas_step``: measured position (and velocity for VO; NaN for mocap),
+    the true attitude, diag(measurement variance) covariances (attitude / rate entries as the
+    autopilot's), the source's quality. Build it in the step of the measurement."""
+    meas = world.last_meas
+    z = meas.z.tolist()
+    var = meas.var.tolist()
+    pose = _diag21(var[0], var[1], var[2], ATT_VAR_RAD2)
+    if len(z) >= 6:
+        vel, vel_cov = z[3:6], _diag21(var[3], var[4], var[5], RATE_VAR_RAD2_S2)
+    else:
+        vel, vel_cov = _NAN3, _NAN21
+    return mav.odometry_encode(
+        round(world.last_meas_step * world.dt_s * 1e6),
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        z[0],
+        z[1],
+        z[2],
+        world.body.q_wxyz.tolist(),
+        *vel,
+        *_NAN3,
+        pose,
+        vel_cov,
+        0,
+        VO_ESTIMATOR_TYPE[world.scenario.sensors.source],
+        int(meas.quality),
     )
 
 

@@ -105,6 +105,7 @@ class World:
         self.source_every = max(1, round(1.0 / (sens.source_rate_hz * CONTROL_DT_S)))
         first = self.source.measure(self.body.pos_ned_m, self.body.vel_ned_m_s)
         self.last_meas: Measurement = first
+        self.last_meas_step = 0  # step_index at which last_meas was taken (t = step * dt)
         self.estimator = NavEstimator(
             CONTROL_DT_S,
             imu.accel_noise_m_s2,
@@ -140,6 +141,7 @@ class World:
         est.predict(self.accel_meas_ned_m_s2)
         if self.step_index % self.source_every == 0:
             self.last_meas = self.source.measure(b.pos_ned_m, b.vel_ned_m_s)
+            self.last_meas_step = self.step_index
             est.update(self.last_meas)
 
     @property

@@ -16,6 +16,7 @@ from repc_sim.plant import plant_command
 
 mavlink = mavutil.mavlink
 PX4_OFFBOARD = 6
+AUTOPILOT_COMPONENT = 1  # the plant's autopilot; its position source is component 197
 
 
 def free_udp_port() -> int:
@@ -128,7 +129,8 @@ class LockstepSession:
 
     ``step(n, ...)`` sends one setpoint per step and waits for the next step marker;
     ``idle(n)`` waits for n markers without sending (lost setpoints, advanced on timeout).
-    Every received message is kept in ``seen[type]``.
+    Every received message is kept in ``seen[type]`` (any component: the position source's
+    ODOMETRY, component 197, too); the marker and ``count`` are the autopilot's (component 1).
     """
 
     def __init__(self, scenario, flavour="px4", seed=0, timeout_s=0.5, truth_log=None):
@@ -172,7 +174,13 @@ class LockstepSession:
         return None
 
     def _next_marker(self):
-        msg = self._collect_until(self.marker, 5.0, lambda m: _msg_time_s(m) > self.t_s + 1e-9)
+        msg = self._collect_until(
+            self.marker,
+            5.0,
+            lambda m: (
+                m.get_srcComponent() == AUTOPILOT_COMPONENT and _msg_time_s(m) > self.t_s + 1e-9
+            ),
+        )
         assert msg is not None, "plant stopped answering"
         self.t_s = _msg_time_s(msg)
         return msg
@@ -199,12 +207,17 @@ class LockstepSession:
         ack = self._collect_until("COMMAND_ACK", 3.0, lambda m: m.command == cmd)
         return None if ack is None else ack.result
 
-    def count(self, mtype: str) -> int:
-        return len(self.seen.get(mtype, []))
+    def count(self, mtype: str, component: int | None = AUTOPILOT_COMPONENT) -> int:
+        """Messages of ``mtype`` seen from ``component`` (None: from any)."""
+        msgs = self.seen.get(mtype, [])
+        if component is None:
+            return len(msgs)
+        return sum(1 for m in msgs if m.get_srcComponent() == component)
 
 
 def fly_lockstep(comp: Companion, duration_s: float, hover_throttle: float) -> int:
-    """A deterministic lockstep companion: answers every ODOMETRY with one setpoint.
+    """A deterministic lockstep companion: answers every ODOMETRY of the autopilot (component
+    1; not the position source's, component 197) with one setpoint.
 
     Arms at 0.2 s, enters OFFBOARD at 1.2 s, climbs, then holds 2 m altitude with a PD law on
     the received estimate while rolling/pitching sinusoidally. Returns the number of steps.
@@ -222,7 +235,7 @@ def fly_lockstep(comp: Companion, duration_s: float, hover_throttle: float) -> i
             return steps
         data, _ = sock.recvfrom(65535)
         for msg in mav.parse_buffer(data) or []:
-            if msg.get_type() != "ODOMETRY":
+            if msg.get_type() != "ODOMETRY" or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
                 continue
             t = msg.time_usec / 1e6
             if t >= duration_s - 1e-9:
