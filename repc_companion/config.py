@@ -77,6 +77,13 @@ class LinkSection(_Section):
     odometry_rate_hz: float = Field(100.0, gt=0, le=1000)
     max_state_age_s: float = Field(0.05, gt=0)
     noise: dict[str, Any] = Field(default_factory=dict)
+    # The position source's own ODOMETRY (a VIO or motion-capture bridge on the vehicle's
+    # MAVLink network; MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197): when a sample of that
+    # component (same system as the autopilot) is at most vo_max_age_s old, the measurement
+    # noise V comes from it (link/measurement_noise.py); otherwise from the autopilot's
+    # covariance. 0 turns it off.
+    vo_component_id: int = Field(197, ge=0, le=255)
+    vo_max_age_s: float = Field(0.2, gt=0)
     # Where the controller's state comes from: "odometry" (ODOMETRY, PX4), "local_position"
     # (LOCAL_POSITION_NED + ATTITUDE_QUATERNION + EKF_STATUS_REPORT [+ LOCAL_POSITION_NED_COV],
     # ArduPilot), "auto" (by supervisor.autopilot). See link/state_source.py.
@@ -92,6 +99,9 @@ class ControllerSection(_Section):
     q: list[float] = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0]
     r: list[float] = [0.5, 0.5, 0.5]
     alpha: float = 0.001
+    # "box": the paper's eq. 7-9 (chi2_n quantile per axis). "marginal" (beyond the paper): the
+    # scalar normal quantile per half-plane row, less conservative; it also budgets the offset
+    # of eq. 19's projection along the horizon (tests/control/BUGS.md #15).
     tightening: Literal["box", "marginal"] = "box"
     # Terminal weight: "dare" (the infinite-horizon LQR cost-to-go, so the unconstrained MPC
     # equals the LQR whatever the horizon; the paper matches weights per horizon instead) or

@@ -50,7 +50,11 @@ SCENARIOS: dict[str, dict] = {
 #: Zenoh in peer mode on loopback (no router).
 DEFAULTS: dict = {
     "vehicle": {"id": "sitl1", "params": "quadrotor_0_79kg"},
-    "link": {"url": "udpin:127.0.0.1:14540"},
+    # V's floors at the bundled position sources' accuracy (motion capture 2 mm; VO from
+    # 1 cm and 2 cm/s, sim/repc_sim/scenario.py): the floor is what the measurement never
+    # beats (link/measurement_noise.py), so the sources' reported noise shows in V.
+    "link": {"url": "udpin:127.0.0.1:14540",
+             "noise": {"sigma_pos_best_m": 0.002, "sigma_vel_best_m_s": 0.02}},
     "controller": {"mode": "robust-epc"},
     "adaptation": {"kind": "lwpr"},
     "supervisor": {"autopilot": "px4", "handback_mode": "land", "state_timeout_s": 0.5},

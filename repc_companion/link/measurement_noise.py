@@ -20,6 +20,22 @@ measures now (``C`` selects position and velocity, so V is (6, 6) over
 
 The result says which rule produced each block (``pos_source``, ``vel_source``:
 "covariance", "quality" or "worst").
+
+The position source's own report (:func:`measurement_noise_from_source`) comes first when the
+daemon has a fresh one: the ODOMETRY that a VIO or motion-capture bridge sends (component 197
+by default, ``link.vo_component_id``). Its covariance is the noise of the measurement itself,
+which is what V means (DESIGN.md 2.3; the paper broadcasts the sensor's changing variance to
+Robust EPC, sect. 3.2), whereas the autopilot's covariance is the estimator's posterior after
+fusing that measurement with the IMU. Per block (MAVLink's quality: -1 failed, 0 unknown,
+1 worst .. 100 best):
+
+1. the block is not measured (its values NaN: a motion-capture system sends no velocity) ->
+   ``sigma_worst`` ("unmeasured"): a measurement that carries no information;
+2. quality -1 (the source says it failed) -> ``sigma_worst`` ("vo-failed");
+3. usable covariance -> its diagonal floored at ``sigma_best**2`` ("vo-covariance");
+4. quality 1..100 -> the quality map ("vo-quality");
+5. otherwise the source says nothing usable about the block: ``None`` for the whole V (the
+   daemon then uses the autopilot's rules above).
 """
 
 from __future__ import annotations
@@ -66,15 +82,24 @@ def sigma_from_quality(quality_pct: int, best: float, worst: float, exponent: fl
     return best + (worst - best) * (1.0 - quality_pct / 100.0) ** exponent
 
 
+def _floored_diagonal(cov: np.ndarray | None, usable: bool, best: float) -> list[float] | None:
+    """The first three diagonal entries of a usable covariance, each at least best^2; None
+    when there is none or one is not finite (plain floats: every cycle)."""
+    if cov is None or not usable:
+        return None
+    d0, d1, d2 = cov.diagonal()[:3].tolist()
+    if not (d0 - d0 == 0.0 and d1 - d1 == 0.0 and d2 - d2 == 0.0):   # not all finite
+        return None
+    f = best * best
+    return [d0 if d0 > f else f, d1 if d1 > f else f, d2 if d2 > f else f]
+
+
 def _block(cov: np.ndarray | None, usable: bool, quality_pct: int, best: float, worst: float,
            exponent: float) -> tuple[list[float], str]:
     """Three variances of one block and their source (plain floats: every cycle)."""
-    if cov is not None and usable:
-        d0, d1, d2 = cov.diagonal()[:3].tolist()
-        if d0 - d0 == 0.0 and d1 - d1 == 0.0 and d2 - d2 == 0.0:   # all finite
-            f = best * best
-            return [d0 if d0 > f else f, d1 if d1 > f else f, d2 if d2 > f else f], \
-                "covariance"
+    d = _floored_diagonal(cov, usable, best)
+    if d is not None:
+        return d, "covariance"
     if 0 <= quality_pct <= 100:
         s = sigma_from_quality(quality_pct, best, worst, exponent)
         return [s * s] * 3, "quality"
@@ -98,20 +123,59 @@ def measurement_noise(
                           m.sigma_pos_worst_m, m.exponent)
     vel, vel_src = _block(vel_cov, vel_cov_usable, quality_pct, m.sigma_vel_best_m_s,
                           m.sigma_vel_worst_m_s, m.exponent)
-    key = tuple(pos + vel)
+    return MeasurementNoise(_shared_v(pos + vel), pos_src, vel_src)
+
+
+def _shared_v(variances: list[float]) -> np.ndarray:
+    """The read-only diagonal V (6, 6) of six variances: the last one built when they repeat
+    (consecutive samples mostly do: floored variances, a constant source noise), which also
+    lets the controller skip re-keying its cache."""
+    key = tuple(variances)
     last = _LAST_V[0]
     if last is not None and last[0] == key:
-        V = last[1]              # the same read-only V as last cycle (its products are cached)
-    else:
-        V = np.diag(pos + vel)
-        V.setflags(write=False)
-        _LAST_V[0] = (key, V)
-    return MeasurementNoise(V, pos_src, vel_src)
+        return last[1]
+    V = np.zeros((6, 6))
+    V.flat[::7] = variances
+    V.setflags(write=False)
+    _LAST_V[0] = (key, V)
+    return V
 
 
-# The last V built and its six variances: consecutive samples mostly repeat it (floored
-# variances), and one shared read-only array lets the controller skip re-keying its cache.
+# The last V built and its six variances.
 _LAST_V: list = [None]
+
+
+def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, quality_pct: int,
+                  best: float, worst: float, exponent: float):
+    """Three variances of one block of the source's report and their rule, or None (plain
+    floats: on the latency path when the source reports)."""
+    a, b, c = values.tolist()
+    if not (a - a == 0.0 and b - b == 0.0 and c - c == 0.0):      # a value NaN or inf
+        return [worst * worst] * 3, "unmeasured"
+    if quality_pct == -1:
+        return [worst * worst] * 3, "vo-failed"
+    d = _floored_diagonal(cov, usable, best)
+    if d is not None:
+        return d, "vo-covariance"
+    if 1 <= quality_pct <= 100:
+        s = sigma_from_quality(quality_pct, best, worst, exponent)
+        return [s * s] * 3, "vo-quality"
+    return None
+
+
+def measurement_noise_from_source(odom, mapping: NoiseMapping) -> MeasurementNoise | None:
+    """V from the position source's own ODOMETRY (a decoded
+    :class:`~repc_companion.link.codec.Odometry` from the VIO / mocap component), or None when
+    it says nothing usable about the position (see the module docstring)."""
+    m = mapping
+    pos = _source_block(odom.pos_ned_m, odom.pose_cov, odom.pose_cov_info.usable,
+                        odom.quality_pct, m.sigma_pos_best_m, m.sigma_pos_worst_m, m.exponent)
+    vel = _source_block(odom.vel_ned_m_s, odom.vel_cov, odom.vel_cov_info.usable,
+                        odom.quality_pct, m.sigma_vel_best_m_s, m.sigma_vel_worst_m_s,
+                        m.exponent)
+    if pos is None or pos[1] == "unmeasured" or vel is None:
+        return None
+    return MeasurementNoise(_shared_v(pos[0] + vel[0]), pos[1], vel[1])
 
 
 def measurement_noise_from_odometry(odom, mapping: NoiseMapping) -> MeasurementNoise:

@@ -68,8 +68,12 @@ def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
         vo = "unknown" if s["vo"] < 0 else f"{s['vo']} %"
         L.append(f"          source {s['cov_source'] or '-'}   VO quality {vo}   sample age "
                  f"{_f(s['age_s'] * 1e3 if s['age_s'] is not None else None, '.1f')} ms")
+        nv = s.get("noise")
+        L.append(f"noise V   pos {_v(nv[:3] if nv else None, '.1e')} m^2   vel "
+                 f"{_v(nv[3:] if nv else None, '.1e')} m^2/s^2   from "
+                 f"{s.get('noise_source') or '-'}")
     else:
-        L += ["estimate  - (no state message yet)", "cov diag  -", ""]
+        L += ["estimate  - (no state message yet)", "cov diag  -", "", "noise V   -"]
     tb = st.tube
     if tb is not None:
         k0, mx = tb["k0"], tb["max"]

@@ -101,7 +101,8 @@ def _state(m: dict) -> dict:
             "vel": _vec(m.get("vel_ned_m_s"), 3), "cov": _vec(m.get("cov_diag"), 6),
             "cov_source": str(m.get("cov_source", "")),
             "vo": int(m["vo_quality_pct"]) if isinstance(m.get("vo_quality_pct"), int) else -1,
-            "age_s": _num(m.get("age_s"))}
+            "age_s": _num(m.get("age_s")), "noise": _vec(m.get("meas_noise_diag"), 6),
+            "noise_source": str(m.get("meas_noise_source", ""))}
 
 
 def _control(m: dict) -> dict:

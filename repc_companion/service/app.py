@@ -218,6 +218,36 @@ class CompanionApp:
             return mono if deadline is None else deadline
         return self._t_ap
 
+    def _vo_sample(self, conn, t_start: float):
+        """The position source's own ODOMETRY (``link.vo_component_id`` of the autopilot's
+        system) if one arrived within ``link.vo_max_age_s``, else None."""
+        comp, sysid = self.s.link.vo_component_id, conn.target_system
+        if not comp or sysid is None:
+            return None
+        slot = conn.latest_from(codec.Odometry, sysid, comp)
+        if slot is None or t_start - slot.t_rx_s > self.s.link.vo_max_age_s:
+            return None
+        return slot.value
+
+    def _report_noise_source(self) -> None:
+        """An event when V's source changes (after the send: off the latency path)."""
+        src = self.cycle.noise_source
+        if src == self._noise_source_seen:
+            return
+        first = self._noise_source_seen is None
+        self._noise_source_seen = src
+        if src == "vo":
+            self._event(self._t_ap, "noise_source",
+                        "measurement noise V from the position source's own ODOMETRY "
+                        f"(component {self.s.link.vo_component_id})", "info", {"source": src})
+        elif not first:
+            self._event(self._t_ap, "noise_source",
+                        "measurement noise V from the autopilot's covariance: no position-"
+                        f"source ODOMETRY for {self.s.link.vo_max_age_s:g} s", "warning",
+                        {"source": src})
+
+    _noise_source_seen = None
+
     # ------------------------------------------------------------------ one cycle
     def _one_cycle(self, deadline: float | None, arrival: bool = False) -> None:
         """One cycle. ``deadline``: when it should have started (monotonic s; a state-
@@ -244,6 +274,7 @@ class CompanionApp:
             odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,
             heartbeat=hb_slot.value if hb_slot else None,
             heartbeat_age_s=self._heartbeat_age(hb_slot, odom_slot, t_start),
+            vo=self._vo_sample(conn, t_start),
             acked=_frozen(self._acked), rejected=_frozen(self._rejected))
         out = self.cycle.run(now, inp)
         t_out = time.monotonic()
@@ -262,6 +293,7 @@ class CompanionApp:
             if late > self.s.loop.deadline_miss_ms:
                 self.deadline_misses += 1
         self.cycle.after_send()
+        self._report_noise_source()
         if out.command is not None:
             self._send_command(out.command)
         for ev in out.events:

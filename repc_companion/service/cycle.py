@@ -19,7 +19,10 @@ from repc_companion.adaptation.factory import make_adaptation
 from repc_companion.config import Settings
 from repc_companion.control.robust_epc import Estimate, RobustEPC, Status
 from repc_companion.link.codec import Heartbeat, Odometry
-from repc_companion.link.measurement_noise import measurement_noise_from_odometry
+from repc_companion.link.measurement_noise import (
+    measurement_noise_from_odometry,
+    measurement_noise_from_source,
+)
 from repc_companion.mission import with_takeoff
 from repc_companion.service import estimate_native as _estimate_native
 from repc_companion.service.supervisor import (
@@ -49,6 +52,8 @@ class CycleInputs:
     odometry_age_s: float | None = None
     heartbeat: Heartbeat | None = None
     heartbeat_age_s: float | None = None
+    # The position source's own fresh ODOMETRY (VIO / mocap component), or None.
+    vo: Odometry | None = None
     acked: frozenset = frozenset()
     rejected: frozenset = frozenset()
 
@@ -317,6 +322,13 @@ class ControlCycle:
         finite = cov_ok = False
         if odom is not None:
             x, cov, V, cov_ok, finite = self._estimate(odom)
+            vo = inp.vo
+            src = None if vo is None else measurement_noise_from_source(vo, self.s.noise)
+            if src is not None:       # the source's own report of its noise (DESIGN.md 2.3)
+                V = src.V
+                self.noise_source = "vo"
+            else:
+                self.noise_source = "autopilot"
         hb = inp.heartbeat
         if hb is not self._hb_seen:        # a new heartbeat (1 Hz): its two flags, once
             self._hb_seen = hb
@@ -410,11 +422,14 @@ class ControlCycle:
             self._pos_prev = x[:3]      # (a view: x is this cycle's own array, never written)
         out.result = result
         # The telemetry payloads are built by ``after_send`` (off the latency path).
-        self._tel = (out, dec, ref, odom if finite else None, x, cov, inp.odometry_age_s,
-                     time.perf_counter_ns() - t0)
+        self._tel = (out, dec, ref, odom if finite else None, x, cov, V, inp.vo,
+                     inp.odometry_age_s, time.perf_counter_ns() - t0)
         return out
 
     _mission_t_hint = None
+    #: Where this cycle's V came from: "vo" (the position source's own ODOMETRY) or
+    #: "autopilot" (the autopilot's covariance / quality rules).
+    noise_source = "autopilot"
     _to_learn = None
     _tel = None
     _hb_seen = None                 # the last heartbeat seen and its (in_offboard, armed)
@@ -424,7 +439,7 @@ class ControlCycle:
         """The last cycle's ``state``, ``control`` and ``tube`` payloads (telemetry fields)."""
         if self._tel is None:
             return
-        out, dec, ref, odom, x, cov, age_s, cycle_ns = self._tel
+        out, dec, ref, odom, x, cov, V, vo, age_s, cycle_ns = self._tel
         self._tel = None
         result = out.result
         if result is not None:
@@ -444,9 +459,13 @@ class ControlCycle:
             d = np.diag(cov)[:6]
             out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:6],
                          "cov_diag": d if np.isfinite(d).all() else np.full(6, np.nan),
-                         "vo_quality_pct": int(odom.quality_pct), "time_usec": int(odom.time_usec),
+                         "vo_quality_pct": int((vo if self.noise_source == "vo" else
+                                                odom).quality_pct),
+                         "time_usec": int(odom.time_usec),
                          "q_wxyz": odom.q_wxyz, "age_s": age_s,
-                         "reset_counter": int(odom.reset_counter)}
+                         "reset_counter": int(odom.reset_counter),
+                         "meas_noise_diag": None if V is None else V.diagonal(),
+                         "meas_noise_source": self.noise_source}
 
     @property
     def finished(self) -> bool:

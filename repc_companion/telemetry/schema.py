@@ -125,6 +125,8 @@ def state_message(
     cov_source: str = "",
     age_s: float | None = None,
     reset_counter: int | None = None,
+    meas_noise_diag=None,
+    meas_noise_source: str = "",
 ) -> dict:
     """``state``: the estimate the controller used.
 
@@ -138,6 +140,10 @@ def state_message(
     q_wxyz : (4,) or None
     cov_source : str
         Where the covariance came from ("covariance", "quality", "worst", ...).
+    meas_noise_diag : (6,) or None
+        Diagonal of the measurement noise V the belief propagation used (m^2, m^2/s^2).
+    meas_noise_source : str
+        Where V came from: "vo" (the position source's own ODOMETRY) or "autopilot".
     """
     d = _head("state", t_s)
     d.update(
@@ -150,6 +156,8 @@ def state_message(
         vo_quality_pct=int(vo_quality_pct),
         age_s=None if age_s is None else _num(age_s),
         reset_counter=None if reset_counter is None else int(reset_counter),
+        meas_noise_diag=_vec(meas_noise_diag, (6,), "meas_noise_diag"),
+        meas_noise_source=str(meas_noise_source),
     )
     return d
 

@@ -45,6 +45,9 @@ def demo(workdir: Path, controller: str, seed: int, *, state_dir: Path | None = 
     events = read_channels(workdir / "daemon.mcap").get(f"repc/{VEHICLE}/events", [])
     summary["startup"] = next(e["message"] for e in events if e["kind"] == "startup")
     summary["event_kinds"] = [e["kind"] for e in events]
+    summary["noise"] = [(st["pos_ned_m"][1], st["meas_noise_source"], st["meas_noise_diag"])
+                        for st in read_channels(workdir / "daemon.mcap").get(
+                            f"repc/{VEHICLE}/state", [])]
     print(f"\n{controller} seed {seed}: " + json.dumps(
         {k: summary[k] for k in ("violations", "violating_steps", "max_violation",
                                  "intermediate_steps_per_lap", "db_size", "misses", "hits",
@@ -89,6 +92,24 @@ def test_robust_epc_flies_linear_noise_within_the_velocity_limit(flights):
     # At most one true violation of <= 0.1 m/s over the 5 laps.
     assert s["violations"] <= 1
     assert s["max_violation"] <= 0.1
+
+
+def test_v_comes_from_the_motion_capture_and_follows_its_injected_noise(flights):
+    """The plant's mocap sends its own ODOMETRY (component 197) with the variance in force:
+    sigma 0.002 m, and 0.03 m more while |y| < 0.5 m (the scenario's noise region). The
+    daemon's V is that variance (floored at the SITL's 0.002 m), with the velocity
+    unmeasured (sigma_worst): the paper's broadcast of the sensor's noise to Robust EPC."""
+    s = flights["robust"]
+    assert "noise_source" in s["event_kinds"]
+    noise = s["noise"]
+    assert len(noise) > 100
+    assert sum(src == "vo" for _, src, _ in noise) >= 0.99 * len(noise)
+    inside = [d for y, src, d in noise if src == "vo" and abs(y) < 0.4]
+    outside = [d for y, src, d in noise if src == "vo" and abs(y) > 0.6]
+    assert len(inside) > 50 and len(outside) > 50
+    in_region = 0.002 ** 2 + 0.03 ** 2
+    assert all(abs(d[0] - in_region) < 1e-9 and d[3] == 1.0 for d in inside)
+    assert all(abs(d[0] - 0.002 ** 2) < 1e-12 and d[3] == 1.0 for d in outside)
 
 
 def test_non_robust_epc_violates_repeatedly_on_the_same_seed(flights):
