@@ -123,26 +123,29 @@ def measurement_noise(
                           m.sigma_pos_worst_m, m.exponent)
     vel, vel_src = _block(vel_cov, vel_cov_usable, quality_pct, m.sigma_vel_best_m_s,
                           m.sigma_vel_worst_m_s, m.exponent)
-    return MeasurementNoise(_shared_v(pos + vel), pos_src, vel_src)
+    return MeasurementNoise(_shared_v(pos + vel, _LAST_V), pos_src, vel_src)
 
 
-def _shared_v(variances: list[float]) -> np.ndarray:
-    """The read-only diagonal V (6, 6) of six variances: the last one built when they repeat
-    (consecutive samples mostly do: floored variances, a constant source noise), which also
-    lets the controller skip re-keying its cache."""
+def _shared_v(variances: list[float], cache: list) -> np.ndarray:
+    """The read-only diagonal V (6, 6) of six variances: the last one built (``cache[0]``)
+    when they repeat (consecutive samples mostly do: floored variances, a constant source
+    noise), which also lets the controller skip re-keying its cache."""
     key = tuple(variances)
-    last = _LAST_V[0]
+    last = cache[0]
     if last is not None and last[0] == key:
         return last[1]
     V = np.zeros((6, 6))
     V.flat[::7] = variances
     V.setflags(write=False)
-    _LAST_V[0] = (key, V)
+    cache[0] = (key, V)
     return V
 
 
-# The last V built and its six variances.
+# The last V built and its six variances: from the autopilot's report (shared with
+# service/_estimate.c) and from the position source's (apart, so that the two do not evict
+# each other every cycle).
 _LAST_V: list = [None]
+_LAST_SOURCE_V: list = [None]
 
 
 def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, quality_pct: int,
@@ -175,7 +178,7 @@ def measurement_noise_from_source(odom, mapping: NoiseMapping) -> MeasurementNoi
                         m.exponent)
     if pos is None or pos[1] == "unmeasured" or vel is None:
         return None
-    return MeasurementNoise(_shared_v(pos[0] + vel[0]), pos[1], vel[1])
+    return MeasurementNoise(_shared_v(pos[0] + vel[0], _LAST_SOURCE_V), pos[1], vel[1])
 
 
 def measurement_noise_from_odometry(odom, mapping: NoiseMapping) -> MeasurementNoise:

@@ -146,3 +146,17 @@ def test_vo_source_settings_errors_name_the_field_and_value(key, value):
         build_settings({"link": {key: value}})
     msg = str(exc.value)
     assert msg.startswith(f"link.{key}:") and repr(value) in msg, msg
+
+
+def test_source_and_autopilot_v_are_cached_apart():
+    """Alternating the two reports (every cycle with a position source) keeps returning the
+    same read-only V object for each: neither evicts the other's cache."""
+    src = _source(vel=(math.nan,) * 3, pose_var=(0.03 ** 2,) * 3, quality=100)
+    cov = np.diag([1e-4] * 6)
+    a1 = measurement_noise(0, M, pose_cov=cov, pose_cov_usable=True, vel_cov=cov,
+                           vel_cov_usable=True).V
+    s1 = measurement_noise_from_source(src, M).V
+    a2 = measurement_noise(0, M, pose_cov=cov, pose_cov_usable=True, vel_cov=cov,
+                           vel_cov_usable=True).V
+    s2 = measurement_noise_from_source(src, M).V
+    assert a1 is a2 and s1 is s2 and not np.array_equal(a1, s1)
