@@ -160,7 +160,10 @@ class Odometry:
     reset_counter : int
         Incremented by the estimator on a discontinuity (reset).
     quality_pct : int
-        -1 = unknown/failed, 0 = bad, 100 = best.
+        As sent; MAVLink: -1 = the odometry failed, 0 = unknown, 1 = worst .. 100 = best
+        (the autopilot's rules in ``link.measurement_noise`` map 0 and -1 to the worst sigma;
+        the position source's treat 0 as "says nothing"). The LOCAL_POSITION_NED assembly
+        sets -1 (no quality in those messages).
     estimator_type : int
         MAV_ESTIMATOR_TYPE.
     """
