@@ -68,9 +68,10 @@ def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
         vo = "unknown" if s["vo"] < 0 else f"{s['vo']} %"
         L.append(f"          source {s['cov_source'] or '-'}   VO quality {vo}   sample age "
                  f"{_f(s['age_s'] * 1e3 if s['age_s'] is not None else None, '.1f')} ms")
-        nv = s.get("noise")
-        L.append(f"noise V   pos {_v(nv[:3] if nv else None, '.1e')} m^2   vel "
-                 f"{_v(nv[3:] if nv else None, '.1e')} m^2/s^2   from "
+        sd = [math.sqrt(v) if v >= 0 else math.nan for v in s["noise"]] if s.get("noise") \
+            else None
+        L.append(f"noise V   sigma pos {_v(sd[:3] if sd else None, '.3f')} m   vel "
+                 f"{_v(sd[3:] if sd else None, '.3f')} m/s   from "
                  f"{s.get('noise_source') or '-'}")
     else:
         L += ["estimate  - (no state message yet)", "cov diag  -", "", "noise V   -"]

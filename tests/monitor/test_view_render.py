@@ -18,7 +18,8 @@ def b(payload) -> bytes:
 def state(t):
     return schema.state_message(t, pos_ned_m=[1.0, -2.0, -1.5], vel_ned_m_s=[0.1, 1.9, 0.0],
                                 cov_diag=[1e-4] * 3 + [np.nan] * 3, vo_quality_pct=73,
-                                cov_source="odometry", age_s=0.002)
+                                cov_source="odometry", age_s=0.002,
+                                meas_noise_diag=[9e-4] * 3 + [1.0] * 3, meas_noise_source="vo")
 
 
 def control(t, i, hit=True, cycle_us=1000.0, mode="mission"):
@@ -77,6 +78,7 @@ def test_render_shows_mode_estimate_bounds_db_times_events():
     assert "mode      mission" in text and "lap 2" in text
     assert "pos NED +1.000 -2.000 -1.500 m" in text
     assert "1.0e-04 1.0e-04 1.0e-04 m^2" in text and "VO quality 73 %" in text
+    assert "noise V   sigma pos 0.030 0.030 0.030 m   vel 1.000 1.000 1.000 m/s   from vo" in text
     assert "tube k=0  pos 0.010 0.010 0.020 m   vel 0.100 0.100 0.200 m/s" in text
     assert "alpha 0.05" in text and "N 25" in text
     assert "database  size 12 / 300  rev 40" in text
