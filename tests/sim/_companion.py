@@ -124,6 +124,23 @@ def _msg_time_s(msg) -> float:
     return msg.time_boot_ms / 1e3
 
 
+def start_in_process(scenario, port: int, *, flavour: str, seed: int, lockstep: bool,
+                     truth_log, timeout_s: float, duration_s: float):
+    """(SimPlant, its daemon thread) sending to udpout 127.0.0.1:port; silent."""
+    from repc_sim.plant import SimPlant, start_plant_thread
+
+    plant = SimPlant(scenario, flavour=flavour, seed=seed,
+                     mavlink_url=f"udpout:127.0.0.1:{port}", lockstep=lockstep,
+                     truth_log=truth_log, lockstep_timeout_s=timeout_s, log=lambda s: None)
+    return plant, start_plant_thread(plant, duration_s)
+
+
+def stop_in_process(plant, thread) -> None:
+    plant.stop()
+    thread.join(10.0)
+    assert not thread.is_alive()
+
+
 class LockstepSession:
     """In-process lockstep plant (daemon thread) + a companion on a free loopback port.
 
@@ -134,33 +151,21 @@ class LockstepSession:
     """
 
     def __init__(self, scenario, flavour="px4", seed=0, timeout_s=0.5, truth_log=None):
-        from repc_sim.plant import SimPlant, start_plant_thread
-
         port = free_udp_port()
         self.comp = Companion(port)
         self.flavour = flavour
         self.marker = MARKER[flavour]
-        self.plant = SimPlant(
-            scenario,
-            flavour=flavour,
-            seed=seed,
-            mavlink_url=f"udpout:127.0.0.1:{port}",
-            lockstep=True,
-            truth_log=truth_log,
-            lockstep_timeout_s=timeout_s,
-            log=lambda s: None,
-        )
+        self.plant, self.thread = start_in_process(scenario, port, flavour=flavour, seed=seed,
+                                                   lockstep=True, truth_log=truth_log,
+                                                   timeout_s=timeout_s, duration_s=3600.0)
         self.world = self.plant.world
-        self.thread = start_plant_thread(self.plant, 3600.0)
         self.seen: dict[str, list] = {}
         self.t_s = -1.0
         assert self._collect_until("HEARTBEAT", 5.0) is not None
 
     def close(self) -> None:
-        self.plant.stop()
-        self.thread.join(10.0)
+        stop_in_process(self.plant, self.thread)
         self.comp.close()
-        assert not self.thread.is_alive()
 
     def _collect_until(self, mtype: str, timeout_s: float, pred=lambda m: True):
         end = time.monotonic() + timeout_s

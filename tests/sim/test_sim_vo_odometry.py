@@ -12,16 +12,14 @@ import time
 import numpy as np
 import pytest
 from repc_sim.errors import SimUserError
-from repc_sim.plant import SimPlant, start_plant_thread
 from repc_sim.scenario import load_scenario, parse_scenario
 from repc_sim.truthlog import read_truth
 from repc_sim.world import World
 
-from ._companion import mavlink
+from ._companion import AUTOPILOT_COMPONENT as AP_COMP
+from ._companion import MARKER, mavlink, start_in_process, stop_in_process
 
 VO_COMP = 197
-AP_COMP = 1
-MARKER = {"px4": "ODOMETRY", "ardupilot": "LOCAL_POSITION_NED"}
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
 DT_US = 10_000
@@ -55,25 +53,19 @@ class RawPlant:
         self.tx = mavlink.MAVLink(None, srcSystem=42, srcComponent=191)
         self.datagrams: list[list] = []
         self.plant_addr = None
-        self.plant = SimPlant(
-            scenario,
-            flavour=flavour,
-            seed=seed,
-            mavlink_url=f"udpout:127.0.0.1:{self.sock.getsockname()[1]}",
-            lockstep=lockstep,
+        self.plant, self.thread = start_in_process(
+            scenario, self.sock.getsockname()[1], flavour=flavour, seed=seed, lockstep=lockstep,
             truth_log=truth_log,
-            lockstep_timeout_s=2.0,  # a loaded machine must not turn a late answer into a loss
-            log=lambda s: None,
-        )
+            timeout_s=2.0,  # a loaded machine must not turn a late answer into a loss
+            duration_s=duration_s)
         self.n_steps = round(duration_s / 0.01)
-        self.thread = start_plant_thread(self.plant, duration_s)
         self.t_us = -1
 
     def close(self) -> None:
-        self.plant.stop()
-        self.thread.join(10.0)
-        self.sock.close()
-        assert not self.thread.is_alive()
+        try:
+            stop_in_process(self.plant, self.thread)
+        finally:
+            self.sock.close()
 
     def recv(self, timeout_s: float = 5.0):
         """The frames of the next datagram (None on timeout)."""
