@@ -184,7 +184,7 @@ class RobustEPC:
         return dm
 
     # ------------------------------------------------------------ bounds
-    def _bounds(self, sigma0, a, b, meas_cov, offset0=None):
+    def _bounds(self, sigma0, meas_cov, offset0=None):
         """Tightened limits per stage and the delta bounds (eqs. 3, 7-9). ``offset0`` (n,):
         x0 - mu0 of eq. 19's projection (None: none), used by the marginal tightening."""
         s = self.s
@@ -241,10 +241,10 @@ class RobustEPC:
             elif s.tube == "anchored":
                 gx_t[0] = np.minimum(gx_t[0], g0)
             if offset0 is not None:
-                gx_t = gx_t - self._offset_margin(a, b, offset0)
+                gx_t = gx_t - self._offset_margin(offset0)
         return gx_t, gu_t, dx, du
 
-    def _offset_margin(self, a, b, offset0):
+    def _offset_margin(self, offset0):
         """(N, rows) margin of the projection offset (beyond the paper; BUGS.md #15b).
 
         Eq. 19 moves mu_0 inside the tightened stage-0 set, but the state stays at x0: the
@@ -253,11 +253,11 @@ class RobustEPC:
         marginal tightening (which has no chi2 margin to hide it) also subtracts
         max(0, g_j^T e_k) from row j at stage k = 1..N. Never credited: a negative term is 0.
         """
-        N = self.s.horizon
+        acl = self._belief.acl            # A - B K_k (N, n, n), this model version's
         e = np.asarray(offset0, dtype=float)
-        out = np.empty((N, self._gx.shape[0]))
-        for k in range(N):
-            e = a @ e - b @ (self._gains[k] @ e)
+        out = np.empty((acl.shape[0], self._gx.shape[0]))
+        for k in range(acl.shape[0]):
+            e = acl[k] @ e
             out[k] = self._gx @ e
         return np.maximum(out, 0.0)
 
@@ -368,8 +368,8 @@ class RobustEPC:
             self._initial_mean(x0, g0)
         dm = self._model_caches(mu0, u_star)
         gx_t, gu_t, dx, du = self._bounds(
-            cov, dm.A, dm.B, meas_cov,
-            x0 - mu0 if where == "projected" and s.tightening == "marginal" else None)
+            cov, meas_cov, x0 - mu0 if where == "projected" and s.tightening == "marginal"
+            else None)
         t2 = time.perf_counter_ns()
         c_tilde = dm.c0 + corr.rho_hat                                # eq. 2
         timings = {"bounds_us": (t2 - t1) / 1e3}
