@@ -2,10 +2,12 @@
 streams scheduled on simulated time, incoming messages dispatched to the autopilot logic.
 Unknown or malformed input is counted (``counters``) and ignored, never raised.
 
-It also carries the position source's own ODOMETRY (component 197, as a VIO / motion-capture
-bridge on the vehicle's network sends it): its own MAVLink sender (own sequence numbers, the
-autopilot sender's signing state), one message per new measurement throttled to
-``telemetry.vo_odometry_rate_hz``, in the step's datagram before the step marker.
+It also carries the position source (component 197, as a VIO / motion-capture bridge on the
+vehicle's network): its own MAVLink sender (own sequence numbers, the autopilot sender's
+signing state), one report per new measurement throttled to ``telemetry.vo_odometry_rate_hz``
+(its ODOMETRY, or with ``telemetry.vo_message: vision`` VISION_POSITION_ESTIMATE then
+VISION_SPEED_ESTIMATE), and while that stream is on a 1 Hz HEARTBEAT of its own, in the step's
+datagram before the step marker.
 """
 
 from __future__ import annotations
@@ -77,12 +79,17 @@ class MavlinkEndpoint:
             None, srcSystem=self.mav.srcSystem, srcComponent=tm.VO_COMPONENT_ID
         )
         self.vo_mav.signing = self.mav.signing
-        vo_hz = world.scenario.telemetry.vo_odometry_rate_hz
+        telemetry = world.scenario.telemetry
+        vo_hz = telemetry.vo_odometry_rate_hz
         # whole control periods between two sent measurements (0 = off), rounded as the rates
         self.vo_every = max(1, round(1.0 / (vo_hz * world.dt_s))) if vo_hz > 0 else 0
+        self._vo_report = tm.VO_REPORTS[telemetry.vo_message]
         self._vo_meas_step = -1  # step of the newest measurement looked at
         self._vo_sent_step = -(10**9)  # step of the newest measurement sent
-        self._vo_msg = None  # its message (encoded once; packed again only while frozen at 0)
+        self._vo_msgs: tuple = ()  # its messages (encoded once; packed again only while frozen)
+        # the source's own 1 Hz HEARTBEAT (while its stream is on), on simulated time as ours
+        self.vo_hb_every = max(1, round(1.0 / world.dt_s))
+        self._vo_hb = tm.vo_heartbeat(self.vo_mav)
 
     # --------------------------------------------------------------------- output
     def _send(self, msg) -> None:
@@ -97,35 +104,39 @@ class MavlinkEndpoint:
             return tm.odometry(self.mav, self.world, self.diag_only)
         return BUILDERS[msg_id](self.mav, self.world)
 
-    def _vo_due(self):
-        """The position source's ODOMETRY due now, or None: a new measurement at least
+    def _vo_due(self) -> list:
+        """The position source's messages due now, in wire order (empty when none): its
+        HEARTBEAT every ``vo_hb_every`` steps, then the report of a new measurement at least
         ``vo_every`` steps after the last one sent; while time is frozen at t = 0 (lockstep,
-        before the first setpoint) the t = 0 one again, with the state it is re-sent with."""
+        before the first setpoint) both again, with the state they are re-sent with."""
         if not self.vo_every:
-            return None
+            return []
         w = self.world
+        due = [self._vo_hb] if w.step_index % self.vo_hb_every == 0 else []
         step = w.last_meas_step
         if step != self._vo_meas_step:
             self._vo_meas_step = step
-            if step - self._vo_sent_step < self.vo_every:
-                return None
-            self._vo_sent_step = step
-            self._vo_msg = tm.vo_odometry(self.vo_mav, w)
-        elif w.step_index != 0 or self._vo_msg is None:
-            return None
-        return self._vo_msg
+            if step - self._vo_sent_step >= self.vo_every:
+                self._vo_sent_step = step
+                self._vo_msgs = self._vo_report(self.vo_mav, w)
+                due += self._vo_msgs
+        elif w.step_index == 0:
+            due += self._vo_msgs
+        return due
 
-    def _pack_vo(self, msg) -> bytes:
-        # packed where it goes in the datagram: signing timestamps stay in wire order
+    def _pack_vo(self, msgs) -> list[bytes]:
+        # packed where they go in the datagram: signing timestamps stay in wire order
         vo = self.vo_mav
-        frame = msg.pack(vo)
-        vo.seq = (vo.seq + 1) % 256
-        return frame
+        frames = []
+        for msg in msgs:
+            frames.append(msg.pack(vo))
+            vo.seq = (vo.seq + 1) % 256
+        return frames
 
     def send_streams(self) -> None:
         """Send every stream due at the world's current step (rates are whole-step divisors),
         packed into ONE UDP datagram as PX4 does, the step marker (ODOMETRY for PX4,
-        LOCAL_POSITION_NED for ArduPilot) last and the position source's ODOMETRY (component
+        LOCAL_POSITION_NED for ArduPilot) last and the position source's messages (component
         197) just before it; in lockstep the marker goes out every step."""
         k = self.world.step_index
         mav = self.mav
@@ -142,13 +153,13 @@ class MavlinkEndpoint:
                 else max(1, round(1.0 / (hz * self.world.dt_s)))
             )
             if k % every == 0:
-                if msg_id == marker and vo is not None:
-                    chunks.append(self._pack_vo(vo))
-                    vo = None
+                if msg_id == marker and vo:
+                    chunks += self._pack_vo(vo)
+                    vo = []
                 chunks.append(self._build(msg_id).pack(mav))
                 mav.seq = (mav.seq + 1) % 256
-        if vo is not None:  # no marker in this datagram
-            chunks.append(self._pack_vo(vo))
+        if vo:  # no marker in this datagram
+            chunks += self._pack_vo(vo)
         if not chunks:
             return
         try:

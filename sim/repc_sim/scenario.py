@@ -132,8 +132,12 @@ class Telemetry(_Frozen):
     local_position_ned_rate_hz: float = Field(default=50.0, ge=0, le=100.0)
     local_position_ned_cov_rate_hz: float = Field(default=10.0, ge=0, le=100.0)
     ekf_status_report_rate_hz: float = Field(default=5.0, ge=0, le=100.0)
-    # The position source's own ODOMETRY (component 197, one per new measurement; 0 = off).
+    # The rate of the position source's own reports (component 197, one per new measurement,
+    # whatever the message; 0 = off, and then no source HEARTBEAT either).
     vo_odometry_rate_hz: float = Field(default=100.0, ge=0, le=100.0)
+    # Which message the source reports with: its ODOMETRY, or VISION_POSITION_ESTIMATE (+
+    # VISION_SPEED_ESTIMATE when it measures velocity) as ArduPilot VIO bridges send.
+    vo_message: Literal["odometry", "vision"] = "odometry"
 
 
 class WaypointLaps(_Frozen):

@@ -8,7 +8,9 @@ cross terms cannot be carried by ODOMETRY (they are in LOCAL_POSITION_NED_COV). 
 ``diagonal_only`` only the diagonal is filled and the rest is NaN, as PX4 does.
 
 :func:`vo_odometry` is the position source's own ODOMETRY (what a VIO / motion-capture bridge
-sends, component 197): the measurement itself with its measurement covariance and quality.
+sends, component 197): the measurement itself with its measurement covariance and quality;
+:func:`vo_vision` the same measurement as VISION_POSITION_ESTIMATE (+ VISION_SPEED_ESTIMATE),
+what ArduPilot VIO bridges send; :func:`vo_heartbeat` the source's own HEARTBEAT.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import math
 
 import numpy as np
 
+from repc_sim.frames import quat_to_euler
 from repc_sim.mav import mavlink
 from repc_sim.world import World
 
@@ -168,6 +171,11 @@ def _diag21(v0: float, v1: float, v2: float, tail_var: float) -> list[float]:
     return out
 
 
+def _meas_usec(world: World) -> int:
+    """The newest measurement's time on the boot clock (the ``time_usec`` of its step)."""
+    return round(world.last_meas_step * world.dt_s * 1e6)
+
+
 def vo_odometry(mav, world: World):
     """The position source's ODOMETRY of its newest measurement (``world.last_meas``), taken
     at step ``world.last_meas_step``: measured position (and velocity for VO; NaN for mocap),
@@ -182,7 +190,7 @@ def vo_odometry(mav, world: World):
     else:
         vel, vel_cov = _NAN3, _NAN21
     return mav.odometry_encode(
-        round(world.last_meas_step * world.dt_s * 1e6),
+        _meas_usec(world),
         mavlink.MAV_FRAME_LOCAL_NED,
         mavlink.MAV_FRAME_LOCAL_NED,
         z[0],
@@ -196,6 +204,48 @@ def vo_odometry(mav, world: World):
         0,
         VO_ESTIMATOR_TYPE[world.scenario.sensors.source],
         int(meas.quality),
+    )
+
+
+def vo_vision(mav, world: World) -> tuple:
+    """The same measurement as :func:`vo_odometry`, the ArduPilot VIO way: a
+    VISION_POSITION_ESTIMATE (measured position, the true attitude as ZYX Euler angles
+    ``frames.quat_to_euler`` (roll, pitch, yaw; rad, body FRD -> NED), covariance = upper
+    triangle of diag(var_x, var_y, var_z, ATT_VAR_RAD2 x 3)) and, when the source measures
+    velocity (VO; not mocap), a VISION_SPEED_ESTIMATE (measured NED velocity, covariance =
+    row-major 3x3 diag(var_vx, var_vy, var_vz)); both stamped with the measurement's time,
+    reset_counter 0. Build them in the step of the measurement."""
+    meas = world.last_meas
+    z = meas.z.tolist()
+    var = meas.var.tolist()
+    usec = _meas_usec(world)
+    pos = mav.vision_position_estimate_encode(
+        usec,
+        z[0],
+        z[1],
+        z[2],
+        *quat_to_euler(world.body.q_wxyz.tolist()),
+        _diag21(var[0], var[1], var[2], ATT_VAR_RAD2),
+        0,
+    )
+    if len(z) < 6:
+        return (pos,)
+    cov9 = [var[3], 0.0, 0.0, 0.0, var[4], 0.0, 0.0, 0.0, var[5]]
+    return pos, mav.vision_speed_estimate_encode(usec, z[3], z[4], z[5], cov9, 0)
+
+
+VO_REPORTS = {"odometry": lambda mav, world: (vo_odometry(mav, world),), "vision": vo_vision}
+
+
+def vo_heartbeat(mav):
+    """The position source's HEARTBEAT: an onboard component, not an autopilot
+    (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, base/custom mode 0, ACTIVE)."""
+    return mav.heartbeat_encode(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink.MAV_AUTOPILOT_INVALID,
+        0,
+        0,
+        mavlink.MAV_STATE_ACTIVE,
     )
 
 

@@ -219,6 +219,14 @@ class LockstepSession:
             return len(msgs)
         return sum(1 for m in msgs if m.get_srcComponent() == component)
 
+    def last(self, mtype: str, component: int = AUTOPILOT_COMPONENT):
+        """The newest ``mtype`` seen from ``component`` (the position source, component 197,
+        sends a HEARTBEAT of its own), or None."""
+        for m in reversed(self.seen.get(mtype, [])):
+            if m.get_srcComponent() == component:
+                return m
+        return None
+
 
 def fly_lockstep(comp: Companion, duration_s: float, hover_throttle: float) -> int:
     """A deterministic lockstep companion: answers every ODOMETRY of the autopilot (component
@@ -263,3 +271,149 @@ def fly_lockstep(comp: Companion, duration_s: float, hover_throttle: float) -> i
                 pitch = 0.10 * math.cos(0.3 * t) + 0.05 * msg.vx
                 comp.setpoint(roll, pitch, 0.0, min(max(thrust, 0.0), 1.0))
             steps += 1
+
+
+# ------------------------------------------------------------------ raw datagrams
+VO_COMPONENT = 197  # the plant's position source (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
+DT_US = 10_000  # one control period
+
+
+def scenario_with(name: str, initial=None, **telemetry):
+    """A bundled scenario with some ``telemetry`` settings (and ``initial``) replaced."""
+    from repc_sim.scenario import load_scenario
+
+    scn = load_scenario(name)
+    update = {}
+    if telemetry:
+        update["telemetry"] = scn.telemetry.model_copy(update=telemetry)
+    if initial:
+        update["initial"] = scn.initial.model_copy(update=initial)
+    return scn.model_copy(update=update) if update else scn
+
+
+def truth_by_us(path) -> dict:
+    """The truth log's records by simulated time in us."""
+    from repc_sim.truthlog import read_truth
+
+    return {round(r["t_s"] * 1e6): r for r in read_truth(path)}
+
+
+class RawPlant:
+    """An in-process plant (daemon thread) sending to a raw loopback UDP socket; every datagram
+    is kept as the list of its decoded frames, in order. ``lockstep``: ``steps(n)`` answers n
+    step markers with one keep-alive setpoint each; the plant stops by itself after
+    ``duration_s`` of simulated time."""
+
+    def __init__(
+        self, scenario, flavour="px4", lockstep=True, duration_s=1.0, truth_log=None, seed=3
+    ):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.flavour = flavour
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.tx = mavlink.MAVLink(None, srcSystem=42, srcComponent=191)
+        self.datagrams: list[list] = []
+        self.plant_addr = None
+        self.plant, self.thread = start_in_process(
+            scenario, self.sock.getsockname()[1], flavour=flavour, seed=seed, lockstep=lockstep,
+            truth_log=truth_log,
+            timeout_s=2.0,  # a loaded machine must not turn a late answer into a loss
+            duration_s=duration_s)
+        self.n_steps = round(duration_s / 0.01)
+        self.t_us = -1
+
+    def close(self) -> None:
+        try:
+            stop_in_process(self.plant, self.thread)
+        finally:
+            self.sock.close()
+
+    def recv(self, timeout_s: float = 5.0):
+        """The frames of the next datagram (None on timeout)."""
+        self.sock.settimeout(timeout_s)
+        try:
+            data, self.plant_addr = self.sock.recvfrom(65535)
+        except TimeoutError:
+            return None
+        self.rx.buf = bytearray()  # each datagram parsed on its own
+        self.rx.buf_index = 0
+        self.rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        msgs = self.rx.parse_buffer(data) or []
+        assert all(m.get_type() != "BAD_DATA" for m in msgs)
+        self.datagrams.append(msgs)
+        return msgs
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.tx), self.plant_addr)
+        self.tx.seq = (self.tx.seq + 1) % 256
+
+    def _marker(self, msgs):
+        for m in msgs:
+            if m.get_type() == MARKER[self.flavour] and m.get_srcComponent() == AUTOPILOT_COMPONENT:
+                return m
+        return None
+
+    @staticmethod
+    def _t_us(m) -> int:
+        return m.time_usec if hasattr(m, "time_usec") else m.time_boot_ms * 1000
+
+    def next_marker(self, timeout_s: float = 5.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            msgs = self.recv(max(end - time.monotonic(), 0.01))
+            m = None if msgs is None else self._marker(msgs)
+            if m is not None and self._t_us(m) > self.t_us:
+                self.t_us = self._t_us(m)
+                return m
+        raise AssertionError("plant stopped answering")
+
+    def command(self, cmd: int, *params: float) -> int:
+        """COMMAND_LONG while time is frozen; the ACK's result."""
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.send(self.tx.command_long_encode(1, 1, cmd, 0, *p))
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            for m in self.recv(max(end - time.monotonic(), 0.01)) or []:
+                if m.get_type() == "COMMAND_ACK" and m.command == cmd:
+                    return m.result
+        raise AssertionError("no COMMAND_ACK")
+
+    def steps(self) -> None:
+        """Answer every marker with a keep-alive setpoint until the run's last step."""
+        if self.t_us < 0:
+            self.next_marker()
+        while self.t_us < self.n_steps * DT_US:
+            self.send(
+                self.tx.set_attitude_target_encode(
+                    0, 1, 1, 7 | 64 | 128, [1, 0, 0, 0], 0, 0, 0, 0.0
+                )
+            )
+            self.next_marker()
+        self.thread.join(10.0)  # the plant ends after its last step
+        assert not self.thread.is_alive()
+
+    def takeoff(self) -> None:
+        """Arm + AUTO.TAKEOFF (to MIS_TAKEOFF_ALT 2.5 m) at t = 0, then lockstep to the end."""
+        self.next_marker()
+        assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert self.command(mavlink.MAV_CMD_NAV_TAKEOFF) == 0
+        self.steps()
+
+    def source(self, mtype: str | None = None) -> list:
+        """Every frame of the position source (component 197; of type ``mtype``), in order."""
+        return [
+            m
+            for msgs in self.datagrams
+            for m in msgs
+            if m.get_srcComponent() == VO_COMPONENT and mtype in (None, m.get_type())
+        ]
+
+    def vo(self) -> list:
+        """Every position-source ODOMETRY received, in order."""
+        return self.source("ODOMETRY")
+
+    def vo_by_time(self) -> dict:
+        """One position-source ODOMETRY per time_usec (the t = 0 one may be repeated while a
+        lockstep plant is frozen)."""
+        return {m.time_usec: m for m in self.vo()}

@@ -3,7 +3,7 @@
 import pytest
 from repc_sim.scenario import load_scenario
 
-from ._companion import LockstepSession
+from ._companion import LockstepSession, RawPlant
 
 
 @pytest.fixture
@@ -20,3 +20,18 @@ def session_factory():
     yield make
     for s in made:
         s.close()
+
+
+@pytest.fixture
+def raw_plant():
+    """Build RawPlants (raw-datagram in-process plants); all are closed at teardown."""
+    made = []
+
+    def make(*args, **kwargs):
+        p = RawPlant(*args, **kwargs)
+        made.append(p)
+        return p
+
+    yield make
+    for p in made:
+        p.close()

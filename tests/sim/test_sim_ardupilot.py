@@ -16,7 +16,7 @@ def _guided_nogps(s):
     assert s.command(SET_MODE, 1, GUIDED_NOGPS) == 0  # no stream needed (unlike PX4 OFFBOARD)
     assert s.command(ARM, 1) == 0
     s.step(100, thrust=0.5)
-    hb = s.seen["HEARTBEAT"][-1]
+    hb = s.last("HEARTBEAT")
     assert hb.custom_mode == GUIDED_NOGPS and hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 

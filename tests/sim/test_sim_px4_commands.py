@@ -34,7 +34,7 @@ def test_offboard_refused_without_prior_stream(session_factory):
     s.step(60, thrust=0.0)
     assert s.command(SET_MODE, 1, 6) == ACCEPTED  # > 1 s
     s.step(100, thrust=0.0)
-    assert s.seen["HEARTBEAT"][-1].custom_mode == OFFBOARD
+    assert s.last("HEARTBEAT").custom_mode == OFFBOARD
     assert s.command(SET_MODE, 0, 6) == DENIED  # custom-mode flag missing
 
 
@@ -49,7 +49,7 @@ def test_arming_rules(session_factory):
     assert s.command(ARM, 0, 21196) == ACCEPTED  # forced
     s.step(20, thrust=0.75)
     assert not s.world.autopilot.armed and s.world.body.rotor_throttle.max() < 0.05
-    assert s.seen["HEARTBEAT"][-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert s.last("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_arm_refused_in_land_mode_and_auto_disarm_preflight(session_factory):
@@ -78,7 +78,7 @@ def test_setpoint_loss_falls_back_to_hold(session_factory):
     assert s.plant.lost_setpoints >= 300
     assert abs(s.world.body.vel_ned_m_s[2]) < 0.3 and not s.world.body.landed
     assert any("failsafe" in text for _, text in s.world.autopilot.events)
-    assert s.seen["HEARTBEAT"][-1].custom_mode == LOITER
+    assert s.last("HEARTBEAT").custom_mode == LOITER
 
 
 def test_setpoint_loss_lands_when_configured_by_param(session_factory):
@@ -181,7 +181,7 @@ def test_odometry_frames_covariance_and_status(session_factory):
     for name in ("SYS_STATUS", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED_COV"):
         assert s.count(name) >= 1, name
     assert s.seen["EXTENDED_SYS_STATE"][-1].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-    hb = s.seen["HEARTBEAT"][-1]
+    hb = s.last("HEARTBEAT")
     assert (hb.autopilot, hb.type) == (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_QUADROTOR)
     assert hb.custom_mode == LOITER
 

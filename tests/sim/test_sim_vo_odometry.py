@@ -1,6 +1,6 @@
-"""The position source's own ODOMETRY (component 197, what a VIO / motion-capture bridge sends):
-decoded from the raw UDP datagrams on loopback (frame order within a datagram is checked),
-against the ground truth of the same steps (truth log)."""
+"""The position source's own ODOMETRY (component 197, what a VIO / motion-capture bridge sends)
+and its HEARTBEAT: decoded from the raw UDP datagrams on loopback (frame order within a datagram
+is checked), against the ground truth of the same steps (truth log)."""
 
 from __future__ import annotations
 
@@ -13,150 +13,19 @@ import numpy as np
 import pytest
 from repc_sim.errors import SimUserError
 from repc_sim.scenario import load_scenario, parse_scenario
-from repc_sim.truthlog import read_truth
 from repc_sim.world import World
 
-from ._companion import AUTOPILOT_COMPONENT as AP_COMP
-from ._companion import MARKER, mavlink, start_in_process, stop_in_process
-
-VO_COMP = 197
-ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
-DT_US = 10_000
-
-
-def _scenario(name: str, **telemetry):
-    scn = load_scenario(name)
-    if telemetry:
-        scn = scn.model_copy(update={"telemetry": scn.telemetry.model_copy(update=telemetry)})
-    return scn
+from ._companion import DT_US, mavlink, truth_by_us
+from ._companion import VO_COMPONENT as VO_COMP
+from ._companion import scenario_with as _scenario
 
 
 def _is_vo(m) -> bool:
     return m.get_type() == "ODOMETRY" and m.get_srcComponent() == VO_COMP
 
 
-class RawPlant:
-    """An in-process plant (daemon thread) sending to a raw loopback UDP socket; every datagram
-    is kept as the list of its decoded frames, in order. ``lockstep``: ``steps(n)`` answers n
-    step markers with one keep-alive setpoint each; the plant stops by itself after
-    ``duration_s`` of simulated time."""
-
-    def __init__(
-        self, scenario, flavour="px4", lockstep=True, duration_s=1.0, truth_log=None, seed=3
-    ):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.flavour = flavour
-        self.rx = mavlink.MAVLink(None)
-        self.rx.robust_parsing = True
-        self.tx = mavlink.MAVLink(None, srcSystem=42, srcComponent=191)
-        self.datagrams: list[list] = []
-        self.plant_addr = None
-        self.plant, self.thread = start_in_process(
-            scenario, self.sock.getsockname()[1], flavour=flavour, seed=seed, lockstep=lockstep,
-            truth_log=truth_log,
-            timeout_s=2.0,  # a loaded machine must not turn a late answer into a loss
-            duration_s=duration_s)
-        self.n_steps = round(duration_s / 0.01)
-        self.t_us = -1
-
-    def close(self) -> None:
-        try:
-            stop_in_process(self.plant, self.thread)
-        finally:
-            self.sock.close()
-
-    def recv(self, timeout_s: float = 5.0):
-        """The frames of the next datagram (None on timeout)."""
-        self.sock.settimeout(timeout_s)
-        try:
-            data, self.plant_addr = self.sock.recvfrom(65535)
-        except TimeoutError:
-            return None
-        self.rx.buf = bytearray()  # each datagram parsed on its own
-        self.rx.buf_index = 0
-        self.rx.expected_length = mavlink.HEADER_LEN_V1 + 2
-        msgs = self.rx.parse_buffer(data) or []
-        assert all(m.get_type() != "BAD_DATA" for m in msgs)
-        self.datagrams.append(msgs)
-        return msgs
-
-    def send(self, msg) -> None:
-        self.sock.sendto(msg.pack(self.tx), self.plant_addr)
-        self.tx.seq = (self.tx.seq + 1) % 256
-
-    def _marker(self, msgs):
-        for m in msgs:
-            if m.get_type() == MARKER[self.flavour] and m.get_srcComponent() == AP_COMP:
-                return m
-        return None
-
-    @staticmethod
-    def _t_us(m) -> int:
-        return m.time_usec if hasattr(m, "time_usec") else m.time_boot_ms * 1000
-
-    def next_marker(self, timeout_s: float = 5.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            msgs = self.recv(max(end - time.monotonic(), 0.01))
-            m = None if msgs is None else self._marker(msgs)
-            if m is not None and self._t_us(m) > self.t_us:
-                self.t_us = self._t_us(m)
-                return m
-        raise AssertionError("plant stopped answering")
-
-    def command(self, cmd: int, *params: float) -> int:
-        """COMMAND_LONG while time is frozen; the ACK's result."""
-        p = [*params, *([0.0] * (7 - len(params)))]
-        self.send(self.tx.command_long_encode(1, 1, cmd, 0, *p))
-        end = time.monotonic() + 5.0
-        while time.monotonic() < end:
-            for m in self.recv(max(end - time.monotonic(), 0.01)) or []:
-                if m.get_type() == "COMMAND_ACK" and m.command == cmd:
-                    return m.result
-        raise AssertionError("no COMMAND_ACK")
-
-    def steps(self) -> None:
-        """Answer every marker with a keep-alive setpoint until the run's last step."""
-        if self.t_us < 0:
-            self.next_marker()
-        while self.t_us < self.n_steps * DT_US:
-            self.send(
-                self.tx.set_attitude_target_encode(
-                    0, 1, 1, 7 | 64 | 128, [1, 0, 0, 0], 0, 0, 0, 0.0
-                )
-            )
-            self.next_marker()
-        self.thread.join(10.0)  # the plant ends after its last step
-        assert not self.thread.is_alive()
-
-    def vo(self) -> list:
-        """Every position-source ODOMETRY received, in order."""
-        return [m for msgs in self.datagrams for m in msgs if _is_vo(m)]
-
-    def vo_by_time(self) -> dict:
-        """One position-source ODOMETRY per time_usec (the t = 0 one may be repeated while a
-        lockstep plant is frozen)."""
-        return {m.time_usec: m for m in self.vo()}
-
-
-@pytest.fixture
-def raw_plant():
-    made = []
-
-    def make(*args, **kwargs):
-        p = RawPlant(*args, **kwargs)
-        made.append(p)
-        return p
-
-    yield make
-    for p in made:
-        p.close()
-
-
-def _truth_by_us(path) -> dict:
-    return {round(r["t_s"] * 1e6): r for r in read_truth(path)}
+def _is_source_heartbeat(m) -> bool:
+    return m.get_type() == "HEARTBEAT" and m.get_srcComponent() == VO_COMP
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
@@ -185,8 +54,9 @@ def test_one_per_measurement_in_the_step_datagram_before_the_marker(
         steps_seen.add(m.time_usec // DT_US)
     # every measurement (100 Hz mocap, 50 Hz VO) exactly once, none in between
     assert steps_seen == set(range(0, p.n_steps + 1, every))
-    # its own sender: consecutive sequence numbers of its own, unrelated to component 1's
-    seqs = [m.get_seq() for m in p.vo()]
+    # its own sender: consecutive sequence numbers of its own (its HEARTBEAT included),
+    # unrelated to component 1's
+    seqs = [m.get_seq() for m in p.source()]
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
     ap_seqs = [m.get_seq() for msgs in p.datagrams for m in msgs if m.get_srcComponent() == 1]
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(ap_seqs))
@@ -197,15 +67,12 @@ def test_one_per_measurement_in_the_step_datagram_before_the_marker(
 
 
 def _takeoff_flight(raw_plant, tmp_path, scenario, duration_s):
-    """Arm + AUTO.TAKEOFF (to MIS_TAKEOFF_ALT 2.5 m) at t = 0, then lockstep to duration_s;
-    returns (the VO ODOMETRY by time_usec, the truth by time_usec)."""
+    """Arm + AUTO.TAKEOFF at t = 0, then lockstep to duration_s; returns (the VO ODOMETRY by
+    time_usec, the truth by time_usec)."""
     log = tmp_path / "truth.mcap"
     p = raw_plant(_scenario(scenario), duration_s=duration_s, truth_log=str(log))
-    p.next_marker()
-    assert p.command(ARM, 1) == 0
-    assert p.command(TAKEOFF) == 0
-    p.steps()
-    return p.vo_by_time(), _truth_by_us(log)
+    p.takeoff()
+    return p.vo_by_time(), truth_by_us(log)
 
 
 def test_mocap_stream_carries_the_noise_region_variance(raw_plant, tmp_path):
@@ -288,7 +155,7 @@ def _lockstep_vo_times(raw_plant, rate_hz, scenario="vertical_circle_noise_low",
 
 def test_rate_zero_sends_none(raw_plant):
     p, times = _lockstep_vo_times(raw_plant, 0.0)
-    assert times == []
+    assert times == [] and p.source() == []  # no HEARTBEAT from the source either
     assert sum(1 for msgs in p.datagrams if p._marker(msgs) is not None) >= 100  # it did run
 
 
@@ -324,18 +191,29 @@ def test_realtime_mode_sends_it_too(raw_plant):
                 odo = p._marker(msgs)  # px4: the autopilot's ODOMETRY streams at 100 Hz
                 assert odo is not None and msgs.index(odo) > i and odo.time_usec == m.time_usec
                 assert m.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VIO
+    # its HEARTBEAT on the simulated clock: t = 0 and t = 1 s (the last step) of the run
+    beats = [(msgs, m) for msgs in p.datagrams for m in msgs if _is_source_heartbeat(m)]
+    assert [p._t_us(p._marker(msgs)) for msgs, _ in beats] == [0, 1_000_000]
 
 
-def test_signed_like_the_autopilot_when_the_plant_signs():
+@pytest.mark.parametrize(
+    ("vo_message", "source_types"),
+    [
+        ("odometry", ["HEARTBEAT", "ODOMETRY", "ODOMETRY"]),
+        ("vision", ["HEARTBEAT", *["VISION_POSITION_ESTIMATE", "VISION_SPEED_ESTIMATE"] * 2]),
+    ],
+)
+def test_signed_like_the_autopilot_when_the_plant_signs(vo_message, source_types):
     """With signing set up on the plant's connection both components' frames are signed with
-    its key and one monotonic timestamp, and verify on a receiver holding the key."""
+    its key and one monotonic timestamp, and verify on a receiver holding the key (the
+    source's HEARTBEAT and either report kind: it shares the signing state)."""
     from repc_sim.endpoint import MavlinkEndpoint
 
     key = bytes(range(32))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(2.0)
-        w = World(_scenario("hexarotor_vo"), "px4", 0)
+        w = World(_scenario("hexarotor_vo", vo_message=vo_message), "px4", 0)
         ep = MavlinkEndpoint(f"udpout:127.0.0.1:{sock.getsockname()[1]}", w, lockstep=True)
         try:
             ep.conn.setup_signing(key, link_id=5, initial_timestamp=10**9)
@@ -358,8 +236,9 @@ def test_signed_like_the_autopilot_when_the_plant_signs():
         return out
 
     good = parse(key)
-    vo = [m for m in good if _is_vo(m)]
-    assert len(vo) == 2 and all(m._signed and m._link_id == 5 for m in vo)
+    vo = [m for m in good if m.get_srcComponent() == VO_COMP]
+    assert [m.get_type() for m in vo] == source_types  # 50 Hz VO: steps 0 and 2
+    assert all(m._signed and m._link_id == 5 for m in vo)
     assert all(m.get_type() != "BAD_DATA" and m._signed for m in good)
     stamps = [m._msgbuf[-12:-6] for m in good]
     ts = [int.from_bytes(s, "little") for s in stamps]
@@ -394,10 +273,53 @@ def test_frozen_lockstep_repeats_the_t0_measurement_with_the_state(raw_plant):
     assert len(frozen) == 2  # the first send and one re-send ~1 s later
     vo = [m for d in frozen for m in d if _is_vo(m)]
     assert [m.time_usec for m in vo] == [0, 0]
-    assert [m.get_seq() for m in vo] == [0, 1]
+    src = [m for d in frozen for m in d if m.get_srcComponent() == VO_COMP]
+    assert [m.get_type() for m in src] == ["HEARTBEAT", "ODOMETRY"] * 2  # both re-sent
+    assert [m.get_seq() for m in src] == [0, 1, 2, 3]
     assert vo[0].pose_covariance == vo[1].pose_covariance and (vo[0].x, vo[0].y) == (
         vo[1].x,
         vo[1].y,
     )
     p.steps()
     assert sorted(p.vo_by_time()) == list(range(0, 50_001, 10_000))
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+@pytest.mark.parametrize("vo_message", ["odometry", "vision"])
+def test_source_heartbeat_1hz_of_simulated_time_before_the_marker(raw_plant, flavour, vo_message):
+    """The position source is a MAVLink component with a HEARTBEAT of its own (an onboard
+    controller, not an autopilot), once per simulated second, in the step datagram with the
+    autopilot's own, ahead of the source's report and of the marker (still the last frame)."""
+    scn = _scenario("hexarotor_vo", vo_message=vo_message)
+    p = raw_plant(scn, flavour=flavour, duration_s=3.5)
+    p.steps()
+    beats = []
+    for msgs in p.datagrams:
+        marker = p._marker(msgs)
+        if marker is not None:
+            assert msgs[-1] is marker
+        for i, m in enumerate(msgs):
+            if not _is_source_heartbeat(m):
+                continue
+            assert marker is not None and i < msgs.index(marker)
+            ours = [j for j, x in enumerate(msgs) if x.get_type() == "HEARTBEAT" and j != i]
+            assert len(ours) == 1 and msgs[ours[0]].get_srcComponent() == 1 and ours[0] < i
+            # ahead of the report of the same step's measurement (steps 0, 100, ... are even)
+            report = [x for x in msgs[i + 1 :] if x.get_srcComponent() == VO_COMP]
+            assert report and all(x.get_type() != "HEARTBEAT" for x in report)
+            beats.append((p._t_us(marker), m))
+    times = [t for t, _ in beats]
+    # simulated seconds (lockstep runs faster than the wall clock); the t = 0 one is repeated
+    # only if the plant re-sent its frozen state before the first setpoint
+    assert sorted(set(times)) == [0, 1_000_000, 2_000_000, 3_000_000]
+    assert all(times.count(t) == 1 for t in times if t > 0)
+    for _, m in beats:
+        assert m.get_srcSystem() == 1 and m.mavlink_version == 3
+        assert (m.type, m.autopilot, m.base_mode, m.custom_mode, m.system_status) == (
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+        )
+    assert p.plant.lost_setpoints == 0  # lockstep undisturbed: every marker answered in time
