@@ -73,6 +73,14 @@ class Autopilot:
         self._yaw = 0.0
 
     # ----------------------------------------------------------------------- inputs
+    def observe(self, est_pos: np.ndarray, q_wxyz: np.ndarray, landed: bool) -> None:
+        """What the estimator says now: the position and yaw a mode change holds. The world
+        calls it once at start-up too, so that a command before the first step (a lockstep
+        plant frozen at t = 0) holds where the vehicle stands, not the origin."""
+        self._est_pos = est_pos
+        self._yaw = quat_to_euler(q_wxyz)[2]
+        self._landed = landed
+
     def on_setpoint(self, t_s: float, type_mask: int, q_wxyz, rates, thrust: float) -> None:
         """Record a SET_ATTITUDE_TARGET (type_mask honoured; non-finite fields ignored).
 
@@ -200,9 +208,7 @@ class Autopilot:
     ) -> AttitudeCommand:
         """Mode logic and the setpoint the attitude controller tracks this period."""
         self._t = t_s
-        self._est_pos = est_pos
-        self._yaw = quat_to_euler(q_wxyz)[2]
-        self._landed = landed
+        self.observe(est_pos, q_wxyz, landed)
         if not landed:
             self._took_off = True
         self._failsafes(t_s, landed)

@@ -122,6 +122,7 @@ class World:
         )
         params = with_overrides(default_params(flavour, ap), params, flavour)
         self.autopilot = Autopilot(ap, self.flavour, hover, params=params)
+        self.autopilot.observe(self.estimator.pos_ned_m, self.body.q_wxyz, self.body.landed)
         self.command = AttitudeCommand(None, np.zeros(3), 0.0, motors_off=True)
         self.accel_meas_ned_m_s2 = np.zeros(3)
 

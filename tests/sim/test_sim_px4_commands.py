@@ -113,6 +113,21 @@ def test_takeoff_and_land_commands(session_factory):
     assert s.world.body.landed and not s.world.autopilot.armed
 
 
+@pytest.mark.parametrize("scenario", ["linear_noise", "hexarotor_vo"])
+def test_takeoff_at_t0_climbs_where_the_vehicle_stands(session_factory, scenario):
+    """A takeoff commanded while the lockstep plant is still frozen at t = 0 holds the start
+    point horizontally (it used to aim at the origin: the autopilot had seen no estimate)."""
+    s = session_factory(scenario)
+    start = s.world.body.pos_ned_m.copy()
+    assert np.hypot(*start[:2]) > 1.0                     # these scenarios start off-origin
+    assert s.command(ARM, 1) == ACCEPTED
+    assert s.command(mavlink.MAV_CMD_NAV_TAKEOFF) == ACCEPTED
+    s.step(500, thrust=0.0)
+    assert s.world.autopilot.mode.name == "AUTO.LOITER"
+    drift = np.hypot(*(s.world.body.pos_ned_m[:2] - start[:2]))
+    assert drift < 0.15, (start, s.world.body.pos_ned_m)
+
+
 def test_message_interval_and_request_message(session_factory):
     s = session_factory()
     s.step(10, thrust=0.0)
