@@ -19,10 +19,11 @@ link:
   source_component: 191        # MAV_COMP_ID_ONBOARD_COMPUTER
   odometry_rate_hz: 100
   max_state_age_s: 0.05
-  # V (the measurement noise of the belief propagation) from the VIO's own ODOMETRY when the
+  # V (the measurement noise of the belief propagation) from the VIO's own report when the
   # daemon sees it on this link (component 197, the autopilot's system; e.g. the VIO runs on
-  # this computer and a MAVLink router copies its stream here), else from the autopilot's
-  # covariance. 0: off. Its floors: link.noise (sigma_pos_best_m, sigma_vel_best_m_s).
+  # this computer and a MAVLink router copies its stream here): its ODOMETRY, or its
+  # VISION_POSITION_ESTIMATE (+ VISION_SPEED_ESTIMATE) with their covariances filled in.
+  # Else from the autopilot's covariance. 0: off. Its floors: link.noise (sigma_pos_best_m, sigma_vel_best_m_s).
   vo_component_id: 197
   vo_max_age_s: 0.2
   # signing_key: /etc/repc-companion/mavlink_signing.key   # 32 bytes, raw or hex

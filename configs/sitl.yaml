@@ -14,7 +14,7 @@ link:
   # V's floors at the bundled plant's position sources' accuracy (mocap 2 mm; VO from 1 cm and
   # 2 cm/s); on a vehicle, set them to your VIO's (configs/companion_px4.yaml keeps 2 cm, 5 cm/s)
   noise: {sigma_pos_best_m: 0.002, sigma_vel_best_m_s: 0.02}
-  vo_component_id: 197       # the position source's own ODOMETRY gives V (0: off)
+  vo_component_id: 197       # the position source's own report gives V (0: off)
 controller:
   mode: robust-epc           # robust-epc | epc | rmpc | fixed-bound | reactive
   horizon: 25

@@ -11,8 +11,9 @@ Conventions: quaternions (w, x, y, z), body frame FRD, local frame NED, SI units
 Covariance handling is in :mod:`repc_companion.link.covariance`.
 
 The hot messages (ODOMETRY, ATTITUDE_QUATERNION, LOCAL_POSITION_NED(_COV), EKF_STATUS_REPORT,
-HEARTBEAT) are built by ``*_from_fields`` functions from the field values, which both
-:func:`decode` (pymavlink messages) and :mod:`repc_companion.link.frames` (raw frames) call.
+HEARTBEAT, VISION_POSITION_ESTIMATE, VISION_SPEED_ESTIMATE) are built by ``*_from_fields``
+functions from the field values, which both :func:`decode` (pymavlink messages) and
+:mod:`repc_companion.link.frames` (raw frames) call.
 Their vector and matrix fields are read-only float64 views into one array per message.
 """
 
@@ -70,7 +71,13 @@ ARDUCOPTER_MODES = {
     22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL",
 }
 
-_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
+# Local frames of an ODOMETRY pose. 14, 16 and 18 are the NED frames MAVLink has since retired
+# (MOCAP_NED, VISION_NED, ESTIM_NED; "reserved" in today's enum), which older VIO and
+# motion-capture bridges (MAVROS, PX4 <= 1.13 setups) still send: all three are local NED
+# with the source's own origin, as LOCAL_NED is here.
+LEGACY_NED_FRAMES = (14, 16, 18)
+LEGACY_ENU_FRAMES = (15, 17, 19)    # MOCAP_ENU, VISION_ENU, ESTIM_ENU: not accepted
+_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD, *LEGACY_NED_FRAMES)
 _BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
 
 
@@ -228,6 +235,54 @@ class LocalPositionNedCov:
     acc_ned_m_s2: np.ndarray
     cov: np.ndarray | None
     cov_info: CovarianceInfo
+    src_system: int = 0
+    src_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class VisionPositionEstimate:
+    """VISION_POSITION_ESTIMATE (102): a vision or motion-capture source's pose, what ArduPilot
+    VIO bridges send instead of ODOMETRY (the position source's own report, sect. 2.3).
+
+    Attributes
+    ----------
+    usec : int
+        Sender timestamp (us, boot or epoch).
+    pos_ned_m : ndarray (3,)
+        Local position; MAVLink gives this message no frame field: local NED.
+    rpy_rad : ndarray (3,)
+        Roll, pitch, yaw as sent.
+    pose_cov : ndarray (6, 6) or None
+        Covariance of (x, y, z, roll, pitch, yaw) from the 21-float upper triangle (a MAVLink
+        2 extension: a sender without it reads as all zeros); see ``pose_cov_info``.
+    reset_counter : int
+        Incremented by the source on a discontinuity (MAVLink 2 extension, 0 without it).
+    """
+
+    usec: int
+    pos_ned_m: np.ndarray
+    rpy_rad: np.ndarray
+    pose_cov: np.ndarray | None
+    pose_cov_info: CovarianceInfo
+    reset_counter: int
+    src_system: int = 0
+    src_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class VisionSpeedEstimate:
+    """VISION_SPEED_ESTIMATE (103): the vision source's velocity.
+
+    ``vel_ned_m_s`` (3,) in local NED; ``vel_cov`` (3, 3) or None from the 9-float row-major
+    matrix (its upper triangle is read; MAVLink 2 extension, all zeros without it);
+    ``reset_counter`` as in :class:`VisionPositionEstimate`.
+    """
+
+    usec: int
+    vel_ned_m_s: np.ndarray
+    vel_cov: np.ndarray | None
+    vel_cov_info: CovarianceInfo
+    reset_counter: int
     src_system: int = 0
     src_component: int = 0
 
@@ -501,6 +556,7 @@ class ParamRequestRead:
 Decoded = (
     Odometry | LocalPositionNed | LocalPositionNedCov | AttitudeQuaternion | EkfStatusReport
     | Heartbeat | CommandAck | AttitudeTarget | CommandLong | ParamValue | ParamRequestRead
+    | VisionPositionEstimate | VisionSpeedEstimate
 )
 
 
@@ -568,6 +624,17 @@ def _rotate_velocity_cov(square: tuple[float, ...], rows: tuple[float, ...]) -> 
 _VELOCITY_FRAMES_AS_SENT = (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0)
 
 
+def _unsupported_frame(field: str, frame: int) -> str:
+    """The DecodeError text for an ODOMETRY frame this decoder does not take."""
+    if frame in LEGACY_ENU_FRAMES:
+        return (f"ODOMETRY {field} {frame} is an ENU frame (legacy MOCAP/VISION/ESTIM_ENU): "
+                "send NED (LOCAL_NED, LOCAL_FRD)")
+    if field == "frame_id":
+        return (f"ODOMETRY frame_id {frame} not LOCAL_NED/LOCAL_FRD (or the legacy NED "
+                "frames 14, 16, 18)")
+    return f"ODOMETRY child_frame_id {frame} not supported"
+
+
 def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel_m_s,
                          rates_frd_rad_s, pose_cov_tri, vel_cov_tri, reset_counter,
                          estimator_type, quality, src_system=0, src_component=0) -> Odometry:
@@ -578,7 +645,8 @@ def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel
     time_usec, frame_id, child_frame_id, reset_counter, estimator_type, quality : int
         As sent.
     pos_m : sequence of float (3,)
-        x, y, z in ``frame_id`` (LOCAL_NED or LOCAL_FRD).
+        x, y, z in ``frame_id`` (LOCAL_NED or LOCAL_FRD, or a legacy NED frame:
+        :data:`LEGACY_NED_FRAMES`).
     q_wxyz : sequence of float (4,)
         Attitude as sent (normalized here; NaN when zero or non-finite).
     vel_m_s : sequence of float (3,)
@@ -591,10 +659,11 @@ def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel
     Raises
     ------
     DecodeError
-        ``frame_id`` not LOCAL_NED/LOCAL_FRD, or an unsupported ``child_frame_id``.
+        ``frame_id`` not LOCAL_NED/LOCAL_FRD/legacy NED, or an unsupported
+        ``child_frame_id``.
     """
     if frame_id not in _POSE_FRAMES:
-        raise DecodeError(f"ODOMETRY frame_id {frame_id} not LOCAL_NED/LOCAL_FRD")
+        raise DecodeError(_unsupported_frame("frame_id", frame_id))
     q = unit_quat(q_wxyz)
     vel_sq, vel_info = unpack_upper_triangle_square(vel_cov_tri, 6)
     if child_frame_id == _BODY_FRD:
@@ -603,7 +672,7 @@ def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel
         if vel_sq is not None:
             vel_sq = _rotate_velocity_cov(vel_sq, rows)
     elif child_frame_id not in _VELOCITY_FRAMES_AS_SENT:
-        raise DecodeError(f"ODOMETRY child_frame_id {child_frame_id} not supported")
+        raise DecodeError(_unsupported_frame("child_frame_id", child_frame_id))
     pose_sq, pose_info = unpack_upper_triangle_square(pose_cov_tri, 6)
     arr = readonly_array((*pos_m, *q, *vel_m_s, *rates_frd_rad_s, *(pose_sq or ()),
                           *(vel_sq or ())))
@@ -647,6 +716,33 @@ def local_position_ned_cov_from_fields(time_usec, estimator_type, pos_ned_m, vel
         src_system=src_system,
         src_component=src_component,
     )
+
+
+def vision_position_from_fields(usec, pos_ned_m, rpy_rad, cov_tri, reset_counter,
+                               src_system=0, src_component=0) -> VisionPositionEstimate:
+    """:class:`VisionPositionEstimate` from VISION_POSITION_ESTIMATE (102): ``pos_ned_m`` (3,)
+    x, y, z, ``rpy_rad`` (3,) roll, pitch, yaw, ``cov_tri`` (21,) the pose covariance's upper
+    triangle."""
+    square, info = unpack_upper_triangle_square(cov_tri, 6)
+    arr = readonly_array((*pos_ned_m, *rpy_rad, *(square or ())))
+    cov, _ = _square_view(arr, 6, square, 6)
+    return VisionPositionEstimate(int(usec), arr[0:3], arr[3:6], cov, info, int(reset_counter),
+                                  src_system, src_component)
+
+
+_UPPER3 = operator.itemgetter(0, 1, 2, 4, 5, 8)   # row-major 3 x 3 -> its upper triangle
+
+
+def vision_speed_from_fields(usec, vel_ned_m_s, cov_rows, reset_counter, src_system=0,
+                             src_component=0) -> VisionSpeedEstimate:
+    """:class:`VisionSpeedEstimate` from VISION_SPEED_ESTIMATE (103): ``vel_ned_m_s`` (3,),
+    ``cov_rows`` (9,) the row-major 3 x 3 covariance (its upper triangle is used: MAVLink's
+    unknown marker, NaN in the first element, is the same)."""
+    square, info = unpack_upper_triangle_square(_UPPER3(tuple(cov_rows)), 3)
+    arr = readonly_array((*vel_ned_m_s, *(square or ())))
+    cov, _ = _square_view(arr, 3, square, 3)
+    return VisionSpeedEstimate(int(usec), arr[0:3], cov, info, int(reset_counter), src_system,
+                               src_component)
 
 
 def attitude_quaternion_from_fields(time_boot_ms, q_wxyz, rates_frd_rad_s, src_system=0,
@@ -713,6 +809,17 @@ def _decode_lpn_cov(msg) -> LocalPositionNedCov:
     return local_position_ned_cov_from_fields(
         msg.time_usec, msg.estimator_type, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
         (msg.ax, msg.ay, msg.az), msg.covariance, *_src(msg))
+
+
+def _decode_vision_position(msg) -> VisionPositionEstimate:
+    return vision_position_from_fields(
+        msg.usec, (msg.x, msg.y, msg.z), (msg.roll, msg.pitch, msg.yaw), msg.covariance,
+        msg.reset_counter, *_src(msg))
+
+
+def _decode_vision_speed(msg) -> VisionSpeedEstimate:
+    return vision_speed_from_fields(
+        msg.usec, (msg.x, msg.y, msg.z), msg.covariance, msg.reset_counter, *_src(msg))
 
 
 def _decode_att_q(msg) -> AttitudeQuaternion:
@@ -813,6 +920,8 @@ _DECODERS = {
     "COMMAND_LONG": _decode_command_long,
     "PARAM_VALUE": _decode_param_value,
     "PARAM_REQUEST_READ": _decode_param_request_read,
+    "VISION_POSITION_ESTIMATE": _decode_vision_position,
+    "VISION_SPEED_ESTIMATE": _decode_vision_speed,
 }
 
 CONSUMED_TYPES = frozenset(_DECODERS)

@@ -195,6 +195,11 @@ _HOT: dict[int, tuple] = dict((
          "compass_variance", "terrain_alt_variance", "airspeed_variance"),
     _hot(mavlink.MAVLink_heartbeat_message, codec.Heartbeat, codec.heartbeat_from_fields,
          "type", "autopilot", "base_mode", "custom_mode", "system_status", "mavlink_version"),
+    _hot(mavlink.MAVLink_vision_position_estimate_message, codec.VisionPositionEstimate,
+         codec.vision_position_from_fields,
+         "usec", _XYZ, ("roll", "pitch", "yaw"), "covariance", "reset_counter"),
+    _hot(mavlink.MAVLink_vision_speed_estimate_message, codec.VisionSpeedEstimate,
+         codec.vision_speed_from_fields, "usec", _XYZ, "covariance", "reset_counter"),
 ))
 
 _ODOMETRY_ID = mavlink.MAVLink_odometry_message.id

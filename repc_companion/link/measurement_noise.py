@@ -22,8 +22,9 @@ The result says which rule produced each block (``pos_source``, ``vel_source``:
 "covariance", "quality" or "worst").
 
 The position source's own report (:func:`measurement_noise_from_source`) comes first when the
-daemon has a fresh one: the ODOMETRY that a VIO or motion-capture bridge sends (component 197
-by default, ``link.vo_component_id``). Its covariance is the noise of the measurement itself,
+daemon has a fresh one: the ODOMETRY, or the VISION_POSITION_ESTIMATE (+ VISION_SPEED_ESTIMATE),
+that a VIO or motion-capture bridge sends (component 197 by default, ``link.vo_component_id``;
+:mod:`repc_companion.link.position_source`). Its covariance is the noise of the measurement itself,
 which is what V means (DESIGN.md 2.3; the paper broadcasts the sensor's changing variance to
 Robust EPC, sect. 3.2), whereas the autopilot's covariance is the estimator's posterior after
 fusing that measurement with the IMU. Per block (MAVLink's quality: -1 failed, 0 unknown,
@@ -32,7 +33,8 @@ fusing that measurement with the IMU. Per block (MAVLink's quality: -1 failed, 0
 1. the block is not measured (its values NaN: a motion-capture system sends no velocity) ->
    ``sigma_worst`` ("unmeasured"): a measurement that carries no information;
 2. quality -1 (the source says it failed) -> ``sigma_worst`` ("vo-failed");
-3. usable covariance -> its diagonal floored at ``sigma_best**2`` ("vo-covariance");
+3. usable covariance whose three variances are not all exactly 0 (zeros: a sender that does
+   not fill it) -> its diagonal floored at ``sigma_best**2`` ("vo-covariance");
 4. quality 1..100 -> the quality map ("vo-quality");
 5. otherwise the source says nothing usable about the block: ``None`` for the whole V (the
    daemon then uses the autopilot's rules above).
@@ -148,6 +150,13 @@ _LAST_V: list = [None]
 _LAST_SOURCE_V: list = [None]
 
 
+def _zero_diagonal(cov: np.ndarray | None) -> bool:
+    """The block's three variances are exactly 0: a sender that does not fill the covariance
+    (the MAVLink 2 extension of the VISION_* messages reads as zeros without it), not a
+    perfect sensor."""
+    return cov is not None and not any(cov.diagonal()[:3].tolist())
+
+
 def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, quality_pct: int,
                   best: float, worst: float, exponent: float):
     """Three variances of one block of the source's report and their rule, or None (plain
@@ -157,7 +166,7 @@ def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, qual
         return [worst * worst] * 3, "unmeasured"
     if quality_pct == -1:
         return [worst * worst] * 3, "vo-failed"
-    d = _floored_diagonal(cov, usable, best)
+    d = _floored_diagonal(cov, usable and not _zero_diagonal(cov), best)
     if d is not None:
         return d, "vo-covariance"
     if 1 <= quality_pct <= 100:
@@ -167,9 +176,10 @@ def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, qual
 
 
 def measurement_noise_from_source(odom, mapping: NoiseMapping) -> MeasurementNoise | None:
-    """V from the position source's own ODOMETRY (a decoded
-    :class:`~repc_companion.link.codec.Odometry` from the VIO / mocap component), or None when
-    it says nothing usable about the position (see the module docstring)."""
+    """V from the position source's own report (a decoded
+    :class:`~repc_companion.link.codec.Odometry` from the VIO / mocap component, or a
+    :class:`~repc_companion.link.position_source.VisionReport`), or None when it says nothing
+    usable about the position (see the module docstring)."""
     m = mapping
     pos = _source_block(odom.pos_ned_m, odom.pose_cov, odom.pose_cov_info.usable,
                         odom.quality_pct, m.sigma_pos_best_m, m.sigma_pos_worst_m, m.exponent)

@@ -22,10 +22,12 @@ from repc_companion.config import Settings
 from repc_companion.control.persistence import problem_signature
 from repc_companion.link import codec
 from repc_companion.link.connection import MavlinkConnection
+from repc_companion.link.position_source import PositionSourceReader
 from repc_companion.link.state_source import StateSource
 from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.dbstore import DatabaseStore
 from repc_companion.service.gcpacer import GcPacer
+from repc_companion.service.noise_events import NoiseSourceEvents
 from repc_companion.service.notify import Notifier
 from repc_companion.service.quiet import QuietWindow
 from repc_companion.service.stats import Ring
@@ -58,6 +60,10 @@ class CompanionApp:
         self.s = settings
         self.cycle = ControlCycle(settings)
         self.source = StateSource.from_settings(settings)  # ODOMETRY or LOCAL_POSITION_NED
+        self.vo_reader = PositionSourceReader(settings.link.vo_component_id,
+                                              settings.link.vo_max_age_s)
+        self.noise_events = NoiseSourceEvents(settings.link.vo_component_id,
+                                              settings.link.vo_max_age_s)
         self.ctrl = self.cycle.ctrl
         self.store = DatabaseStore(settings.database_path,
                                    problem_signature(settings.controller))
@@ -218,35 +224,12 @@ class CompanionApp:
             return mono if deadline is None else deadline
         return self._t_ap
 
-    def _vo_sample(self, conn, t_start: float):
-        """The position source's own ODOMETRY (``link.vo_component_id`` of the autopilot's
-        system) if one arrived within ``link.vo_max_age_s``, else None."""
-        comp, sysid = self.s.link.vo_component_id, conn.target_system
-        if not comp or sysid is None:
-            return None
-        slot = conn.latest_from(codec.Odometry, sysid, comp)
-        if slot is None or t_start - slot.t_rx_s > self.s.link.vo_max_age_s:
-            return None
-        return slot.value
-
     def _report_noise_source(self) -> None:
         """An event when V's source changes (after the send: off the latency path)."""
-        src = self.cycle.noise_source
-        if src == self._noise_source_seen:
-            return
-        first = self._noise_source_seen is None
-        self._noise_source_seen = src
-        if src == "vo":
-            self._event(self._t_ap, "noise_source",
-                        "measurement noise V from the position source's own ODOMETRY "
-                        f"(component {self.s.link.vo_component_id})", "info", {"source": src})
-        elif not first:
-            self._event(self._t_ap, "noise_source",
-                        "measurement noise V from the autopilot's covariance: no position-"
-                        f"source ODOMETRY for {self.s.link.vo_max_age_s:g} s", "warning",
-                        {"source": src})
-
-    _noise_source_seen = None
+        ev = self.noise_events.update(self.cycle.noise_source, self.vo_reader.message,
+                                      self._t_ap)
+        if ev is not None:
+            self._event(self._t_ap, "noise_source", ev.message, ev.severity, ev.data)
 
     # ------------------------------------------------------------------ one cycle
     def _one_cycle(self, deadline: float | None, arrival: bool = False) -> None:
@@ -274,7 +257,7 @@ class CompanionApp:
             odometry_age_s=(t_start - odom_slot.t_rx_s) if odom_slot else None,
             heartbeat=hb_slot.value if hb_slot else None,
             heartbeat_age_s=self._heartbeat_age(hb_slot, odom_slot, t_start),
-            vo=self._vo_sample(conn, t_start),
+            vo=self.vo_reader.latest(conn, t_start),
             acked=_frozen(self._acked), rejected=_frozen(self._rejected))
         out = self.cycle.run(now, inp)
         t_out = time.monotonic()
@@ -473,7 +456,8 @@ class CompanionApp:
         self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
         self.conn.subscribe_read_done(self._on_read_done)
-        self.conn.set_eager(self.source.eager_classes)   # the rest is built after the cycle
+        # the rest is built after the cycle
+        self.conn.set_eager({*self.source.eager_classes, *self.vo_reader.eager_classes})
         self._warm_up()
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         self._set_realtime(s.loop.realtime_priority)

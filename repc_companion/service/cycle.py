@@ -23,6 +23,7 @@ from repc_companion.link.measurement_noise import (
     measurement_noise_from_odometry,
     measurement_noise_from_source,
 )
+from repc_companion.link.position_source import VisionReport
 from repc_companion.mission import with_takeoff
 from repc_companion.service import estimate_native as _estimate_native
 from repc_companion.service.supervisor import (
@@ -52,8 +53,9 @@ class CycleInputs:
     odometry_age_s: float | None = None
     heartbeat: Heartbeat | None = None
     heartbeat_age_s: float | None = None
-    # The position source's own fresh ODOMETRY (VIO / mocap component), or None.
-    vo: Odometry | None = None
+    # The position source's own fresh report (VIO / mocap component): its ODOMETRY or its
+    # VISION_POSITION_ESTIMATE (+ SPEED) as a link.position_source.VisionReport; or None.
+    vo: Odometry | VisionReport | None = None
     acked: frozenset = frozenset()
     rejected: frozenset = frozenset()
 
@@ -427,7 +429,7 @@ class ControlCycle:
         return out
 
     _mission_t_hint = None
-    #: Where this cycle's V came from: "vo" (the position source's own ODOMETRY) or
+    #: Where this cycle's V came from: "vo" (the position source's own report) or
     #: "autopilot" (the autopilot's covariance / quality rules).
     noise_source = "autopilot"
     _to_learn = None

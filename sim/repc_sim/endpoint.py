@@ -45,6 +45,14 @@ BUILDERS = {
 }
 
 
+def resolve_vo_message(vo_message: str, flavour: str) -> str:
+    """``telemetry.vo_message`` with ``auto`` resolved: what the flavour's VIO setups send
+    (PX4 bridges ODOMETRY, ArduPilot GUIDED_NOGPS bridges VISION_POSITION_ESTIMATE + SPEED)."""
+    if vo_message != "auto":
+        return vo_message
+    return "vision" if flavour == "ardupilot" else "odometry"
+
+
 def default_rates_hz(world: World) -> dict[int, float]:
     """Default stream rates (Hz) of the flavour (0 = off)."""
     t = world.scenario.telemetry
@@ -83,7 +91,8 @@ class MavlinkEndpoint:
         vo_hz = telemetry.vo_odometry_rate_hz
         # whole control periods between two sent measurements (0 = off), rounded as the rates
         self.vo_every = max(1, round(1.0 / (vo_hz * world.dt_s))) if vo_hz > 0 else 0
-        self._vo_report = tm.VO_REPORTS[telemetry.vo_message]
+        self._vo_report = tm.VO_REPORTS[resolve_vo_message(telemetry.vo_message,
+                                                           world.flavour.name)]
         self._vo_meas_step = -1  # step of the newest measurement looked at
         self._vo_sent_step = -(10**9)  # step of the newest measurement sent
         self._vo_msgs: tuple = ()  # its messages (encoded once; packed again only while frozen)

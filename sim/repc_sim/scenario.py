@@ -136,8 +136,9 @@ class Telemetry(_Frozen):
     # whatever the message; 0 = off, and then no source HEARTBEAT either).
     vo_odometry_rate_hz: float = Field(default=100.0, ge=0, le=100.0)
     # Which message the source reports with: its ODOMETRY, or VISION_POSITION_ESTIMATE (+
-    # VISION_SPEED_ESTIMATE when it measures velocity) as ArduPilot VIO bridges send.
-    vo_message: Literal["odometry", "vision"] = "odometry"
+    # VISION_SPEED_ESTIMATE when it measures velocity) as ArduPilot VIO bridges send; auto:
+    # the flavour's usual setup (px4 odometry, ardupilot vision).
+    vo_message: Literal["auto", "odometry", "vision"] = "auto"
 
 
 class WaypointLaps(_Frozen):

@@ -105,6 +105,50 @@ def test_odometry_unsupported_frame_raises_decode_error():
         codec.decode(through_wire(msg))
 
 
+@pytest.mark.parametrize("frame", codec.LEGACY_NED_FRAMES)
+def test_odometry_legacy_ned_frames_are_local_ned(frame):
+    """MOCAP_NED / VISION_NED / ESTIM_NED (retired; older VIO bridges send them): the pose and
+    a velocity in the same frame read as local NED."""
+    msg = mavlink.MAVLink_odometry_message(
+        9, frame, frame, 1.0, -2.0, -3.0, [1, 0, 0, 0], 0.5, 0.25, -0.125, 0, 0, 0,
+        [0.01] + [0.0] * 20, [NAN] * 21, 2, mavlink.MAV_ESTIMATOR_TYPE_VIO, 90)
+    od = codec.decode(through_wire(msg))
+    assert (od.frame_id, od.child_frame_id) == (frame, frame)
+    np.testing.assert_array_equal(od.pos_ned_m, [1.0, -2.0, -3.0])
+    np.testing.assert_array_equal(od.vel_ned_m_s, [0.5, 0.25, -0.125])
+
+
+@pytest.mark.parametrize("frame_id, child", [(17, 1), (1, 15)])
+def test_odometry_legacy_enu_frames_are_refused_by_name(frame_id, child):
+    msg = mavlink.MAVLink_odometry_message(
+        9, frame_id, child, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [NAN] * 21, [NAN] * 21,
+        0, 0, 100)
+    with pytest.raises(codec.DecodeError, match="ENU frame"):
+        codec.decode(through_wire(msg))
+
+
+def test_vision_messages_round_trip():
+    pose = np.full((6, 6), NAN)
+    np.fill_diagonal(pose, [4e-4, 9e-4, 1e-4, 1e-3, 1e-3, 2e-3])
+    vp = codec.decode(through_wire(mavlink.MAVLink_vision_position_estimate_message(
+        1234, 1.0, 2.0, -3.0, 0.1, -0.2, 1.5, pack_upper_triangle(pose), 7),
+        src_system=1, src_component=197))
+    assert isinstance(vp, codec.VisionPositionEstimate)
+    assert (vp.usec, vp.reset_counter, vp.src_component) == (1234, 7, 197)
+    np.testing.assert_allclose(vp.pos_ned_m, [1.0, 2.0, -3.0])
+    np.testing.assert_allclose(vp.rpy_rad, _f32([0.1, -0.2, 1.5]))
+    assert vp.pose_cov_info.usable
+    np.testing.assert_allclose(np.diag(vp.pose_cov), _f32(np.diag(pose)))
+    rows = [0.04, 0.01, 0.0, 0.01, 0.09, 0.0, 0.0, 0.0, 0.16]   # row-major, symmetric
+    vs = codec.decode(through_wire(mavlink.MAVLink_vision_speed_estimate_message(
+        1234, 0.5, -0.5, 0.1, rows, 7), src_system=1, src_component=197))
+    assert isinstance(vs, codec.VisionSpeedEstimate) and vs.vel_cov.shape == (3, 3)
+    np.testing.assert_allclose(vs.vel_cov, _f32(rows).reshape(3, 3))
+    unknown = codec.decode(through_wire(mavlink.MAVLink_vision_speed_estimate_message(
+        1, 0, 0, 0, [NAN] * 9, 0)))
+    assert unknown.vel_cov is None and not unknown.vel_cov_info.known
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.lists(f32, min_size=3, max_size=3),
        st.lists(f32, min_size=3, max_size=3), st.integers(1, 255))

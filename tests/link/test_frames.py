@@ -133,8 +133,8 @@ covs = st.tuples(st.sampled_from(COV_KINDS),
 
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(t_us=st.integers(0, 2**64 - 1),
-       frame_id=st.sampled_from([1, 20, 1, 21, 0]),
-       child=st.sampled_from([12, 1, 20, 8, 0, 12, 21, 7]),
+       frame_id=st.sampled_from([1, 20, 1, 21, 0, 16, 17, 14, 18]),
+       child=st.sampled_from([12, 1, 20, 8, 0, 12, 21, 7, 16, 15]),
        pos=st.lists(f32, min_size=3, max_size=3),
        q=st.one_of(st.lists(f32_finite, min_size=4, max_size=4),
                    st.just([0.0] * 4), st.just([NAN] * 4),
@@ -172,6 +172,27 @@ def test_local_position_cov_and_ekf_status_equal_pymavlink_path(t_us, est, vals,
     same_both_paths(mavlink.MAVLink_ekf_status_report_message(flags, *ekf))
 
 
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(t_us=st.integers(0, 2**64 - 1), vals=st.lists(f32, min_size=6, max_size=6),
+       pose=covs, kind3=st.sampled_from(COV_KINDS[:-1]), raw=st.lists(st.floats(-3, 3),
+                                                                  min_size=81, max_size=81),
+       reset=u8, src=st.tuples(st.integers(1, 255), st.integers(0, 255)))
+def test_vision_position_and_speed_equal_pymavlink_path(t_us, vals, pose, kind3, raw, reset,
+                                                        src):
+    tri3 = _triangle(kind3, raw, n=3)       # (0,0) (0,1) (0,2) (1,1) (1,2) (2,2)
+    rows = [tri3[0], tri3[1], tri3[2], tri3[1], tri3[3], tri3[4], tri3[2], tri3[4], tri3[5]]
+    _b, (_s, vp) = same_both_paths(mavlink.MAVLink_vision_position_estimate_message(
+        t_us, *vals, _triangle(*pose), reset), src_system=src[0], src_component=src[1])
+    _b, (_s, vs) = same_both_paths(mavlink.MAVLink_vision_speed_estimate_message(
+        t_us, *vals[:3], rows, reset), src_system=src[0], src_component=src[1])
+    assert vp.reset_counter == vs.reset_counter == reset and vp.usec == vs.usec == t_us
+    assert (vs.vel_cov is None) == (not vs.vel_cov_info.known)
+    assert vs.vel_cov is not None or kind3 in ("unknown", "nan_diag", "negative_diag",
+                                              "indefinite")
+    if vs.vel_cov is not None:
+        np.testing.assert_array_equal(vs.vel_cov, vs.vel_cov.T)
+
+
 @settings(max_examples=100, deadline=None, derandomize=True)
 @given(typ=u8, autopilot=u8, base=u8, custom=st.integers(0, 2**32 - 1), status=u8,
        version=u8, src=st.tuples(st.integers(1, 255), st.integers(0, 255)))
@@ -202,6 +223,9 @@ def test_truncated_payloads_are_zero_extended():
         mavlink.MAVLink_local_position_ned_message(0, 0, 0, 0, 0, 0, 0),  # 1 byte left
         mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 0),
         mavlink.MAVLink_ekf_status_report_message(0, 0.5, 0, 0, 0, 0, 0),
+        # a sender without the MAVLink 2 extensions (covariance, reset_counter): zeros
+        mavlink.MAVLink_vision_position_estimate_message(3, 1, 2, 3, 0, 0, 0, [0.0] * 21, 0),
+        mavlink.MAVLink_vision_speed_estimate_message(3, 1, 2, 3, [0.0] * 9, 0),
     ]
     for msg in cases:
         buf, (status, _value) = same_both_paths(msg)
@@ -266,7 +290,7 @@ def test_wire_index_and_field_getter_refuse_what_they_cannot_do():
 
 
 def test_hot_message_ids():
-    assert frozenset({0, 31, 32, 64, 193, 331}) == frames.HOT_MESSAGE_IDS
+    assert frozenset({0, 31, 32, 64, 102, 103, 193, 331}) == frames.HOT_MESSAGE_IDS
     for msg_id in frames.HOT_MESSAGE_IDS:  # every hot type is one codec consumes
         assert mavlink.mavlink_map[msg_id].msgname in codec.CONSUMED_TYPES
 

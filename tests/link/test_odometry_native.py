@@ -232,6 +232,9 @@ def test_px4_like_frames_are_compiled_and_equal(child, off):
 @pytest.mark.parametrize("body, why", [
     (_px4_like(frame_id=12), "frame_id not LOCAL_NED/LOCAL_FRD: DecodeError"),
     (_px4_like(child=21), "unsupported child_frame_id: DecodeError"),
+    (_px4_like(frame_id=16), "legacy VISION_NED: the Python builder takes it"),
+    (_px4_like(frame_id=14, child=14), "legacy MOCAP_NED pose and velocity"),
+    (_px4_like(frame_id=17), "legacy VISION_ENU: DecodeError"),
     (_px4_like(pose_off=bits(1e-4)), "pose covariance needs the PSD test"),
     (_px4_like(vel_off=bits(-1e-4)), "velocity covariance needs the PSD test"),
     (_px4_like(vel=(1.0, float("inf"), 0.0)), "BODY_FRD velocity not finite"),
@@ -283,7 +286,8 @@ def test_truncated_frames_and_odd_arguments():
     short = frame(payload(0, [0] * 3, [0] * 4, [0] * 3, [0] * 3, [0] * 21, [0] * 21, 0, 0, 0,
                           0, 0))
     assert short[1] == 1
-    assert same_both(short) == ("error", "ODOMETRY frame_id 0 not LOCAL_NED/LOCAL_FRD")
+    kind, text = same_both(short)
+    assert kind == "error" and text.startswith("ODOMETRY frame_id 0 not LOCAL_NED/LOCAL_FRD")
 
 
 def _built(data):

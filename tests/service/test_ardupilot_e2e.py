@@ -37,9 +37,13 @@ def fly_ardupilot(workdir: Path, scenario: str, seed: int = 0) -> dict:
     out = fly(args, workdir)
     truth = workdir / "truth.mcap"
     dch = read_channels(workdir / "daemon.mcap")
-    out["event_kinds"] = [e["kind"] for e in dch.get(f"repc/{VEHICLE}/events", [])]
-    out["cov_sources"] = sorted({m.get("cov_source") for m in
-                                 dch.get(f"repc/{VEHICLE}/state", [])})
+    events = dch.get(f"repc/{VEHICLE}/events", [])
+    out["event_kinds"] = [e["kind"] for e in events]
+    out["noise_events"] = [e for e in events if e["kind"] == "noise_source"]
+    states = dch.get(f"repc/{VEHICLE}/state", [])
+    out["cov_sources"] = sorted({m.get("cov_source") for m in states})
+    out["noise"] = [(m["meas_noise_source"], m["meas_noise_diag"]) for m in states
+                    if m.get("meas_noise_diag") is not None]
     tch = read_channels(truth)
     out["plant_events"] = [e["text"] for k, v in tch.items() if k.endswith("/events")
                            for e in v]
@@ -67,6 +71,17 @@ def test_ardupilot_linear_noise_robust_epc_within_the_velocity_limit(tmp_path):
     assert len(s["intermediate_steps_per_lap"]) == 5
     assert s["controlled_s"] > 25.0
     assert s["violations"] <= 1 and s["max_violation"] <= 0.1
+    # The plant's mocap reports the ArduPilot way (VISION_POSITION_ESTIMATE, no speed: it
+    # measures position only) and V is its variance: 2 mm, and 3 cm more in the noise region
+    # (the SITL floor is 2 mm), the velocity unmeasured (sigma_worst 1 m/s).
+    noise = s["noise"]
+    assert len(noise) > 100
+    assert sum(src == "vo" for src, _ in noise) >= 0.99 * len(noise)
+    pos_var = {round(d[0], 10) for src, d in noise if src == "vo"}
+    assert pos_var <= {round(0.002 ** 2, 10), round(0.002 ** 2 + 0.03 ** 2, 10)}, pos_var
+    assert len(pos_var) == 2 and all(d[3] == 1.0 for src, d in noise if src == "vo")
+    first = s["noise_events"][0]
+    assert first["data"]["message"] == "VISION_POSITION_ESTIMATE", first
 
 
 @pytest.mark.slow

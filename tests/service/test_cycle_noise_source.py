@@ -1,6 +1,7 @@
 """The measurement noise V of the belief propagation comes from the position source's own
-ODOMETRY (VIO / mocap component) when the link has a fresh one, else from the autopilot's
-covariance (DESIGN.md 2.3; the paper broadcasts the sensor's variance to Robust EPC)."""
+report (VIO / mocap component: ODOMETRY, or VISION_POSITION_ESTIMATE + VISION_SPEED_ESTIMATE)
+when the link has a fresh one, else from the autopilot's covariance (DESIGN.md 2.3; the paper
+broadcasts the sensor's variance to Robust EPC)."""
 
 from __future__ import annotations
 
@@ -40,7 +41,8 @@ def _mocap(k, sigma_m):
         mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100, src_system=1, src_component=197)
 
 
-def test_v_from_the_source_when_fresh_else_from_the_autopilot(tmp_path):
+def _mission_cycle(tmp_path):
+    """A cycle held in MISSION that records the V each controller step is given."""
     cyc = _cycle(tmp_path)
     cyc._ground_z = 0.0
     seen = []
@@ -50,6 +52,11 @@ def test_v_from_the_source_when_fresh_else_from_the_autopilot(tmp_path):
                                                setpoint=Setpoint.CONTROLLER, command=None,
                                                events=())
     cyc.sup._state = State.MISSION
+    return cyc, seen
+
+
+def test_v_from_the_source_when_fresh_else_from_the_autopilot(tmp_path):
+    cyc, seen = _mission_cycle(tmp_path)
     noise = cyc.s.noise
     results, states = [], []
     for k, vo in enumerate([_mocap(0, 0.0301), _mocap(1, 0.0301), None, None,
@@ -78,3 +85,21 @@ def test_v_from_the_source_when_fresh_else_from_the_autopilot(tmp_path):
     # an unmeasured velocity widens the tube: the velocity bound deep in the horizon
     # grows against the autopilot-covariance cycle
     assert results[0].delta_x[-1, 3] > 1.1 * results[2].delta_x[-1, 3]
+
+
+def test_v_from_an_ardupilot_style_vision_report(tmp_path):
+    """VISION_POSITION_ESTIMATE + VISION_SPEED_ESTIMATE (ArduPilot VIO bridges): their
+    covariances are V; telemetry says the source and its quality (none in these messages)."""
+    from repc_companion.link.position_source import vision_report
+
+    cyc, seen = _mission_cycle(tmp_path)
+    pos = codec.vision_position_from_fields(
+        0, (0.0, -1.8, -1.0), (0.0, 0.0, 0.0), _tri([0.03 ** 2] * 3 + [1e-3] * 3), 0, 1, 197)
+    speed = codec.vision_speed_from_fields(
+        0, (0.0, 0.5, 0.0), np.diag([0.1 ** 2] * 3).ravel().tolist(), 0, 1, 197)
+    out = cyc.run(0.0, CycleInputs(odometry=_autopilot(0), odometry_age_s=0.001,
+                                   vo=vision_report(pos, speed)))
+    assert out.setpoint is not None and cyc.noise_source == "vo"
+    np.testing.assert_allclose(np.diag(seen[0]), [0.03 ** 2] * 3 + [0.1 ** 2] * 3, rtol=1e-6)
+    cyc.after_send()
+    assert out.state["meas_noise_source"] == "vo" and out.state["vo_quality_pct"] == 0

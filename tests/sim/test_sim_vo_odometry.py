@@ -15,9 +15,14 @@ from repc_sim.errors import SimUserError
 from repc_sim.scenario import load_scenario, parse_scenario
 from repc_sim.world import World
 
-from ._companion import DT_US, mavlink, truth_by_us
+from ._companion import DT_US, mavlink, scenario_with, truth_by_us
 from ._companion import VO_COMPONENT as VO_COMP
-from ._companion import scenario_with as _scenario
+
+
+def _scenario(name, initial=None, **telemetry):
+    """The bundled scenario reporting by ODOMETRY (the ArduPilot flavour's default is the
+    VISION_* pair) unless ``vo_message`` says otherwise."""
+    return scenario_with(name, initial, **{"vo_message": "odometry", **telemetry})
 
 
 def _is_vo(m) -> bool:

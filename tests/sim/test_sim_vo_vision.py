@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 from repc_sim.cli import main
+from repc_sim.endpoint import resolve_vo_message
 from repc_sim.errors import SimUserError
 from repc_sim.frames import quat_to_euler
 from repc_sim.scenario import load_scenario, parse_scenario
@@ -179,7 +180,10 @@ def test_frozen_lockstep_repeats_the_t0_vision_reports(raw_plant):
 
 
 def test_vo_message_default_and_choice():
-    assert load_scenario("hexarotor_vo").telemetry.vo_message == "odometry"
+    assert load_scenario("hexarotor_vo").telemetry.vo_message == "auto"
+    assert resolve_vo_message("auto", "px4") == "odometry"
+    assert resolve_vo_message("auto", "ardupilot") == "vision"
+    assert resolve_vo_message("odometry", "ardupilot") == "odometry"
     raw = {"name": "x", "vehicle": "quadrotor_0p79kg", "telemetry": {"vo_message": "vision"}}
     assert parse_scenario(raw).telemetry.vo_message == "vision"
 
@@ -190,7 +194,7 @@ def test_bad_vo_message_names_field_and_value(value, shown):
     with pytest.raises(SimUserError) as err:
         parse_scenario(raw)
     msg = str(err.value)
-    assert f"telemetry.vo_message = {shown}" in msg and "'odometry' or 'vision'" in msg
+    assert f"telemetry.vo_message = {shown}" in msg and "'auto', 'odometry' or 'vision'" in msg
     assert "\n" not in msg
 
 
