@@ -40,6 +40,7 @@ link:
   # VISION_POSITION_ESTIMATE (+ VISION_SPEED_ESTIMATE) with their covariances filled in.
   # Else from the autopilot's covariance. 0: off. Its floors: link.noise (sigma_pos_best_m, sigma_vel_best_m_s).
   vo_component_id: 197
+  # vo_system_id: 1            # the bridge's own MAVLink system, if not the autopilot's
   vo_max_age_s: 0.2
   state_source: auto           # auto -> local_position for ardupilot (odometry for px4)
   local_position:

@@ -77,12 +77,14 @@ class LinkSection(_Section):
     odometry_rate_hz: float = Field(100.0, gt=0, le=1000)
     max_state_age_s: float = Field(0.05, gt=0)
     noise: dict[str, Any] = Field(default_factory=dict)
-    # The position source's own ODOMETRY (a VIO or motion-capture bridge on the vehicle's
-    # MAVLink network; MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197): when a sample of that
-    # component (same system as the autopilot) is at most vo_max_age_s old, the measurement
-    # noise V comes from it (link/measurement_noise.py); otherwise from the autopilot's
-    # covariance. 0 turns it off.
+    # The position source's own report (a VIO or motion-capture bridge on the vehicle's
+    # MAVLink network; MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197): its ODOMETRY, or its
+    # VISION_POSITION_ESTIMATE (+ VISION_SPEED_ESTIMATE). When one from that component (of
+    # vo_system_id; None: the autopilot's system) is at most vo_max_age_s old, the
+    # measurement noise V comes from it (link/position_source.py, link/measurement_noise.py);
+    # otherwise from the autopilot's covariance. vo_component_id 0 turns it off.
     vo_component_id: int = Field(197, ge=0, le=255)
+    vo_system_id: int | None = Field(None, ge=1, le=255)
     vo_max_age_s: float = Field(0.2, gt=0)
     # Where the controller's state comes from: "odometry" (ODOMETRY, PX4), "local_position"
     # (LOCAL_POSITION_NED + ATTITUDE_QUATERNION + EKF_STATUS_REPORT [+ LOCAL_POSITION_NED_COV],

@@ -10,7 +10,8 @@ well, in one of two ways:
   (MAVLink 2 extensions) and no quality.
 
 :class:`PositionSourceReader` picks the freshest report from the source's component
-(``link.vo_component_id`` of the autopilot's system, at most ``link.vo_max_age_s`` old),
+(``link.vo_component_id`` of ``link.vo_system_id``, by default the autopilot's system, at
+most ``link.vo_max_age_s`` old),
 ODOMETRY first, and hands it to
 :func:`repc_companion.link.measurement_noise.measurement_noise_from_source`: an ODOMETRY as
 decoded, the vision pair as a :class:`VisionReport` with the fields that function and the
@@ -94,11 +95,14 @@ class PositionSourceReader:
         The source's MAVLink component (0: no source; :meth:`latest` is always None).
     max_age_s : float
         A report older than this (by its arrival) is not used.
+    system_id : int or None
+        The source's MAVLink system; None: the autopilot's (the link's ``target_system``).
     """
 
-    def __init__(self, component_id: int, max_age_s: float):
+    def __init__(self, component_id: int, max_age_s: float, system_id: int | None = None):
         self.component_id = int(component_id)
         self.max_age_s = float(max_age_s)
+        self.system_id = system_id
         self.message = ""            # the message of the last report returned
         self._key = None             # (position slot, speed slot) of the cached VisionReport
         self._report: VisionReport | None = None
@@ -123,7 +127,7 @@ class PositionSourceReader:
         ``conn``: the link (``latest_from``, ``target_system``); ``t_now_s``: monotonic s, the
         clock of the slots' arrival times.
         """
-        sysid = conn.target_system
+        sysid = conn.target_system if self.system_id is None else self.system_id
         if not self.component_id or sysid is None:
             return None
         slot = self._fresh(conn, codec.Odometry, sysid, t_now_s)

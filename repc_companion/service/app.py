@@ -61,7 +61,8 @@ class CompanionApp:
         self.cycle = ControlCycle(settings)
         self.source = StateSource.from_settings(settings)  # ODOMETRY or LOCAL_POSITION_NED
         self.vo_reader = PositionSourceReader(settings.link.vo_component_id,
-                                              settings.link.vo_max_age_s)
+                                              settings.link.vo_max_age_s,
+                                              settings.link.vo_system_id)
         self.noise_events = NoiseSourceEvents(settings.link.vo_component_id,
                                               settings.link.vo_max_age_s)
         self.ctrl = self.cycle.ctrl

@@ -138,6 +138,7 @@ def test_source_v_is_never_below_the_floors(pv, vv, q, vel_nan):
 
 
 @pytest.mark.parametrize("key,value", [("vo_component_id", 256), ("vo_component_id", -1),
+                                       ("vo_system_id", 0), ("vo_system_id", 256),
                                        ("vo_max_age_s", 0), ("vo_max_age_s", "soon")])
 def test_vo_source_settings_errors_name_the_field_and_value(key, value):
     from repc_companion.config import ConfigError, build_settings

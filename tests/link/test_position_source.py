@@ -111,6 +111,11 @@ def test_odometry_comes_first_and_other_components_or_systems_are_not_the_source
     assert reader.latest(other, 10.0) is None
     assert PositionSourceReader(0, 0.2).latest(link, 10.0) is None        # no source
     assert reader.latest(FakeLink(target_system=None), 10.0) is None      # no autopilot yet
+    # a bridge with a system id of its own (link.vo_system_id)
+    assert PositionSourceReader(VO, 0.2, system_id=2).latest(other, 10.0).message == \
+        VISION_POSITION
+    assert PositionSourceReader(VO, 0.2, system_id=2).latest(
+        FakeLink(target_system=None), 10.0) is None
 
 
 def test_eager_classes():
