@@ -16,6 +16,11 @@ ODOMETRY first, and hands it to
 :func:`repc_companion.link.measurement_noise.measurement_noise_from_source`: an ODOMETRY as
 decoded, the vision pair as a :class:`VisionReport` with the fields that function and the
 cycle read. Which message it was is :attr:`PositionSourceReader.message` (events, monitor).
+
+The VISION_* messages are not built on the latency path (``MavlinkConnection.set_eager``:
+their Python builders cost tens of microseconds): one in the state sample's datagram is built
+right after that cycle, and the next cycle uses it, one period older. V changes on the scale of
+the source's noise regions and quality, not of one period.
 """
 
 from __future__ import annotations
@@ -106,14 +111,6 @@ class PositionSourceReader:
         self.message = ""            # the message of the last report returned
         self._key = None             # (position slot, speed slot) of the cached VisionReport
         self._report: VisionReport | None = None
-
-    @property
-    def eager_classes(self) -> tuple[type, ...]:
-        """The codec classes :meth:`latest` reads (``MavlinkConnection.set_eager``), so that
-        a report in the state sample's datagram is there for that sample's cycle."""
-        if not self.component_id:
-            return ()
-        return (codec.Odometry, codec.VisionPositionEstimate, codec.VisionSpeedEstimate)
 
     def _fresh(self, conn, cls, sysid: int, t_now_s: float):
         slot = conn.latest_from(cls, sysid, self.component_id)

@@ -457,8 +457,8 @@ class CompanionApp:
         self.conn.subscribe(codec.Heartbeat, self._on_heartbeat)
         self.conn.subscribe(self.source.marker, self._on_state)
         self.conn.subscribe_read_done(self._on_read_done)
-        # the rest is built after the cycle
-        self.conn.set_eager({*self.source.eager_classes, *self.vo_reader.eager_classes})
+        # the rest (the position source's VISION_* reports too) is built after the cycle
+        self.conn.set_eager(self.source.eager_classes)
         self._warm_up()
         self.notifier.ready(f"{s.mode} on {s.link.url}")
         self._set_realtime(s.loop.realtime_priority)

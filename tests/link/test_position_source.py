@@ -118,12 +118,6 @@ def test_odometry_comes_first_and_other_components_or_systems_are_not_the_source
         FakeLink(target_system=None), 10.0) is None
 
 
-def test_eager_classes():
-    assert PositionSourceReader(0, 0.2).eager_classes == ()
-    assert set(PositionSourceReader(VO, 0.2).eager_classes) == {
-        codec.Odometry, codec.VisionPositionEstimate, codec.VisionSpeedEstimate}
-
-
 @pytest.mark.parametrize("pos_var, speed_var", [
     (None, (0.01,) * 3),            # no position covariance, and these messages have no quality
     ((0.0,) * 3, (0.01,) * 3),      # zeros: a sender without the MAVLink 2 extension
