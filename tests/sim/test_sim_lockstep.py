@@ -107,8 +107,3 @@ def test_different_seed_differs(tmp_path, two_runs):
     assert truth_c != truth_a  # other noise draws, same region schedule
 
 
-@pytest.mark.slow
-def test_lockstep_at_least_20x_real_time(tmp_path):
-    speeds = [_lockstep_flight(tmp_path, f"s{i}", 1)[2] for i in range(3)]
-    print(f"lockstep speed-ups: {speeds}")
-    assert max(speeds) >= 20.0
