@@ -10,9 +10,8 @@ well, in one of two ways:
   (MAVLink 2 extensions) and no quality.
 
 :class:`PositionSourceReader` picks the freshest report from the source's component
-(``link.vo_component_id`` of ``link.vo_system_id``, by default the autopilot's system, at
-most ``link.vo_max_age_s`` old),
-ODOMETRY first, and hands it to
+(``link.vo_component_id`` of ``link.vo_system_id``, by default the autopilot's system, at most
+``link.vo_max_age_s`` old), ODOMETRY first, and hands it to
 :func:`repc_companion.link.measurement_noise.measurement_noise_from_source`: an ODOMETRY as
 decoded, the vision pair as a :class:`VisionReport` with the fields that function and the
 cycle read. Which message it was is :attr:`PositionSourceReader.message` (events, monitor).
@@ -109,7 +108,7 @@ class PositionSourceReader:
         self.max_age_s = float(max_age_s)
         self.system_id = system_id
         self.message = ""            # the message of the last report returned
-        self._key = None             # (position slot, speed slot) of the cached VisionReport
+        self._pair = None            # the (position, speed) slots of the cached report
         self._report: VisionReport | None = None
 
     def _fresh(self, conn, cls, sysid: int, t_now_s: float):
@@ -135,9 +134,9 @@ class PositionSourceReader:
         if pos is None:
             return None
         speed = self._fresh(conn, codec.VisionSpeedEstimate, sysid, t_now_s)
-        key = (pos, speed)
-        if self._key is None or self._key[0] is not pos or self._key[1] is not speed:
-            self._key = key            # a new message: one report per pair, not per cycle
+        pair = self._pair
+        if pair is None or pair[0] is not pos or pair[1] is not speed:   # a new message
+            self._pair = (pos, speed)           # one report per pair of slots, not per cycle
             self._report = vision_report(pos.value, None if speed is None else speed.value)
         self.message = self._report.message
         return self._report
