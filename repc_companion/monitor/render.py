@@ -44,6 +44,14 @@ def daemon_status(st: MonitorState, now_s: float) -> str:
     return "NO TOKEN" if st.found else "SEARCHING"
 
 
+def _quality(q: int | None) -> str:
+    """MAVLink's quality as shown: -1 failed (or, from LOCAL_POSITION_NED, none sent),
+    0 unknown, 1..100 percent; None: not in the message."""
+    if q is None:
+        return "-"
+    return {-1: "failed/none", 0: "unknown"}.get(q, f"{q} %")
+
+
 def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
     """The screen for ``st`` at consumer time ``now_s`` (monotonic s): lines of ``width``."""
     L: list[str] = []
@@ -65,7 +73,7 @@ def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
         cov = s["cov"]
         L.append(f"cov diag  pos {_v(cov[:3] if cov else None, '.1e')} m^2   vel "
                  f"{_v(cov[3:] if cov else None, '.1e')} m^2/s^2")
-        vo = "unknown" if s["vo"] < 0 else f"{s['vo']} %"
+        vo = _quality(s["vo"])
         L.append(f"          source {s['cov_source'] or '-'}   VO quality {vo}   sample age "
                  f"{_f(s['age_s'] * 1e3 if s['age_s'] is not None else None, '.1f')} ms")
         sd = [math.sqrt(v) if v >= 0 else math.nan for v in s["noise"]] if s.get("noise") \

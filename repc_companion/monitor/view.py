@@ -100,7 +100,7 @@ def _state(m: dict) -> dict:
     return {"t_s": _num(m.get("t_s")), "pos": _vec(m.get("pos_ned_m"), 3),
             "vel": _vec(m.get("vel_ned_m_s"), 3), "cov": _vec(m.get("cov_diag"), 6),
             "cov_source": str(m.get("cov_source", "")),
-            "vo": int(m["vo_quality_pct"]) if isinstance(m.get("vo_quality_pct"), int) else -1,
+            "vo": int(m["vo_quality_pct"]) if isinstance(m.get("vo_quality_pct"), int) else None,
             "age_s": _num(m.get("age_s")), "noise": _vec(m.get("meas_noise_diag"), 6),
             "noise_source": str(m.get("meas_noise_source", ""))}
 

@@ -91,6 +91,13 @@ def test_render_shows_mode_estimate_bounds_db_times_events():
     assert all(len(x) == 120 for x in wide)
 
 
+def test_quality_is_shown_with_mavlink_meanings():
+    from repc_companion.monitor.render import _quality
+
+    assert [_quality(q) for q in (None, -1, 0, 1, 100)] == [
+        "-", "failed/none", "unknown", "1 %", "100 %"]
+
+
 def test_intermediate_controller_and_miss_are_shown():
     st = MonitorState(VID)
     fold(st, ("sample", "control", b(control(1.0, 0, hit=False)), 1.0))
