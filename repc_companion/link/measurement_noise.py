@@ -84,13 +84,19 @@ def sigma_from_quality(quality_pct: int, best: float, worst: float, exponent: fl
     return best + (worst - best) * (1.0 - quality_pct / 100.0) ** exponent
 
 
-def _floored_diagonal(cov: np.ndarray | None, usable: bool, best: float) -> list[float] | None:
+def _floored_diagonal(cov: np.ndarray | None, usable: bool, best: float,
+                      zeros_unknown: bool = False) -> list[float] | None:
     """The first three diagonal entries of a usable covariance, each at least best^2; None
-    when there is none or one is not finite (plain floats: every cycle)."""
+    when there is none or one is not finite, or (``zeros_unknown``) when all three are
+    exactly 0: a sender that does not fill the covariance (the MAVLink 2 extension of the
+    VISION_* messages reads as zeros without it), not a perfect sensor (plain floats: every
+    cycle)."""
     if cov is None or not usable:
         return None
     d0, d1, d2 = cov.diagonal()[:3].tolist()
     if not (d0 - d0 == 0.0 and d1 - d1 == 0.0 and d2 - d2 == 0.0):   # not all finite
+        return None
+    if zeros_unknown and not (d0 or d1 or d2):
         return None
     f = best * best
     return [d0 if d0 > f else f, d1 if d1 > f else f, d2 if d2 > f else f]
@@ -150,13 +156,6 @@ _LAST_V: list = [None]
 _LAST_SOURCE_V: list = [None]
 
 
-def _zero_diagonal(cov: np.ndarray | None) -> bool:
-    """The block's three variances are exactly 0: a sender that does not fill the covariance
-    (the MAVLink 2 extension of the VISION_* messages reads as zeros without it), not a
-    perfect sensor."""
-    return cov is not None and not any(cov.diagonal()[:3].tolist())
-
-
 def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, quality_pct: int,
                   best: float, worst: float, exponent: float):
     """Three variances of one block of the source's report and their rule, or None (plain
@@ -166,7 +165,7 @@ def _source_block(values: np.ndarray, cov: np.ndarray | None, usable: bool, qual
         return [worst * worst] * 3, "unmeasured"
     if quality_pct == -1:
         return [worst * worst] * 3, "vo-failed"
-    d = _floored_diagonal(cov, usable and not _zero_diagonal(cov), best)
+    d = _floored_diagonal(cov, usable, best, zeros_unknown=True)
     if d is not None:
         return d, "vo-covariance"
     if 1 <= quality_pct <= 100:

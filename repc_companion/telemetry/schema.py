@@ -143,7 +143,7 @@ def state_message(
     meas_noise_diag : (6,) or None
         Diagonal of the measurement noise V the belief propagation used (m^2, m^2/s^2).
     meas_noise_source : str
-        Where V came from: "vo" (the position source's own ODOMETRY) or "autopilot".
+        Where V came from: "vo" (the position source's own report) or "autopilot".
     """
     d = _head("state", t_s)
     d.update(
