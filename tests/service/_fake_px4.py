@@ -95,10 +95,17 @@ class FakePX4:
         self.close()
 
     # -------------------------------------------------------------- test API
-    def set_mode(self, custom_mode: int) -> float:
-        """Change the mode (as a pilot would) and send a HEARTBEAT at once; returns its time."""
-        self.custom_mode = custom_mode
-        return self._send_heartbeat()
+    def set_mode(self, custom_mode: int, timeout_s: float = 2.0) -> float:
+        """Change the mode (as a pilot would): the autopilot's thread sends a HEARTBEAT before
+        anything else it sends (one sender, so the wire order is the send order); returns the
+        time it was sent."""
+        done = threading.Event()
+        with self.lock:
+            self._mode_request = (custom_mode, done)
+        if not self._thread.is_alive():
+            self._send_requested_mode()
+        assert done.wait(timeout_s), "the fake autopilot did not send the mode change"
+        return self._mode_sent_t
 
     def of_type(self, mtype: str, since: float = -math.inf) -> list[tuple[float, object]]:
         with self.lock:
@@ -147,6 +154,17 @@ class FakePX4:
             100))
         with self.lock:
             self.odometry_sent.append(t)
+
+    _mode_request: tuple[int, threading.Event] | None = None
+    _mode_sent_t = math.nan
+
+    def _send_requested_mode(self) -> None:
+        with self.lock:
+            req, self._mode_request = self._mode_request, None
+        if req is not None:
+            self.custom_mode = req[0]
+            self._mode_sent_t = self._send_heartbeat()
+            req[1].set()
 
     def _on_command(self, m) -> None:
         cmd, result = m.command, mavlink.MAV_RESULT_ACCEPTED
@@ -199,6 +217,7 @@ class FakePX4:
         next_hb = next_odom = time.monotonic()
         last_odom = -math.inf
         while not self._stop.is_set():
+            self._send_requested_mode()
             now = time.monotonic()
             if now >= next_hb:
                 self._send_heartbeat()

@@ -115,10 +115,19 @@ def test_mode_changed_externally_stops_commanding_within_one_cycle(tmp_path):
 
 def test_mode_changed_externally_lockstep_no_setpoint_answers_the_next_state(tmp_path):
     """Lockstep (loop.trigger: state): every ODOMETRY sent after the mode-change heartbeat is
-    answered by a non-commanding tick, never by an attitude/thrust setpoint."""
+    answered by a non-commanding tick, never by an attitude/thrust setpoint.
+
+    The switch comes with no sample outstanding, and strict lockstep follows it (no re-send
+    after 50 ms without an answer): with several samples outstanding (a loaded host), a late
+    answer to one sent before the switch would arrive after the first one sent after it and
+    say nothing about what the daemon knew."""
     with airborne(tmp_path, lockstep=True) as (ap, d):
         assert len(ap.setpoints()) > 20
+        ap.stream_odometry = False
+        time.sleep(0.1)                 # every sample answered (under the 0.25 s fallback)
         t_sw = ap.set_mode(POSCTL)
+        ap.lockstep_timeout_s = 5.0
+        ap.stream_odometry = True
         time.sleep(0.4)
         first_after = next(t for t in ap.odometry_sent if t > t_sw)
         commanding = ap.setpoints(since=first_after)
