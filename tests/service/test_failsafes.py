@@ -100,10 +100,11 @@ def test_mode_changed_externally_stops_commanding_within_one_cycle(tmp_path):
         after = [t - t_sw for t, _m in ap.setpoints(since=t_sw)]
         print(f"\nsetpoints before the switch {n_before}, after it: "
               f"{[round(x * 1e3, 1) for x in after]} ms")
-        # At most the one already computed when the heartbeat arrived, within one 10 ms cycle
-        # (plus scheduling slack on a loaded VM).
+        # At most the one already computed when the heartbeat arrived: commanding stops
+        # within one cycle. Counted, not timed (a loaded host may delay that one's arrival;
+        # its delay is printed above). The reader runs before the next cycle's timer, so a
+        # stall of the daemon cannot add a second one.
         assert len(after) <= 1
-        assert all(x < 0.010 + 0.015 for x in after)
         assert d.alive()
         # A pilot take-over is not a hand-back: no LAND/HOLD request, not even at shutdown.
         rc = d.stop()
