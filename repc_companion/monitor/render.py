@@ -52,6 +52,16 @@ def _quality(q: int | None) -> str:
     return {-1: "failed/none", 0: "unknown"}.get(q, f"{q} %")
 
 
+def _noise_from(st: MonitorState, s: dict) -> str:
+    """Where V comes from: the cycle's source, with the message the position source sends
+    when the newest ``noise_source`` event named it ("vo (VISION_POSITION_ESTIMATE)")."""
+    src = s.get("noise_source") or "-"
+    rep = st.noise_report
+    if src == "vo" and rep is not None and rep[1]:
+        return f"vo ({rep[1]})"
+    return src
+
+
 def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
     """The screen for ``st`` at consumer time ``now_s`` (monotonic s): lines of ``width``."""
     L: list[str] = []
@@ -79,8 +89,7 @@ def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
         sd = [math.sqrt(v) if v >= 0 else math.nan for v in s["noise"]] if s.get("noise") \
             else None
         L.append(f"noise V   sigma pos {_v(sd[:3] if sd else None, '.3f')} m   vel "
-                 f"{_v(sd[3:] if sd else None, '.3f')} m/s   from "
-                 f"{s.get('noise_source') or '-'}")
+                 f"{_v(sd[3:] if sd else None, '.3f')} m/s   from {_noise_from(st, s)}")
     else:
         L += ["estimate  - (no state message yet)", "cov diag  -", "", "noise V   -"]
     tb = st.tube

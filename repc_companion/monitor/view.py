@@ -75,6 +75,9 @@ class MonitorState:
     snapshot_rx_s: float | None = None
     events: collections.deque = field(default_factory=lambda: collections.deque(maxlen=6))
     recent_rx_s: float | None = None                             # events/recent answered
+    # the newest noise_source event: (t_s, the source's message or None); it outlives the
+    # six events shown, and one answered by events/recent counts the same as a live one
+    noise_report: tuple[float, str | None] | None = None
     cycles: collections.deque = field(default_factory=lambda: collections.deque(maxlen=WINDOW))
     hits_total: int = 0
     misses_total: int = 0
@@ -139,8 +142,22 @@ def _db(m: dict) -> dict:
 
 
 def _event(m: dict) -> dict:
-    return {"t_s": _num(m.get("t_s")), "kind": str(m.get("kind", "")),
-            "severity": str(m.get("severity", "")), "message": str(m.get("message", ""))}
+    e = {"t_s": _num(m.get("t_s")), "kind": str(m.get("kind", "")),
+         "severity": str(m.get("severity", "")), "message": str(m.get("message", ""))}
+    if e["kind"] == "noise_source":
+        data = m.get("data")
+        msg = data.get("message") if isinstance(data, dict) else None
+        e["source_message"] = msg if isinstance(msg, str) and msg else None
+    return e
+
+
+def _note_noise_report(st: MonitorState, e: dict) -> None:
+    """Keep the newest ``noise_source`` event's message (which one the position source
+    sends, e.g. ODOMETRY or VISION_POSITION_ESTIMATE; None when V left the source)."""
+    if e["kind"] != "noise_source" or e["t_s"] is None:
+        return
+    if st.noise_report is None or e["t_s"] >= st.noise_report[0]:
+        st.noise_report = (e["t_s"], e.get("source_message"))
 
 
 def _merge_events(st: MonitorState, history: list[dict]) -> None:
@@ -187,7 +204,10 @@ def fold(st: MonitorState, item) -> MonitorState:
                 m = parse(payload)
                 if m.get("type") != "events_recent" or not isinstance(m.get("events"), list):
                     raise ValueError("not an events_recent")
-                _merge_events(st, [_event(e) for e in m["events"]])
+                history = [_event(e) for e in m["events"]]
+                for e in history:
+                    _note_noise_report(st, e)
+                _merge_events(st, history)
         elif kind == "sample":
             _fold_sample(st, item)
         else:
@@ -231,5 +251,6 @@ def _fold_sample(st: MonitorState, item) -> None:
             st.misses_total += 1
     elif channel == "events":
         st.events.append(parsed)
+        _note_noise_report(st, parsed)
     else:
         setattr(st, channel, parsed)

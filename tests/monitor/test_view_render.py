@@ -173,3 +173,45 @@ def test_recent_events_fill_in_what_a_late_monitor_missed_once_each_in_order():
     assert len(st.events) == 4 and st.malformed == 0
     fold(st, ("recent_events", b(ev[0]), None, 13.0))     # not an events_recent: counted
     assert st.malformed == 1 and len(st.events) == 4
+
+
+def _noise_event(t, source, message=None):
+    data = {"source": source, "changes": 0}
+    if message is not None:
+        data["message"] = message
+    return schema.event_message(t, kind="noise_source", message=f"V from {source}",
+                                severity="info" if source == "vo" else "warning", data=data)
+
+
+def _noise_line(st, now_s=3.0):
+    return next(x for x in render(st, now_s, width=120) if x.startswith("noise V")).rstrip()
+
+
+def test_noise_line_names_the_source_message_from_the_newest_noise_event():
+    st = flown()
+    assert _noise_line(st).endswith("from vo")          # no noise_source event seen yet
+    fold(st, ("sample", "events", b(_noise_event(2.0, "vo", "VISION_POSITION_ESTIMATE")), 2.0))
+    assert _noise_line(st).endswith("from vo (VISION_POSITION_ESTIMATE)")
+    # an older event answered by events/recent does not replace the newer live one
+    fold(st, ("recent_events", b(schema.events_recent_message(
+        [_noise_event(1.2, "vo", "ODOMETRY")])), None, 2.1))
+    assert _noise_line(st).endswith("from vo (VISION_POSITION_ESTIMATE)")
+    # pushed out of the six events shown by later ones, it still names the message
+    for k in range(8):
+        fold(st, ("sample", "events", b(schema.event_message(
+            2.2 + 0.01 * k, kind="warning", message=f"w{k}")), 2.2))
+    assert all(e["kind"] != "noise_source" for e in st.events)
+    assert _noise_line(st).endswith("from vo (VISION_POSITION_ESTIMATE)")
+    # V left the source: the cycle's own source rules, with no stale message beside it
+    fold(st, ("sample", "events", b(_noise_event(2.5, "autopilot")), 2.5))
+    fold(st, ("sample", "state", b(schema.state_message(
+        2.6, pos_ned_m=[0, 0, -1], vel_ned_m_s=[0, 0, 0], cov_diag=[1e-4] * 6, vo_quality_pct=0,
+        meas_noise_diag=[1e-4] * 6, meas_noise_source="autopilot")), 2.6))
+    assert _noise_line(st).endswith("from autopilot")
+    # back on the source, named by a late monitor's events/recent answer
+    late = MonitorState(VID)
+    fold(late, ("recent_events", b(schema.events_recent_message(
+        [_noise_event(1.2, "autopilot"), _noise_event(4.0, "vo", "ODOMETRY")])), None, 5.0))
+    fold(late, ("sample", "state", b(state(5.0)), 5.0))
+    assert _noise_line(late, 5.0).endswith("from vo (ODOMETRY)")
+    assert late.malformed == 0 and st.malformed == 0
