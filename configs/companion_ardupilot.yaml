@@ -105,6 +105,9 @@ persistence:
   save_period_s: 30
 log:
   path: /var/log/repc-companion/flight.mcap
+  keep: 20                     # earlier flights' logs kept beside it as flight-<UTC time>.mcap
+  flush_period_s: 1.0          # written out this often: what a crash of the daemon can lose
+  fsync_period_s: 5.0          # fsynced this often: what a power loss can lose
 loop:
   rate_hz: 100
   trigger: deadline

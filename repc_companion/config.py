@@ -159,6 +159,14 @@ class PersistenceSection(_Section):
 
 class LogSection(_Section):
     path: str | None = None
+    # A non-empty file at ``path`` (the previous run's, or one a crash left) is renamed to
+    # <stem>-<UTC time>.mcap at start, never overwritten; the newest ``keep`` of those stay
+    # (0: all). service/logfiles.py.
+    keep: int = Field(20, ge=0)
+    # The writer closes its chunk and writes it out this often (what a crash of the daemon
+    # can lose), and fsyncs the file this often (what a power loss can lose; 0: every flush).
+    flush_period_s: float = Field(1.0, gt=0, le=60)
+    fsync_period_s: float = Field(5.0, ge=0, le=3600)
 
 
 class LoopSection(_Section):

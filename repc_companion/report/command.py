@@ -59,10 +59,11 @@ def make_report(log, out, vel_max_m_s=None) -> dict:
     doc = {"log": str(log), "metrics_source": "truth" if fl.has_truth else "estimate",
            "vel_max_m_s": None if fl.vel_max_m_s is None else [float(x) for x in
                                                                 fl.vel_max_m_s],
-           "metrics": metrics, "laps": laps, "daemon": fl.summary_event}
+           "metrics": metrics, "laps": laps, "daemon": fl.summary_event,
+           "unfinished": fl.unfinished or None}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     return {"metrics": metrics, "plots": [str(out / n) for n in PLOTS],
-            "summary": str(out / "summary.md")}
+            "summary": str(out / "summary.md"), "unfinished": fl.unfinished}
 
 
 def run(args) -> int:
@@ -82,5 +83,7 @@ def run(args) -> int:
                         "'repc-companion[plot]'") from None
     except OSError as exc:
         raise UserError(f"--out {args.out!r}: {exc.strerror or exc}") from None
+    if res["unfinished"]:
+        print(f"warning: {res['unfinished']}", file=sys.stderr)
     print(f"report written to {res['summary']} ({len(res['plots'])} plots)", file=sys.stdout)
     return 0

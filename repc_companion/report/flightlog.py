@@ -36,6 +36,7 @@ class Flight:
     plant_events: list[dict] = field(default_factory=list)    # plant {"t_s", "text"}
     truth_topic: str | None = None
     config: dict | None = None                                # daemon settings (metadata)
+    unfinished: str = ""    # the file was not finished by its writer (crash): what was read
     vel_max_m_s: np.ndarray | None = None
     vel_max_source: str = "unknown"
 
@@ -52,19 +53,17 @@ class Flight:
         return None
 
 
-def _read(path: str) -> tuple[dict[str, list[dict]], dict[str, dict[str, str]]]:
-    from mcap.reader import make_reader
+def _read(path: str) -> tuple[dict[str, list[dict]], dict[str, dict[str, str]], str]:
+    """Channels, metadata and, for a file its writer never finished, the line saying so."""
+    from repc_companion.telemetry.mcap_log import LogFile
 
+    log = LogFile(path)
     channels: dict[str, list[dict]] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.message_encoding != "json":
-                continue
-            channels.setdefault(channel.topic, []).append(json.loads(message.data))
-        f.seek(0)
-        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-    return channels, meta
+    for _schema, channel, message in log.messages():
+        if channel.message_encoding != "json":
+            continue
+        channels.setdefault(channel.topic, []).append(json.loads(message.data))
+    return channels, log.metadata, log.describe()
 
 
 def load_flight(path, vel_max_m_s=None) -> Flight:
@@ -75,11 +74,11 @@ def load_flight(path, vel_max_m_s=None) -> Flight:
     if not os.path.isfile(path):
         raise LogError(f"{path}: not a file")
     try:
-        channels, meta = _read(path)
+        channels, meta, unfinished = _read(path)
     except Exception as exc:  # InvalidMagic, EndOfFile, decompression, bad JSON, ...
         why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise LogError(f"{path}: not a readable MCAP flight log ({why})") from None
-    fl = Flight(path=path)
+    fl = Flight(path=path, unfinished=unfinished)
     for topic, msgs in channels.items():
         parts = topic.split("/")
         if len(parts) != 3 or parts[0] != "repc":

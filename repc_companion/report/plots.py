@@ -204,7 +204,7 @@ def plot_database(fl, path) -> None:
     ax[0].legend(fontsize=8)
     ax[0].grid(alpha=0.3)
     tc = _t(fl.control)
-    hit = np.array([bool(m.get("hit")) for m in fl.control])
+    hit = np.array([bool(m.get("hit")) for m in fl.control], dtype=bool)
     ax[1].plot(tc, np.cumsum(hit), color="tab:green", label="hits")
     ax[1].plot(tc, np.cumsum(~hit), color="tab:red", label="misses")
     ax[1].set_ylabel("cumulative cycles")

@@ -27,6 +27,7 @@ from repc_companion.link.state_source import StateSource
 from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.dbstore import DatabaseStore
 from repc_companion.service.gcpacer import GcPacer
+from repc_companion.service.logfiles import LogPathError, prepare_log_path
 from repc_companion.service.noise_events import NoiseSourceEvents
 from repc_companion.service.notify import Notifier
 from repc_companion.service.quiet import QuietWindow
@@ -428,17 +429,34 @@ class CompanionApp:
         self._cycles_here = 0
         return outcome
 
+    def _open_flight_log(self) -> str:
+        """The flight log at ``log.path``, an earlier one moved aside first (never
+        overwritten); returns the event text for that ("" when there was none). Raises
+        :class:`LogPathError` naming the path."""
+        lg = self.s.log
+        moved, deleted = prepare_log_path(lg.path, lg.keep)
+        try:
+            self.flog = FlightLog(lg.path, self.s.vehicle.id, flush_period_s=lg.flush_period_s,
+                                  fsync_period_s=lg.fsync_period_s)
+        except OSError as exc:
+            raise LogPathError(f"log.path {lg.path!r}: {exc.strerror or exc}") from None
+        self.flog.gate = self.quiet
+        if moved is None:
+            return ""
+        gone = (f"; deleted the {len(deleted)} oldest (log.keep {lg.keep})" if deleted
+                else "")
+        return f"the earlier flight log {lg.path} was moved to {moved}{gone}"
+
     # ------------------------------------------------------------------ run
     async def run(self, stop: asyncio.Event) -> int:
         s = self.s
         _n, msg = self.store.load_into(self.ctrl.db) if s.persistence.load else (0, "not loaded")
+        log_note = self._open_flight_log() if s.log.path else ""
         self.pub = TelemetryPublisher(s.telemetry)
         self.pub.gate = self.quiet
-        if s.log.path:
-            Path(s.log.path).parent.mkdir(parents=True, exist_ok=True)
-            self.flog = FlightLog(s.log.path, s.vehicle.id)
-            self.flog.gate = self.quiet
         self._event(0.0, "startup", msg)
+        if log_note:
+            self._event(0.0, "log_rotated", log_note)
         self.conn = MavlinkConnection(s.link.url, s.link.source_system,
                                       source_component=s.link.source_component,
                                       signing_key_path=s.link.signing_key,

@@ -8,7 +8,6 @@ snapshot taken between cycles, periodically and at shutdown.
 
 from __future__ import annotations
 
-import datetime as _dt
 import threading
 from pathlib import Path
 
@@ -18,6 +17,8 @@ from repc_companion.control.persistence import (
     load_database,
     save_database,
 )
+
+from .logfiles import unused_path, utc_stamp
 
 
 class DatabaseStore:
@@ -41,12 +42,8 @@ class DatabaseStore:
             return 0, f"{exc}; moved it to {aside} and started empty"
 
     def _move_aside(self) -> Path:
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        aside = self.path.with_name(f"{self.path.name}.rejected-{stamp}")
-        k = 1
-        while aside.exists():
-            aside = self.path.with_name(f"{self.path.name}.rejected-{stamp}-{k}")
-            k += 1
+        stamp = utc_stamp()
+        aside = unused_path(lambda k: self.path.with_name(f"{self.path.name}.rejected-{stamp}{k}"))
         self.path.rename(aside)
         return aside
 

@@ -24,9 +24,12 @@ def run(args) -> int:
     except ConfigError as exc:
         raise UserError(str(exc)) from None
     from repc_companion.service.app import run_daemon
+    from repc_companion.service.logfiles import LogPathError
 
     try:
         rc = run_daemon(settings, summary_path=args.summary)
+    except LogPathError as exc:   # e.g. /var/log/repc-companion not writable
+        raise UserError(str(exc)) from None
     except OSError as exc:   # e.g. the serial device or UDP port is not available
         raise UserError(f"link {settings.link.url}: {exc}") from None
     except ModuleNotFoundError as exc:   # pymavlink opens serial ports with pyserial

@@ -4,9 +4,15 @@
 same repc.v1 payloads as Zenoh) from a background thread fed by a bounded queue (oldest
 dropped and counted when full), so the loop never waits on the disk. Each message's
 ``log_time`` is the payload's ``t_s`` in nanoseconds (the daemon's clock; simulated time in
-lockstep SITL), falling back to wall-clock time when there is none. :func:`read_channels`
-reads a log back; :func:`merge_logs` merges other MCAP files (e.g. the plant's
-``repc/<vehicle_id>/truth``, on the same time base) into one log ordered by log time.
+lockstep SITL), falling back to wall-clock time when there is none.
+
+A crash must not take the flight's log with it (a power loss or a SIGKILL is when the log
+is needed most). The writer closes its chunk and hands it to the kernel at least every
+``flush_period_s`` and fsyncs every ``fsync_period_s``, so a crash loses at most that much;
+:class:`LogFile` reads a file the writer never finished (no summary, a torn last record)
+record by record up to the last complete chunk, and says that it was cut short.
+:func:`read_channels` reads a log back; :func:`merge_logs` merges other MCAP files (e.g. the
+plant's ``repc/<vehicle_id>/truth``, on the same time base) into one log ordered by log time.
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 
 from mcap.reader import make_reader
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from .drain import drain
@@ -49,12 +57,26 @@ class FlightLog:
     queue_size : int
         Bound of the write queue.
     compression : "zstd", "lz4" or "none"
+    flush_period_s : float
+        The open chunk is closed and written to the file at least this often (s) while
+        messages come: what a crash of the process can lose.
+    fsync_period_s : float
+        The file is fsynced at least this often (s; 0: at every flush): what a power loss
+        can lose. Both happen on the writer thread.
     start : bool
         Start the writer thread now (default); otherwise :meth:`start` (tests).
     """
 
     def __init__(self, path, vehicle_id: str = "vehicle1", *, queue_size: int = 8192,
-                 compression: str = "zstd", start: bool = True):
+                 compression: str = "zstd", flush_period_s: float = 1.0,
+                 fsync_period_s: float = 5.0, start: bool = True):
+        for name, v in (("flush_period_s", flush_period_s), ("fsync_period_s", fsync_period_s)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"FlightLog {name}: must be a finite number >= 0, got {v!r}")
+        self.flush_period_s = float(flush_period_s)
+        self.fsync_period_s = float(fsync_period_s)
+        self.flushes = 0
+        self.fsyncs = 0
         self.path = os.fspath(path)
         self.keys = vehicle_keys(vehicle_id)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -151,14 +173,25 @@ class FlightLog:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
+        t_flush = t_sync = time.monotonic()
+        unflushed = unsynced = False
         try:
             while True:
-                self._wake.wait(0.5)
+                self._wake.wait(min(0.5, self.flush_period_s or 0.5))
                 self._wake.clear()
+                n = self.written
                 self._flush()
                 if self._stop:
                     self._flush()
                     break
+                unflushed = unflushed or self.written != n
+                now = time.monotonic()
+                if unflushed and now - t_flush >= self.flush_period_s:
+                    self._checkpoint(sync=False)
+                    t_flush, unflushed, unsynced = now, False, True
+                if unsynced and now - t_sync >= self.fsync_period_s:
+                    self._checkpoint(sync=True)
+                    t_sync, unsynced = now, False
         finally:
             try:
                 self._writer.finish()
@@ -166,6 +199,19 @@ class FlightLog:
                 self.errors += 1
                 self.last_error = f"finish: {e!r}"
             self._fh.close()
+
+    def _checkpoint(self, sync: bool) -> None:
+        """Close the open chunk and write it out (``sync``: fsync the file instead)."""
+        try:
+            if sync:
+                os.fsync(self._fh.fileno())
+                self.fsyncs += 1
+            else:
+                self._writer.flush()
+                self.flushes += 1
+        except Exception as e:  # a full or failing disk: counted, the flight goes on
+            self.errors += 1
+            self.last_error = f"{'fsync' if sync else 'flush'}: {e!r}"
 
     def _flush(self) -> None:
         for topic, payload in drain(self._queue, self._lock, self):
@@ -181,32 +227,119 @@ class FlightLog:
                 self.last_error = f"write {topic}: {e!r}"
 
 
+class LogFile:
+    """An MCAP file opened for reading, finished or not.
+
+    A finished file (its summary readable) is read through its index, streamed. One the
+    writer never finished (a crash, a power loss: no summary, a torn last record) is read
+    record by record, with chunk CRCs checked, up to the first incomplete or corrupt record;
+    what was read is kept (in log-time order) and :attr:`truncated` is True, :attr:`stop`
+    says what ended the read. Opening raises what ``open`` raises (a missing file) and
+    :class:`mcap.exceptions.McapError` / ``ValueError`` for a file that is no MCAP at all.
+
+    Attributes
+    ----------
+    truncated : bool
+        The file has no footer: its writer did not finish it.
+    stop : str
+        Why the record-by-record read ended ("" when it reached the end of a finished file).
+    metadata : dict
+        The metadata records, ``{name: {key: value}}`` (later names win).
+    """
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self.truncated = False
+        self.stop = ""
+        self._recovered: list[tuple] | None = None
+        with open(self.path, "rb") as f:
+            try:
+                reader = make_reader(f)
+                finished = reader.get_summary() is not None
+                self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            except Exception:
+                finished = False
+            if not finished:
+                f.seek(0)
+                self._read_records(f)
+
+    def _read_records(self, f) -> None:
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        messages: list[tuple] = []
+        self.metadata = {}
+        footer = False
+        try:
+            for rec in StreamReader(f, validate_crcs=True,
+                                    record_size_limit=1 << 30).records:
+                if isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is not None:
+                        messages.append((schemas.get(ch.schema_id), ch, rec))
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    self.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Footer):
+                    footer = True
+        except Exception as e:  # EndOfFile, a CRC or decompression error: the torn end
+            why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            if not messages and not channels:
+                raise ValueError(f"no MCAP records ({why})") from None
+            self.stop = why
+        self.truncated = not footer
+        messages.sort(key=lambda m: m[2].log_time)   # stable: file order among equal times
+        self._recovered = messages
+
+    @property
+    def recovered_messages(self) -> int | None:
+        """Messages read from an unfinished file (None: the file is finished)."""
+        return None if self._recovered is None else len(self._recovered)
+
+    def messages(self, topics: Iterable[str] | None = None):
+        """(schema, channel, message) of ``topics`` (all when None) in log-time order."""
+        sel = list(topics) if topics is not None else None
+        if self._recovered is not None:
+            return iter([m for m in self._recovered if sel is None or m[1].topic in sel])
+        return self._stream(sel)
+
+    def _stream(self, sel):
+        with open(self.path, "rb") as f:
+            yield from make_reader(f).iter_messages(topics=sel, log_time_order=True)
+
+    def describe(self) -> str:
+        """One line for an unfinished file ("" for a finished one)."""
+        if not self.truncated:
+            return ""
+        n = self.recovered_messages or 0
+        last = self._recovered[-1][2].log_time * 1e-9 if self._recovered else None
+        upto = f", up to t = {last:.2f} s" if last is not None else ""
+        return (f"{self.path}: not finished by its writer (a crash or power loss?); "
+                f"{n} messages read{upto}" + (f" (stopped at {self.stop})" if self.stop else ""))
+
+
 def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[dict]]:
-    """All JSON messages of an MCAP file by topic, in log-time order."""
+    """All JSON messages of an MCAP file by topic, in log-time order (an unfinished file:
+    what :class:`LogFile` recovers)."""
     out: dict[str, list[dict]] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(
-                topics=list(topics) if topics is not None else None, log_time_order=True):
-            if channel.message_encoding != "json":
-                continue
-            out.setdefault(channel.topic, []).append(json.loads(message.data))
+    for _schema, channel, message in LogFile(path).messages(topics):
+        if channel.message_encoding != "json":
+            continue
+        out.setdefault(channel.topic, []).append(json.loads(message.data))
     return out
 
 
 def read_metadata(path) -> dict[str, dict[str, str]]:
     """The MCAP metadata records of a file, ``{name: {key: value}}`` (later names win)."""
-    with open(path, "rb") as f:
-        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    return LogFile(path).metadata
 
 
 def _iter_file(path, topics, rename: Mapping[str, str]):
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=topics,
-                                                             log_time_order=True):
-            topic = rename.get(channel.topic, channel.topic)
-            yield message.log_time, message.publish_time, schema, channel, topic, message.data
+    for schema, channel, message in LogFile(path).messages(topics):
+        topic = rename.get(channel.topic, channel.topic)
+        yield message.log_time, message.publish_time, schema, channel, topic, message.data
 
 
 def merge_logs(out_path, in_paths: Iterable, topics: Iterable[str] | None = None,

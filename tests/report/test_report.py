@@ -178,15 +178,41 @@ def test_bad_inputs_are_one_line_exit_2(flight, tmp_path, capsys):
     text.write_text("this is not an mcap file\n" * 20)
     err = _one_line_error(capsys, ["report", str(text), "--out", str(tmp_path / "o")])
     assert str(text) in err and "not a readable MCAP" in err
-    data = Path(flight["log"]).read_bytes()
-    cut = tmp_path / "truncated.mcap"
-    cut.write_bytes(data[: len(data) // 2])
+    cut = tmp_path / "header_only.mcap"
+    cut.write_bytes(Path(flight["log"]).read_bytes()[:40])   # a crash right after the start
     err = _one_line_error(capsys, ["report", str(cut), "--out", str(tmp_path / "o")])
-    assert str(cut) in err and "not a readable MCAP" in err
+    assert str(cut) in err and ("not a readable MCAP" in err or "no daemon state" in err)
     err = _one_line_error(capsys, ["report", str(flight["log"]), "--out", str(tmp_path / "o"),
                                    "--vel-max-m-s", "1,x"])
     assert "--vel-max-m-s" in err and "'1,x'" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_log_cut_short_by_a_crash_gets_a_report_of_what_was_written(flight, tmp_path,
+                                                                       capsys):
+    """The daemon's own log (flushed every second), cut in the middle as a power loss would:
+    the report covers the part written, says so, and its messages are the flight's first."""
+    work = next(p for p in sorted(flight["root"].glob("work*")) if (p / "daemon.mcap").exists())
+    whole = read_channels(work / "daemon.mcap")
+    data = (work / "daemon.mcap").read_bytes()
+    cut = tmp_path / "crashed.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "rep"
+    capsys.readouterr()
+    assert cli_main(["report", str(cut), "--out", str(out), "--vel-max-m-s", "2,2,2"]) == 0
+    err = capsys.readouterr().err
+    assert "not finished by its writer" in err and str(cut) in err
+    md = (out / "summary.md").read_text()
+    assert md.splitlines()[2].startswith("**The log was cut short:**")
+    got = json.loads((out / "metrics.json").read_text())
+    assert "messages read" in got["unfinished"]
+    part = read_channels(cut)
+    key = f"repc/{VEHICLE}/control"
+    n = len(part[key])
+    assert 0.2 * len(whole[key]) < n < len(whole[key])
+    assert part[key] == whole[key][:n]
+    for name in PLOTS:
+        assert (out / name).stat().st_size > 8000, name
 
 
 def test_missing_matplotlib_is_one_line_naming_the_extra(flight, tmp_path, capsys,

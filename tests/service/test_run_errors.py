@@ -12,8 +12,8 @@ import yaml
 from repc_companion.telemetry.mcap_log import read_channels
 
 
-def _run(tmp_path, link_url):
-    cfg = {"link": {"url": link_url}, "log": {"path": str(tmp_path / "f.mcap")},
+def _run(tmp_path, link_url, log_path=None):
+    cfg = {"link": {"url": link_url}, "log": {"path": str(log_path or tmp_path / "f.mcap")},
            "persistence": {"state_dir": str(tmp_path / "state")},
            "telemetry": {"listen_endpoints": ["tcp/127.0.0.1:0"]}}
     path = tmp_path / "c.yaml"
@@ -50,3 +50,13 @@ def test_udp_port_in_use_is_one_clear_line(tmp_path):
     assert last.startswith(f"repc-companion run: link udpin:127.0.0.1:{port}:"), last
     assert "Traceback" not in r.stderr
     _check_log(tmp_path)
+
+
+def test_unusable_log_path_is_one_clear_line_naming_it(tmp_path):
+    blocker = tmp_path / "logs"
+    blocker.write_text("a file where the log directory should be")
+    r = _run(tmp_path, "udpin:127.0.0.1:0", log_path=blocker / "f.mcap")
+    assert r.returncode == 2, r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"repc-companion run: log.path '{blocker / 'f.mcap'}': "), last
+    assert "Traceback" not in r.stderr and "link" not in last
