@@ -9,19 +9,23 @@ import math
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.stats import chi2, norm
+from scipy.special import gammaincinv, ndtri
 
 from repc_companion.control import kernels
+
+# The quantiles are scipy.stats' own arithmetic (chi2._ppf, norm._ppf), bit for bit, without
+# importing scipy.stats: that import alone costs ~1.6 s of the daemon's start-up, which is
+# also how soon a restarted daemon is back (tests/control/test_tube.py compares them).
 
 
 def chi2_quantile(alpha: float, dof: int) -> float:
     """chi2.ppf(1 - alpha, dof): the ellipsoid level of eqs. 7-8."""
-    return float(chi2.ppf(1.0 - alpha, dof))
+    return float(2 * gammaincinv(dof / 2, 1.0 - alpha))
 
 
 def normal_quantile(alpha: float) -> float:
     """Phi^-1(1 - alpha): the per-row quantile of the `marginal` tightening."""
-    return float(norm.ppf(1.0 - alpha))
+    return float(ndtri(1.0 - alpha))
 
 
 def propagate_belief(a, b, gains, sigma0, w, c, v):

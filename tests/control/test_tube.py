@@ -374,3 +374,23 @@ def test_box_with_a_numerically_singular_innovation_gives_infinite_bounds(impl, 
     assert not fast
     np.testing.assert_allclose(dx[0], np.sqrt(9.0 * np.diag(s0)))
     assert np.isinf(dx[1:]).all() and np.isinf(du).all()
+
+
+@settings(max_examples=300, deadline=None)
+@given(alpha=st.floats(1e-9, 0.5), dof=st.integers(1, 40))
+def test_quantiles_are_scipy_stats_bit_for_bit(alpha, dof):
+    """tube.py computes the quantiles without importing scipy.stats (its start-up cost); the
+    numbers must be the very ones scipy.stats gives."""
+    assert chi2_quantile(alpha, dof) == float(chi2.ppf(1.0 - alpha, dof))
+    assert normal_quantile(alpha) == float(norm.ppf(1.0 - alpha))
+
+
+def test_the_daemon_does_not_import_scipy_stats():
+    import subprocess
+    import sys
+    code = ("import sys, repc_companion.service.app, repc_companion.service.run_command; "
+            "print('scipy.stats' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
