@@ -235,7 +235,7 @@ class LogFile:
     record by record, with chunk CRCs checked, up to the first incomplete or corrupt record;
     what was read is kept (in log-time order) and :attr:`truncated` is True, :attr:`stop`
     says what ended the read. Opening raises what ``open`` raises (a missing file) and
-    :class:`mcap.exceptions.McapError` / ``ValueError`` for a file that is no MCAP at all.
+    ``ValueError`` for a file without a single MCAP record (not an MCAP file at all).
 
     Attributes
     ----------
