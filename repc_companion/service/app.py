@@ -32,6 +32,7 @@ from repc_companion.service.noise_events import NoiseSourceEvents
 from repc_companion.service.notify import Notifier
 from repc_companion.service.quiet import QuietWindow
 from repc_companion.service.stats import Ring
+from repc_companion.service.storage_events import FailureReports
 from repc_companion.service.supervisor import Command, State
 from repc_companion.service.worker import SolveWorker
 from repc_companion.telemetry import schema
@@ -96,6 +97,9 @@ class CompanionApp:
         self._hb_t_ap = None   # autopilot-clock time of the last heartbeat (heartbeat_clock)
         self._events_out = 0
         self._degraded_reported = False
+        self._db_failures = FailureReports("database_save_failed",
+                                           f"experience database {self.store.path}")
+        self._log_failures: FailureReports | None = None     # with the flight log
         self._flavour_reported = False
         self._db_rev = -1
         self._last_save = time.monotonic()
@@ -333,6 +337,11 @@ class CompanionApp:
             self._degraded_reported = True
             self._event(now, "telemetry_degraded", f"telemetry degraded: {self.pub.error}",
                         "warning", {"mode": self.s.telemetry.mode})
+        self._report_failure(now, self._db_failures, self.store.save_failures,
+                             self.store.last_error)
+        if self._log_failures is not None:
+            self._report_failure(now, self._log_failures, self.flog.errors,
+                                 self.flog.last_error)
         if out.state is not None:
             st = schema.state_message(now, cov_source=self.source.cov_source, **out.state)
             self.pub.publish_state(st)
@@ -361,6 +370,12 @@ class CompanionApp:
         if time.monotonic() - self._last_save > self.s.persistence.save_period_s:
             self._last_save = time.monotonic()
             self.store.save_async(self.ctrl.db.to_dict())
+
+    def _report_failure(self, now: float, reports: FailureReports, count: int,
+                        last_error: str) -> None:
+        ev = reports.update(now, count, last_error)
+        if ev is not None:
+            self._event(now, ev.kind, ev.message, ev.severity, ev.data)
 
     def _db_messages(self, now: float) -> tuple[dict, dict]:
         """The ``db`` message and the ``db/snapshot`` reply, from one pass over the table."""
@@ -441,6 +456,7 @@ class CompanionApp:
         except OSError as exc:
             raise LogPathError(f"log.path {lg.path!r}: {exc.strerror or exc}") from None
         self.flog.gate = self.quiet
+        self._log_failures = FailureReports("log_error", f"flight log {lg.path}")
         if moved is None:
             return ""
         gone = (f"; deleted the {len(deleted)} oldest (log.keep {lg.keep})" if deleted
@@ -556,9 +572,15 @@ class CompanionApp:
             self._event(self._t_ap, "shutdown", "stopping: neutral setpoint sent, vehicle "
                         f"handed back ({self.s.supervisor.handback_mode})", "warning")
         self.worker.close()
+        failures = self.store.save_failures
         self.store.save_now(self.ctrl.db.to_dict())
-        self._event(self._t_ap, "shutdown", f"saved {len(self.ctrl.db)} experience entries to "
-                    f"{self.store.path}")
+        if self.store.save_failures > failures:
+            self._event(self._t_ap, "database_save_failed", f"could not save the "
+                        f"{len(self.ctrl.db)} experience entries: {self.store.last_error}",
+                        "error", {"failures": self.store.save_failures})
+        else:
+            self._event(self._t_ap, "shutdown", f"saved {len(self.ctrl.db)} experience "
+                        f"entries to {self.store.path}")
         summary = self.summary()
         if self.summary_path:
             Path(self.summary_path).write_text(json.dumps(summary, indent=1))

@@ -26,7 +26,8 @@ class DatabaseStore:
         self.path = Path(path)
         self.signature = signature
         self.saves = 0
-        self.errors: list[str] = []
+        self.save_failures = 0      # counted, not listed: a failing disk fails every save
+        self.last_error = ""
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
 
@@ -70,7 +71,8 @@ class DatabaseStore:
                 save_database(self.path, _Snapshot(snapshot), self.signature)
                 self.saves += 1
             except OSError as exc:
-                self.errors.append(f"saving {self.path}: {exc}")
+                self.last_error = f"saving {self.path}: {exc.strerror or exc}"
+                self.save_failures += 1
 
 
 class _Snapshot:

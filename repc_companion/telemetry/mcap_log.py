@@ -198,7 +198,11 @@ class FlightLog:
             except Exception as e:
                 self.errors += 1
                 self.last_error = f"finish: {e!r}"
-            self._fh.close()
+            try:
+                self._fh.close()
+            except OSError as e:  # what was buffered could not be written (a full disk)
+                self.errors += 1
+                self.last_error = f"close: {e!r}"
 
     def _checkpoint(self, sync: bool) -> None:
         """Close the open chunk and write it out (``sync``: fsync the file instead)."""
