@@ -90,6 +90,8 @@ supervisor:
   # Hand-back: "land" sends MAV_CMD_NAV_LAND (Copter switches to LAND); "hold" sends
   # DO_SET_MODE ALT_HOLD (2): LOITER needs a position source a GPS-denied vehicle may lack.
   handback_mode: land
+  tracking_error_max_m: 3.0    # estimate this far from the reference for
+  tracking_lost_s: 1.0         # this long: hand back (tracking_lost); inf: off
   heartbeat_timeout_s: 3.0
   # Preflight: GUID_OPTIONS is read after discovery (PARAM_REQUEST_READ, 1 + param_retries tries
   # param_timeout_s apart); without bit 3 (8) the daemon refuses to fly (thrust would be read as

@@ -57,6 +57,8 @@ supervisor:
   state_timeout_s: 0.2
   stale_hold_s: 1.0            # hand-back requested <= 1.2 s (+ one cycle) after state loss
   handback_mode: land          # or hold (AUTO.LOITER)
+  tracking_error_max_m: 3.0    # estimate this far from the reference for
+  tracking_lost_s: 1.0         # this long: hand back (tracking_lost); inf: off
   heartbeat_timeout_s: 3.0
   param_check: require         # COM_OF_LOSS_T read and reported before OFFBOARD (warn if > 1 s)
 telemetry:

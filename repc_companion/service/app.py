@@ -613,6 +613,7 @@ class CompanionApp:
                 "quiet_window": ({"helper_waits": self.quiet.waits,
                                   "helper_timeouts": self.quiet.timeouts}
                                  if self.quiet is not None else None),
+                "tracking_error_max_m": round(self.cycle.tracking_error_max_m, 4),
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
                 "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,

@@ -42,7 +42,8 @@ _BAD = {Status.BAD_ESTIMATE, Status.SOLVER_FAILED}
 # controller holds the mission's end point until the autopilot's LAND takes over, and the
 # heartbeat that shows it (1 Hz) can come a second later: learning then would read the
 # autopilot's descent as a disturbance (a 2 g compensation had built up in the fan field).
-_LEARNING_STATES = frozenset({State.TAKEOFF, State.MISSION})
+_TRACKING_STATES = frozenset({State.TAKEOFF, State.MISSION})
+_LEARNING_STATES = _TRACKING_STATES        # the learners learn while the mission is flown
 
 
 @dataclass(slots=True)
@@ -365,7 +366,7 @@ class ControlCycle:
             covariance_valid=bool(cov_ok), reset_counter=None if odom is None else
             int(odom.reset_counter), controller_status=ctrl_status,
             takeoff_complete=takeoff_done, mission_finished=finished,
-            acked=inp.acked, rejected=inp.rejected)
+            acked=inp.acked, rejected=inp.rejected, tracking_error_m=self.tracking_error_m)
         prev_state = self.sup.state
         dec = self.sup.update(now_s, sin)
         self.state = dec.state
@@ -429,6 +430,11 @@ class ControlCycle:
         return out
 
     _mission_t_hint = None
+    #: The last controller cycle's distance (m) of the estimate from the reference position
+    #: in TAKEOFF / MISSION (None otherwise), for the supervisor's tracking failsafe at the
+    #: next cycle (computed after the send), and its largest value in this flight.
+    tracking_error_m: float | None = None
+    tracking_error_max_m: float = 0.0
     #: Where this cycle's V came from: "vo" (the position source's own report) or
     #: "autopilot" (the autopilot's covariance / quality rules).
     noise_source = "autopilot"
@@ -457,6 +463,15 @@ class ControlCycle:
             out.lap = (-1 if mt is None or mt < self.takeoff_s
                        else int(self.base_mission.lap_index(mt - self.takeoff_s)))
             out.tube = {"delta_x": result.delta_x[:, :6], "delta_u": result.delta_u}
+            if dec.state in _TRACKING_STATES and odom is not None:
+                e = math.dist(x[:3].tolist(), ref[0, :3].tolist())
+                self.tracking_error_m = e
+                if e > self.tracking_error_max_m:
+                    self.tracking_error_max_m = e
+            else:
+                self.tracking_error_m = None
+        else:
+            self.tracking_error_m = None
         if odom is not None:
             d = np.diag(cov)[:6]
             out.state = {"pos_ned_m": x[:3], "vel_ned_m_s": x[3:6],

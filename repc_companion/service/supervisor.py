@@ -36,6 +36,11 @@ Failsafes (every transition publishes exactly one :class:`Event` with ``to_state
   one event per onset, at most one per ``warning_interval_s``.
 * estimator reset (``reset_counter`` changed) -> ``reanchor_reference`` and ``reset_learners``
   for that one cycle + event.
+* tracking lost: in TAKEOFF/MISSION the estimate farther than ``tracking_error_max_m`` from
+  the reference position for ``tracking_lost_s`` -> HANDBACK ("tracking_lost"). A controller
+  that cannot follow its reference (a wrong thrust model or hover throttle, a frame mix-up, a
+  runaway learner) is handed to the autopilot before it flies away; the estimate, not the
+  truth, is what the companion has, so a drifting estimator is the autopilot's failsafe.
 
 STOPPED means "not commanding" (pilot/autopilot in charge, heartbeat lost, hand-back done,
 mission complete, flight refused); it becomes the terminal DONE once the vehicle is seen landed
@@ -218,7 +223,7 @@ def judge_params(autopilot: str, values: dict) -> ParamVerdict:
 PX4_MIN_PRESTREAM_S = 1.0
 
 
-_INF_ALLOWED = frozenset({"stopped_terminal_s"})
+_INF_ALLOWED = frozenset({"stopped_terminal_s", "tracking_error_max_m"})
 
 
 @dataclass(frozen=True)
@@ -249,6 +254,10 @@ class SupervisorSettings:
     # STOPPED for this long (supervisor clock) is terminal (``Supervisor.terminal``): with
     # loop.exit_when_done the daemon exits. inf: never (a vehicle's daemon stays up).
     stopped_terminal_s: float = math.inf
+    # Tracking failsafe (module docstring): the estimate this far (m) from the reference
+    # position for this long (s) hands the vehicle back. inf: off.
+    tracking_error_max_m: float = 3.0
+    tracking_lost_s: float = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -337,6 +346,7 @@ class SupervisorInputs:
     mission_finished: bool = False
     acked: frozenset[Command] = frozenset()
     rejected: frozenset[Command] = frozenset()
+    tracking_error_m: float | None = None
 
 
 @dataclass(slots=True)
@@ -409,6 +419,7 @@ class _Memory:
     cov_reported: bool = False
     last_cov_event_s: float = -math.inf
     landed_armed_since_s: float | None = None
+    diverged_since_s: float | None = None   # tracking error above its limit since
     param_verdict: ParamVerdict | None = None
     param_reported: bool = False
     refused: bool = False  # the flight was refused (parameter check): STOPPED never becomes DONE
@@ -656,7 +667,28 @@ class Supervisor:
                 Severity.WARNING,
                 f"pilot took over: autopilot left {mode} in {st.name}; stopped commanding",
             )
+        if st in _TRACKING and state_ok:
+            lost = self._tracking_lost(now_s, inp.tracking_error_m)
+            if lost is not None:
+                return lost
         return self._from[st](now_s, inp, hb_ok, state_ok, elapsed)
+
+    def _tracking_lost(self, now_s: float, error_m: float | None) -> _Transition | None:
+        """The tracking failsafe: HANDBACK once the error has stayed above its limit for
+        ``tracking_lost_s`` (None, non-finite or within the limit: the timer restarts)."""
+        s, m = self.settings, self._m
+        if error_m is None or not math.isfinite(error_m) or error_m <= s.tracking_error_max_m:
+            m.diverged_since_s = None
+            return None
+        if m.diverged_since_s is None:
+            m.diverged_since_s = now_s
+        if now_s - m.diverged_since_s < s.tracking_lost_s:
+            return None
+        return self._to_handback(
+            "tracking_lost",
+            f"tracking lost: the estimate is {error_m:.2f} m from the reference (limit "
+            f"{s.tracking_error_max_m:g} m) for {now_s - m.diverged_since_s:.2f} s in "
+            f"{self._state.name}")
 
     def _from_idle(self, now_s, inp, hb_ok, state_ok, elapsed) -> _Transition | None:
         s, v = self.settings, self._m.param_verdict
@@ -822,6 +854,8 @@ class Supervisor:
             m.stop_reason = f"{step.kind}: {step.message}"
         m.acked.clear()
         m.landed_armed_since_s = None
+        if step.to not in _TRACKING:       # TAKEOFF -> MISSION keeps a divergence running
+            m.diverged_since_s = None
         if step.to is State.TAKEOFF and previous is State.ARMING:
             m.mission_start_s = now_s
             m.bad_cycles, m.degraded = 0, False

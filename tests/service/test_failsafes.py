@@ -254,3 +254,25 @@ def test_autopilot_of_the_other_flavour_is_never_commanded(tmp_path):
     assert rc == 0
     ev = [e for e in d.events() if e["kind"] == "autopilot_mismatch"]
     assert len(ev) == 1 and "'px4'" in ev[0]["message"], kinds(d.events())
+
+
+def test_a_vehicle_that_does_not_follow_is_handed_back(tmp_path):
+    """The fake vehicle stays on the ground while the take-off reference climbs (as a wrong
+    hover throttle or a dead motor would leave it): once the estimate is farther than
+    supervisor.tracking_error_max_m from the reference for tracking_lost_s, LAND is asked."""
+    sup = {"tracking_error_max_m": 0.4, "tracking_lost_s": 0.3, "handback_mode": "land"}
+    with airborne(tmp_path, {"supervisor": sup}, settle_s=0.0) as (ap, d):
+        land = ap.wait(lambda: ap.commands(MAV_CMD_NAV_LAND), 10.0)
+        assert land, d.output()[-2000:]
+        assert d.alive()
+    ev = d.events()
+    lost = [e for e in ev if e["kind"] == "tracking_lost"]
+    assert len(lost) == 1 and lost[0]["severity"] == "critical", [e["kind"] for e in ev]
+    assert "m from the reference (limit 0.4 m)" in lost[0]["message"]
+    assert "TAKEOFF" in lost[0]["message"] and "handing back (land)" in lost[0]["message"]
+    # The error that tripped it is what the log shows: reference 0.4 m or more above the
+    # vehicle (which never left z = 0) for 0.3 s before the request.
+    ctl = [m for m in d.channel("control") if m["mode"] == "takeoff"]
+    above = [m["t_s"] for m in ctl if -m["setpoint_pos_ned_m"][2] > 0.4]
+    assert above and lost[0]["t_s"] - above[0] == pytest.approx(0.3, abs=0.05)
+    assert d.summary()["tracking_error_max_m"] > 0.4

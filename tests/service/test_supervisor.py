@@ -727,3 +727,71 @@ def test_wiring_with_a_real_mission():
     assert lap_seen == {0, 1}
     assert [e.kind for e in f.events()].count("estimator_reset") == 1
     assert f.log[-1][1].events[-1].kind == "mission_complete"
+
+
+# -- tracking failsafe ----------------------------------------------------------------------------
+def test_tracking_lost_for_long_enough_hands_back():
+    f = in_mission(tracking_error_max_m=1.0, tracking_lost_s=0.5, handback_mode="land")
+    t0 = f.t
+    d = f.until(State.HANDBACK, limit_s=2.0, tracking_error_m=1.2)
+    assert f.t - t0 == pytest.approx(0.5 + DT, abs=1.5 * DT)   # not before; the clock runs
+    #                                                             from the first cycle above it
+    ev = d.events[-1]
+    assert ev.kind == "tracking_lost" and ev.severity.value == "critical"
+    assert "1.20 m from the reference (limit 1 m)" in ev.message and "handing back (land)" \
+        in ev.message and "MISSION" in ev.message
+    assert d.command is Command.LAND and d.setpoint is Setpoint.HOVER_LEVEL
+    assert_one_event_per_transition(f)
+
+
+@pytest.mark.parametrize("dip", [0.8, None, float("nan")])
+def test_tracking_timer_restarts_when_the_error_comes_back_or_is_unknown(dip):
+    f = in_mission(tracking_error_max_m=1.0, tracking_lost_s=0.5)
+    for _ in range(5):               # 0.4 s above the limit, then one cycle without
+        f.run(0.4, tracking_error_m=1.5)
+        f.step(tracking_error_m=dip)
+    assert f.sup.state is State.MISSION and not commands(f, Command.HOLD)
+    f.until(State.HANDBACK, limit_s=1.0, tracking_error_m=1.5)
+
+
+def test_tracking_divergence_runs_on_from_takeoff_into_the_mission():
+    f = flight(tracking_error_max_m=1.0, tracking_lost_s=0.5)
+    f.until(State.TAKEOFF)
+    while f.sup.state is State.TAKEOFF:
+        f.step(tracking_error_m=0.2)
+    assert f.sup.state is State.MISSION
+    # above the limit from 0.3 s before the mission starts: handed back 0.2 s into it
+    f2 = flight(tracking_error_max_m=1.0, tracking_lost_s=0.5)
+    f2.until(State.TAKEOFF)
+    t_mission = None
+    while f2.sup.state is not State.HANDBACK and f2.t < 30:
+        left = TAKEOFF_S - (f2.last.mission_t_s or 0.0)
+        d = f2.step(tracking_error_m=1.5 if left <= 0.3 + 1e-9 else 0.2)
+        if d.state is State.MISSION and t_mission is None:
+            t_mission = f2.t
+    assert t_mission is not None and f2.sup.state is State.HANDBACK
+    assert f2.t - t_mission == pytest.approx(0.2, abs=2.5 * DT)
+
+
+def test_tracking_is_not_judged_outside_takeoff_and_mission():
+    f = in_mission(tracking_error_max_m=1.0, tracking_lost_s=0.3, state_timeout_s=0.1,
+                   stale_hold_s=5.0, recover_s=0.1)
+    f.ap.state_stream = False
+    f.until(State.HOLD, tracking_error_m=0.1)
+    f.run(1.0, tracking_error_m=9.0)           # in HOLD: not judged (and the timer is reset)
+    assert f.sup.state is State.HOLD
+    f.ap.state_stream = True
+    f.until(State.MISSION, tracking_error_m=9.0)
+    t0 = f.t
+    f.until(State.HANDBACK, tracking_error_m=9.0)
+    assert f.t - t0 == pytest.approx(0.3 + DT, abs=1.5 * DT)   # a fresh timer after HOLD
+
+
+def test_tracking_failsafe_off_with_an_infinite_limit():
+    f = in_mission(tracking_error_max_m=float("inf"))
+    f.run(3.0, tracking_error_m=1e6)
+    assert f.sup.state in (State.MISSION, State.LANDING)
+    with pytest.raises(ValueError, match="tracking_lost_s: must be a finite number > 0"):
+        SupervisorSettings(tracking_lost_s=float("inf"))
+    with pytest.raises(ValueError, match="tracking_error_max_m: must be a number > 0"):
+        SupervisorSettings(tracking_error_max_m=0.0)
