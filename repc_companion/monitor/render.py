@@ -52,6 +52,16 @@ def _quality(q: int | None) -> str:
     return {-1: "failed/none", 0: "unknown"}.get(q, f"{q} %")
 
 
+def _tracking_error(st: MonitorState) -> float | None:
+    """Distance (m) of the estimate from the reference position (the supervisor's tracking
+    failsafe compares it with supervisor.tracking_error_max_m); None when either is unknown."""
+    pos = st.state.get("pos") if st.state else None
+    ref = st.control.get("ref_pos") if st.control else None
+    if not pos or not ref or not all(math.isfinite(v) for v in (*pos, *ref)):
+        return None
+    return math.dist(pos, ref)
+
+
 def _noise_from(st: MonitorState, s: dict) -> str:
     """Where V comes from: the cycle's source, with the message the position source sends
     when the newest ``noise_source`` event named it ("vo (VISION_POSITION_ESTIMATE)")."""
@@ -105,8 +115,10 @@ def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
         idx = "intermediate (-1)" if c["index"] < 0 else str(c["index"])
         L.append(f"control   index {idx}   {'hit' if c['hit'] else 'MISS'}   u NED "
                  f"{_v(c['u'], '+.2f')} m/s^2   thrust {_f(c['thrust'], '.3f')}")
+        L.append(f"reference pos NED {_v(c.get('ref_pos'))} m   vel "
+                 f"{_v(c.get('ref_vel'), '+.2f')} m/s   error {_f(_tracking_error(st), '.3f')} m")
     else:
-        L.append("control   -")
+        L += ["control   -", "reference -"]
     db, snap = st.db, st.snapshot
     shown = db or snap        # db is sent on change only: the start-up snapshot until then
     db_txt = (f"size {shown['size']} / {shown['capacity']}  rev {shown['revision']}"

@@ -117,6 +117,8 @@ def _control(m: dict) -> dict:
             "query_us": _num(m.get("query_us")), "cycle_us": _num(m.get("cycle_us")),
             "mode": str(m.get("mode", "")), "status": str(m.get("status", "")),
             "u": _vec(m.get("u_ned_m_s2"), 3), "thrust": _num(m.get("thrust_norm")),
+            "ref_pos": _vec(m.get("setpoint_pos_ned_m"), 3),
+            "ref_vel": _vec(m.get("setpoint_vel_ned_m_s"), 3),
             "lap": lap if isinstance(lap, int) and not isinstance(lap, bool) else None}
 
 

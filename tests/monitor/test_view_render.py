@@ -215,3 +215,17 @@ def test_noise_line_names_the_source_message_from_the_newest_noise_event():
     fold(late, ("sample", "state", b(state(5.0)), 5.0))
     assert _noise_line(late, 5.0).endswith("from vo (ODOMETRY)")
     assert late.malformed == 0 and st.malformed == 0
+
+
+def test_reference_line_shows_the_tracking_error_the_failsafe_judges():
+    st = flown(5)
+    text = "\n".join(render(st, 2.0, width=120))
+    assert "reference pos NED - - - m   vel - - - m/s   error - m" in text   # none sent here
+    m = schema.control_message(2.0, u_ned_m_s2=[0, 0, -9.8], controller_index=3, hit=True,
+                               query_us=40.0, cycle_us=900.0, mode="mission",
+                               setpoint_pos_ned_m=[1.3, -2.4, -1.5],
+                               setpoint_vel_ned_m_s=[0.0, 2.0, 0.0])
+    fold(st, ("sample", "control", b(m), 2.0))
+    line = next(x for x in render(st, 2.0, width=120) if x.startswith("reference")).rstrip()
+    assert line == ("reference pos NED +1.300 -2.400 -1.500 m   vel +0.00 +2.00 +0.00 m/s   "
+                    "error 0.500 m")                 # the state is at (1.0, -2.0, -1.5)
