@@ -13,6 +13,7 @@ what the daemon sent.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import select
 import socket
@@ -21,7 +22,7 @@ import time
 
 from repc_companion.link._mav import mavlink
 
-from ._daemon import wait_until
+from ._daemon import Daemon, wait_until
 
 OFFBOARD = 6 << 16
 AUTO_LOITER = 4 << 16 | 3 << 24
@@ -236,3 +237,24 @@ class FakePX4:
                 next_odom = now
             wake = min(next_hb, next_odom if not self.lockstep else now + 0.002)
             self._receive(min(0.002, wake - time.monotonic()))
+
+
+@contextlib.contextmanager
+def airborne(tmp_path, cfg=None, *, lockstep=False, name="daemon", settle_s=0.3):
+    """Daemon + fake autopilot, yielded once the daemon has armed the vehicle and streams
+    controller setpoints in TAKEOFF. Both are stopped (by PID / thread join) on exit."""
+    cfg = dict(cfg or {})
+    if lockstep:
+        cfg.setdefault("loop", {})["trigger"] = "state"
+    d = Daemon(tmp_path, cfg, name=name)
+    ap = FakePX4(d.port, lockstep=lockstep).start()
+    try:
+        d.start()
+        armed = ap.wait(lambda: ap.armed and ap.custom_mode == OFFBOARD, 15.0)
+        assert armed, f"the daemon did not arm the vehicle in OFFBOARD:\n{d.output()[-2000:]}"
+        time.sleep(settle_s)
+        assert d.alive(), d.output()[-2000:]
+        yield ap, d
+    finally:
+        d.stop()
+        ap.close()

@@ -8,33 +8,16 @@ import time
 
 from repc_companion.telemetry.mcap_log import LogFile, read_channels
 
-from ._daemon import Daemon
-from ._fake_px4 import OFFBOARD, FakePX4
+from ._fake_px4 import airborne
 
 FLUSH_S = 1.0      # log.flush_period_s (the default)
 
 
-def _fly(d: Daemon, seconds: float, *, kill: bool) -> tuple[FakePX4, float]:
-    ap = FakePX4(d.port).start()
-    try:
-        d.start()
-        assert ap.wait(lambda: ap.armed and ap.custom_mode == OFFBOARD, 15.0), \
-            d.output()[-2000:]
-        time.sleep(seconds)
-        assert d.alive(), d.output()[-2000:]
-        t_end = time.monotonic() - ap.t0        # on the autopilot's clock (ODOMETRY time)
-        if kill:
-            d.proc.kill()
-            d.proc.wait(10)
-    finally:
-        d.stop()
-        ap.close()
-    return ap, t_end
-
-
 def test_killed_in_flight_the_log_survives_and_the_restart_keeps_it(tmp_path):
-    first = Daemon(tmp_path, name="flight")
-    ap, t_kill = _fly(first, 3.0, kill=True)
+    with airborne(tmp_path, name="flight", settle_s=3.0) as (ap, first):
+        t_kill = time.monotonic() - ap.t0        # on the autopilot's clock (ODOMETRY time)
+        first.proc.kill()
+        first.proc.wait(10)
     assert first.proc.returncode == -9
     log = LogFile(first.log_path)
     assert log.truncated, "a killed daemon cannot have finished its log"
@@ -48,8 +31,8 @@ def test_killed_in_flight_the_log_survives_and_the_restart_keeps_it(tmp_path):
     assert len(control) > 100 and [m["mode"] for m in control].count("takeoff") > 50
     assert len(ap.setpoints()) >= len([m for m in control if m["mode"] == "takeoff"])
 
-    second = Daemon(tmp_path, name="flight")       # the same log.path, as systemd restarts it
-    _fly(second, 0.5, kill=False)
+    with airborne(tmp_path, name="flight", settle_s=0.5) as (_ap, second):
+        pass                                         # the same log.path, as systemd restarts
     assert second.proc.returncode == 0, second.output()[-2000:]
     earlier = sorted(tmp_path.glob("flight-2*.mcap"))
     assert len(earlier) == 1

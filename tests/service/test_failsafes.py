@@ -7,7 +7,6 @@ and garbage bytes, and records every message the daemon sends with its arrival t
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import socket
@@ -19,31 +18,10 @@ import pytest
 from repc_companion.config import build_settings, merge
 
 from ._daemon import BASE, Daemon, free_port
-from ._fake_px4 import NAN_COV, OFFBOARD, POSCTL, FakePX4, diag_cov
+from ._fake_px4 import NAN_COV, POSCTL, FakePX4, airborne, diag_cov
 
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_SET_MODE = 176
-
-
-@contextlib.contextmanager
-def airborne(tmp_path, cfg=None, *, lockstep=False, name="daemon", settle_s=0.3):
-    """Daemon + fake autopilot, yielded once the daemon has armed the vehicle and streams
-    controller setpoints in TAKEOFF. Both are stopped (by PID / thread join) on exit."""
-    cfg = dict(cfg or {})
-    if lockstep:
-        cfg.setdefault("loop", {})["trigger"] = "state"
-    d = Daemon(tmp_path, cfg, name=name)
-    ap = FakePX4(d.port, lockstep=lockstep).start()
-    try:
-        d.start()
-        armed = ap.wait(lambda: ap.armed and ap.custom_mode == OFFBOARD, 15.0)
-        assert armed, f"the daemon did not arm the vehicle in OFFBOARD:\n{d.output()[-2000:]}"
-        time.sleep(settle_s)
-        assert d.alive(), d.output()[-2000:]
-        yield ap, d
-    finally:
-        d.stop()
-        ap.close()
 
 
 def kinds(events) -> list[str]:

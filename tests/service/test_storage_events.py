@@ -9,8 +9,7 @@ import time
 from repc_companion.service.storage_events import FailureReports
 from repc_companion.telemetry.mcap_log import FlightLog
 
-from ._daemon import Daemon
-from ._fake_px4 import OFFBOARD, FakePX4
+from ._fake_px4 import airborne
 
 
 def test_first_failure_then_at_most_one_report_per_interval_then_recovery():
@@ -55,21 +54,13 @@ def test_a_full_disk_is_counted_by_the_flight_log_which_keeps_running(tmp_path):
 
 
 def test_database_saves_failing_in_flight_are_reported(tmp_path):
-    d = Daemon(tmp_path, {"persistence": {"save_period_s": 0.3}})
     state = tmp_path / "state"
-    ap = FakePX4(d.port).start()
-    try:
-        d.start()
-        assert ap.wait(lambda: ap.armed and ap.custom_mode == OFFBOARD, 15.0), \
-            d.output()[-2000:]
+    with airborne(tmp_path, {"persistence": {"save_period_s": 0.3}}, settle_s=0.0) as (_ap, d):
         shutil.rmtree(state)
         state.write_text("a file where the state directory was")   # every save fails now
         time.sleep(1.5)
         assert d.alive(), d.output()[-2000:]
-    finally:
-        rc = d.stop()
-        ap.close()
-    assert rc == 0, d.output()[-2000:]
+    assert d.proc.returncode == 0, d.output()[-2000:]
     ev = [e for e in d.events() if e["kind"] == "database_save_failed"]
     assert ev and ev[0]["severity"] == "warning" and str(state) in ev[0]["message"]
     assert ev[-1]["severity"] == "error" and "could not save the" in ev[-1]["message"]
