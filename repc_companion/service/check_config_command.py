@@ -27,4 +27,15 @@ def run(args) -> int:
           f"{s.mission.duration_s:.1f} s")
     print(f"  telemetry {s.telemetry.mode} {list(s.telemetry.listen_endpoints)}; database "
           f"{s.database_path}")
+    sup, lg = s.supervisor, s.log
+    track = ("off" if sup.tracking_error_max_m == float("inf") else
+             f"{sup.tracking_error_max_m:g} m for {sup.tracking_lost_s:g} s")
+    print(f"  failsafes: hand-back {sup.handback_mode}; state lost {sup.state_timeout_s:g} s + "
+          f"hold {sup.stale_hold_s:g} s; heartbeat {sup.heartbeat_timeout_s:g} s; tracking "
+          f"{track}")
+    if lg.path:
+        print(f"  flight log {lg.path} (earlier ones kept: {lg.keep or 'all'}; written out "
+              f"every {lg.flush_period_s:g} s, fsynced every {lg.fsync_period_s:g} s)")
+    else:
+        print("  flight log: none (log.path null)")
     return 0

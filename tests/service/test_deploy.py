@@ -50,10 +50,14 @@ def test_unit_settings():
 def test_flight_configs_pass_check_config_and_match_the_unit(name, capsys):
     path = REPO / "configs" / name
     assert cli_main(["check-config", str(path)]) == 0
-    assert f"{path}: OK" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"{path}: OK" in out
+    assert "tracking 3 m for 1 s" in out and "earlier ones kept: 20" in out
     s = load_settings(path)
-    # The unit's StateDirectory=repc-companion is where the database must live.
+    # The unit's StateDirectory=repc-companion is where the database must live, its
+    # LogsDirectory=repc-companion the flight log.
     assert s.persistence.state_dir == "/var/lib/repc-companion"
+    assert s.log.path.startswith("/var/log/repc-companion/")
     # Real time: deadlines, or one cycle per sample with a fallback cycle within two periods
     # when samples stop (the lockstep timeout of 0.25 s would drop setpoints to 4 Hz).
     assert s.loop.trigger == "deadline" or s.loop.state_timeout_s <= 2.0 / s.loop.rate_hz
