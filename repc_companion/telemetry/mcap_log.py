@@ -320,7 +320,7 @@ class LogFile:
         n = self.recovered_messages or 0
         last = self._recovered[-1][2].log_time * 1e-9 if self._recovered else None
         upto = f", up to t = {last:.2f} s" if last is not None else ""
-        return (f"{self.path}: not finished by its writer (a crash or power loss?); "
+        return (f"{self.path}: not finished by its writer (still being written, or it crashed); "
                 f"{n} messages read{upto}" + (f" (stopped at {self.stop})" if self.stop else ""))
 
 

@@ -147,3 +147,28 @@ def test_the_writer_flushes_and_syncs_on_its_periods(tmp_path):
     finally:
         assert log.close()
     assert not LogFile(tmp_path / "periodic.mcap").truncated
+
+
+def test_the_live_log_of_a_running_writer_reads_as_a_growing_prefix(tmp_path):
+    import time
+    path = tmp_path / "live.mcap"
+    log = FlightLog(path, VID, flush_period_s=0.05)
+    counts = []
+    try:
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < 1.5:
+            log.write("state", _state(k * 0.01))
+            k += 1
+            if k % 20 == 0:
+                time.sleep(0.01)
+            if k % 200 == 0 and log.flushes:
+                live = LogFile(path)                  # while the writer appends
+                got = [m.log_time for _s, _c, m in live.messages()]
+                assert live.truncated and got == sorted(got)
+                assert got == [round(i * 0.01 * 1e9) for i in range(len(got))]
+                counts.append(len(got))
+    finally:
+        assert log.close()
+    assert len(counts) >= 3 and counts == sorted(counts) and counts[-1] > counts[0]
+    assert LogFile(path).recovered_messages is None           # finished now: the index
