@@ -77,6 +77,7 @@ class FlightLog:
         self.fsync_period_s = float(fsync_period_s)
         self.flushes = 0
         self.fsyncs = 0
+        self.flushed = 0      # messages written out to the file (a crash now keeps them)
         self.path = os.fspath(path)
         self.keys = vehicle_keys(vehicle_id)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -150,6 +151,7 @@ class FlightLog:
 
     def status(self) -> dict:
         return {"path": self.path, "enqueued": self.enqueued, "written": self.written,
+                "flushed": self.flushed,
                 "dropped": self.dropped, "errors": self.errors, "last_error": self.last_error,
                 "queued": len(self._queue)}
 
@@ -211,8 +213,10 @@ class FlightLog:
                 os.fsync(self._fh.fileno())
                 self.fsyncs += 1
             else:
+                n = self.written
                 self._writer.flush()
                 self.flushes += 1
+                self.flushed = n
         except Exception as e:  # a full or failing disk: counted, the flight goes on
             self.errors += 1
             self.last_error = f"{'fsync' if sync else 'flush'}: {e!r}"

@@ -41,16 +41,15 @@ CRASH = textwrap.dedent("""
     from repc_companion.telemetry import schema
     from repc_companion.telemetry.mcap_log import FlightLog
     log = FlightLog(sys.argv[1], "crashquad", flush_period_s=0.2)
-    for i in range(int(sys.argv[2])):
+    for i in range(2000):
         log.write("state", schema.state_message(i * 0.01, pos_ned_m=[0, 0, -1],
                   vel_ned_m_s=[0, 0, 0], cov_diag=[1e-4] * 6, vo_quality_pct=50))
         if i % 100 == 99:
             time.sleep(0.01)      # a 100 Hz loop, ten times faster
-    deadline = time.monotonic() + 10.0
-    while log.flushes == 0 or log._queue:
+    deadline = time.monotonic() + 20.0
+    while log.flushed < 2000:     # every message written out (within ~flush_period_s)
         assert time.monotonic() < deadline
         time.sleep(0.05)
-    time.sleep(0.5)               # > flush_period_s since the last message
     print(log.written, log.flushes, flush=True)
     os._exit(9)                   # killed: no close, no summary, no atexit
 """)
@@ -58,7 +57,7 @@ CRASH = textwrap.dedent("""
 
 def test_a_killed_writer_loses_nothing_older_than_the_flush_period(tmp_path):
     path = tmp_path / "killed.mcap"
-    out = subprocess.run([sys.executable, "-c", CRASH, str(path), "2000"], capture_output=True,
+    out = subprocess.run([sys.executable, "-c", CRASH, str(path)], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 9, out.stderr
     written, flushes = map(int, out.stdout.split())
