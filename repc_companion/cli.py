@@ -27,6 +27,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "fit the ISSGPR kernel hyperparameters to a flight log (log marginal likelihood)",
     ),
     "report": ("repc_companion.report.command", "plots and summary.md of one flight log"),
+    "logs": ("repc_companion.report.logs_command",
+             "one line per flight log: how each flight ended, cut short by a crash or not"),
     "monitor": ("repc_companion.monitor.command", "live terminal view of a daemon over Zenoh"),
 }
 

@@ -260,10 +260,12 @@ class LogFile:
         self.truncated = False
         self.stop = ""
         self._recovered: list[tuple] | None = None
+        self._summary = None
         with open(self.path, "rb") as f:
             try:
                 reader = make_reader(f)
-                finished = reader.get_summary() is not None
+                self._summary = reader.get_summary()
+                finished = self._summary is not None
                 self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             except Exception:
                 finished = False
@@ -300,6 +302,25 @@ class LogFile:
         self.truncated = not footer
         messages.sort(key=lambda m: m[2].log_time)   # stable: file order among equal times
         self._recovered = messages
+
+    def topics(self) -> list[str]:
+        """The channels' topics (a finished file: from its summary, nothing read)."""
+        if self._recovered is None:
+            chans = self._summary.channels.values()
+        else:
+            chans = {m[1].id: m[1] for m in self._recovered}.values()
+        return sorted({c.topic for c in chans})
+
+    def time_span_s(self) -> tuple[float, float] | None:
+        """(first, last) log time of its messages in s; None when it has none."""
+        if self._recovered is not None:
+            if not self._recovered:
+                return None
+            return self._recovered[0][2].log_time * 1e-9, self._recovered[-1][2].log_time * 1e-9
+        st = self._summary.statistics
+        if st is None or not st.message_count:
+            return None
+        return st.message_start_time * 1e-9, st.message_end_time * 1e-9
 
     @property
     def recovered_messages(self) -> int | None:
