@@ -26,6 +26,7 @@ from repc_companion.link.position_source import PositionSourceReader
 from repc_companion.link.state_source import StateSource
 from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.dbstore import DatabaseStore
+from repc_companion.service.event_args import EventArgs
 from repc_companion.service.gcpacer import GcPacer
 from repc_companion.service.logfiles import LogPathError, prepare_log_path
 from repc_companion.service.noise_events import NoiseSourceEvents
@@ -232,10 +233,8 @@ class CompanionApp:
 
     def _report_noise_source(self) -> None:
         """An event when V's source changes (after the send: off the latency path)."""
-        ev = self.noise_events.update(self.cycle.noise_source, self.vo_reader.message,
-                                      self._t_ap)
-        if ev is not None:
-            self._event(self._t_ap, "noise_source", ev.message, ev.severity, ev.data)
+        self._emit(self._t_ap, self.noise_events.update(
+            self.cycle.noise_source, self.vo_reader.message, self._t_ap))
 
     # ------------------------------------------------------------------ one cycle
     def _one_cycle(self, deadline: float | None, arrival: bool = False) -> None:
@@ -337,11 +336,11 @@ class CompanionApp:
             self._degraded_reported = True
             self._event(now, "telemetry_degraded", f"telemetry degraded: {self.pub.error}",
                         "warning", {"mode": self.s.telemetry.mode})
-        self._report_failure(now, self._db_failures, self.store.save_failures,
-                             self.store.last_error)
+        self._emit(now, self._db_failures.update(now, self.store.save_failures,
+                                                 self.store.last_error))
         if self._log_failures is not None:
-            self._report_failure(now, self._log_failures, self.flog.errors,
-                                 self.flog.last_error)
+            self._emit(now, self._log_failures.update(now, self.flog.errors,
+                                                      self.flog.last_error))
         if out.state is not None:
             st = schema.state_message(now, cov_source=self.source.cov_source, **out.state)
             self.pub.publish_state(st)
@@ -371,11 +370,10 @@ class CompanionApp:
             self._last_save = time.monotonic()
             self.store.save_async(self.ctrl.db.to_dict())
 
-    def _report_failure(self, now: float, reports: FailureReports, count: int,
-                        last_error: str) -> None:
-        ev = reports.update(now, count, last_error)
+    def _emit(self, t_s: float, ev: EventArgs | None) -> None:
+        """Publish what a pure reporter returned (nothing for None)."""
         if ev is not None:
-            self._event(now, ev.kind, ev.message, ev.severity, ev.data)
+            self._event(t_s, ev.kind, ev.message, ev.severity, ev.data)
 
     def _db_messages(self, now: float) -> tuple[dict, dict]:
         """The ``db`` message and the ``db/snapshot`` reply, from one pass over the table."""

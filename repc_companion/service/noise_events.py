@@ -10,16 +10,7 @@ cycle's source (``meas_noise_source``), events only the changes worth a line in 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-
-@dataclass(frozen=True, slots=True)
-class NoiseEvent:
-    """One ``noise_source`` event: arguments of the daemon's event publisher."""
-
-    message: str
-    severity: str
-    data: dict
+from .event_args import EventArgs
 
 
 class NoiseSourceEvents:
@@ -35,7 +26,7 @@ class NoiseSourceEvents:
         self._changes = 0                   # changes since the last event
         self._t_event_s = float("-inf")
 
-    def update(self, source: str, message: str, t_s: float) -> NoiseEvent | None:
+    def update(self, source: str, message: str, t_s: float) -> EventArgs | None:
         """This cycle's V source ("vo" or "autopilot"), the source's message ("ODOMETRY",
         ...) and the time (s): the event to publish, or None."""
         if source != self._previous:
@@ -53,11 +44,12 @@ class NoiseSourceEvents:
         self._reported, self._t_event_s = source, t_s
         extra = f"; {changes} changes since the last report" if changes > 1 else ""
         if source == "vo":
-            return NoiseEvent(
-                f"measurement noise V from the position source's own {message} "
+            return EventArgs(
+                "noise_source", f"measurement noise V from the position source's own {message} "
                 f"(component {self.component_id}){extra}", "info",
                 {"source": source, "message": message, "changes": changes})
-        return NoiseEvent(
-            "measurement noise V from the autopilot's covariance: the position source sent "
-            f"no report for {self.max_age_s:g} s, or one without covariance or quality{extra}",
+        return EventArgs(
+            "noise_source", "measurement noise V from the autopilot's covariance: the "
+            f"position source sent no report for {self.max_age_s:g} s, or one without "
+            f"covariance or quality{extra}",
             "warning", {"source": source, "changes": changes})

@@ -10,17 +10,7 @@ a report (``recovered``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-
-@dataclass(frozen=True, slots=True)
-class FailureEvent:
-    """Arguments of the daemon's event publisher."""
-
-    kind: str
-    message: str
-    severity: str
-    data: dict
+from .event_args import EventArgs
 
 
 class FailureReports:
@@ -37,7 +27,7 @@ class FailureReports:
         self._t_growth = float("-inf")   # when the count last grew
         self._failing = False
 
-    def update(self, t_s: float, count: int, last_error: str) -> FailureEvent | None:
+    def update(self, t_s: float, count: int, last_error: str) -> EventArgs | None:
         """The failure ``count`` now (it only grows) and the newest error's text."""
         if count > self._seen:
             self._seen, self._t_growth = count, t_s
@@ -46,11 +36,11 @@ class FailureReports:
             first = not self._failing
             self._failing, self._reported, self._t_report = True, self._seen, t_s
             more = "" if first else f" ({new} more failures since the last report)"
-            return FailureEvent(self.kind, f"{self.what}: {last_error}{more}", "warning",
+            return EventArgs(self.kind, f"{self.what}: {last_error}{more}", "warning",
                                 {"failures": self._seen, "new": new, "error": last_error})
         if self._failing and new == 0 and t_s - self._t_growth >= self.min_interval_s:
             self._failing = False
-            return FailureEvent(self.kind, f"{self.what}: no failure for "
+            return EventArgs(self.kind, f"{self.what}: no failure for "
                                 f"{self.min_interval_s:g} s", "info",
                                 {"failures": self._seen, "new": 0, "recovered": True})
         return None
