@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from repc_companion.telemetry.keys import split_topic
 from repc_companion.telemetry.schema import SCHEMA
 
 #: MCAP metadata record written by ``repc-companion demo --log`` (the daemon's settings).
@@ -55,15 +56,10 @@ class Flight:
 
 def _read(path: str) -> tuple[dict[str, list[dict]], dict[str, dict[str, str]], str]:
     """Channels, metadata and, for a file its writer never finished, the line saying so."""
-    from repc_companion.telemetry.mcap_log import LogFile
+    from repc_companion.telemetry.mcap_log import LogFile, json_channels
 
     log = LogFile(path)
-    channels: dict[str, list[dict]] = {}
-    for _schema, channel, message in log.messages():
-        if channel.message_encoding != "json":
-            continue
-        channels.setdefault(channel.topic, []).append(json.loads(message.data))
-    return channels, log.metadata, log.describe()
+    return json_channels(log), log.metadata, log.describe()
 
 
 def load_flight(path, vel_max_m_s=None) -> Flight:
@@ -80,10 +76,10 @@ def load_flight(path, vel_max_m_s=None) -> Flight:
         raise LogError(f"{path}: not a readable MCAP flight log ({why})") from None
     fl = Flight(path=path, unfinished=unfinished)
     for topic, msgs in channels.items():
-        parts = topic.split("/")
-        if len(parts) != 3 or parts[0] != "repc":
+        parsed = split_topic(topic)
+        if parsed is None:
             continue
-        name = parts[2]
+        vehicle_id, name = parsed
         if name == "truth":
             fl.truth, fl.truth_topic = msgs, topic
         elif name in ("plant_events", "sim_events"):
@@ -95,7 +91,7 @@ def load_flight(path, vel_max_m_s=None) -> Flight:
                                        and m.get("schema") != SCHEMA and "text" in m)
             if daemon:
                 getattr(fl, name).extend(daemon)
-                fl.vehicle_id = parts[1]
+                fl.vehicle_id = vehicle_id
     if not fl.state and not fl.control:
         raise LogError(f"{path}: no daemon state or control channel in this MCAP file")
     fl.plant_events.sort(key=lambda e: e.get("t_s") or 0.0)

@@ -44,14 +44,15 @@ def _files(paths) -> list[Path]:
 def describe(path) -> dict:
     """What one log says about its flight (see the module docstring); ``error`` for a file
     that cannot be read as a flight log."""
+    from repc_companion.telemetry.keys import split_topic
     from repc_companion.telemetry.mcap_log import LogFile
 
     path = os.fspath(path)
     row: dict = {"path": path, "bytes": os.path.getsize(path)}
     try:
         log = LogFile(path)
-        ours = [t.split("/") for t in log.topics() if t.startswith("repc/")]
-        topics = ["/".join(t) for t in ours if len(t) == 3 and t[2] == "events"]
+        ours = {t: p for t in log.topics() if (p := split_topic(t)) is not None}
+        topics = [t for t, (_vid, ch) in ours.items() if ch == "events"]
         events = [json.loads(m.data) for _s, _c, m in log.messages(topics)]
     except (OSError, ValueError) as exc:
         return {**row, "error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__}
@@ -61,7 +62,7 @@ def describe(path) -> dict:
                     and isinstance(e.get("data"), dict)), None)
     severe = {sev: [e["kind"] for e in daemon if e.get("severity") == sev] for sev in _WORST}
     row.update(
-        vehicle=next((t[1] for t in ours if len(t) == 3 and t[2] in _DAEMON), None),
+        vehicle=next((vid for vid, ch in ours.values() if ch in _DAEMON), None),
         t_first_s=None if span is None else round(span[0], 2),
         t_last_s=None if span is None else round(span[1], 2),
         finished=not log.truncated,

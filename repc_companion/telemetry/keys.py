@@ -43,6 +43,15 @@ class VehicleKeys:
         return f"{PREFIX}/{self.vehicle_id}/**"
 
 
+def split_topic(topic: str) -> tuple[str, str] | None:
+    """(vehicle id, channel) of a ``repc/<vehicle_id>/<channel>`` key or MCAP topic (any
+    channel name: also the plant's ``truth``, ``sim_events``); None for anything else."""
+    parts = topic.split("/")
+    if len(parts) != 3 or parts[0] != PREFIX:
+        return None
+    return parts[1], parts[2]
+
+
 def vehicle_keys(vehicle_id: str) -> VehicleKeys:
     """Keys for ``vehicle_id`` (letters, digits, ``_ . -``; no ``/``, ``*``, ``$``, ``?``)."""
     if not isinstance(vehicle_id, str) or not _VEHICLE_ID.match(vehicle_id):

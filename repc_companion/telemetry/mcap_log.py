@@ -349,15 +349,20 @@ class LogFile:
                 f"{n} messages read{upto}" + (f" (stopped at {self.stop})" if self.stop else ""))
 
 
-def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[dict]]:
-    """All JSON messages of an MCAP file by topic, in log-time order (an unfinished file:
-    what :class:`LogFile` recovers)."""
+def json_channels(log: LogFile, topics: Iterable[str] | None = None) -> dict[str, list[dict]]:
+    """The JSON messages of ``log`` by topic, in log-time order."""
     out: dict[str, list[dict]] = {}
-    for _schema, channel, message in LogFile(path).messages(topics):
+    for _schema, channel, message in log.messages(topics):
         if channel.message_encoding != "json":
             continue
         out.setdefault(channel.topic, []).append(json.loads(message.data))
     return out
+
+
+def read_channels(path, topics: Iterable[str] | None = None) -> dict[str, list[dict]]:
+    """All JSON messages of an MCAP file by topic, in log-time order (an unfinished file:
+    what :class:`LogFile` recovers)."""
+    return json_channels(LogFile(path), topics)
 
 
 def read_metadata(path) -> dict[str, dict[str, str]]:
