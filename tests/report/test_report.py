@@ -192,11 +192,20 @@ def test_a_log_cut_short_by_a_crash_gets_a_report_of_what_was_written(flight, tm
                                                                        capsys):
     """The daemon's own log (flushed every second), cut in the middle as a power loss would:
     the report covers the part written, says so, and its messages are the flight's first."""
+    from mcap.reader import make_reader
+
     work = next(p for p in sorted(flight["root"].glob("work*")) if (p / "daemon.mcap").exists())
     whole = read_channels(work / "daemon.mcap")
     data = (work / "daemon.mcap").read_bytes()
+    with open(work / "daemon.mcap", "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3, len(chunks)         # one a second: a flight of several seconds
+    # Torn in the middle of the middle chunk (where the byte half falls depends on how fast
+    # the lockstep flight ran, so the cut follows the chunks, not the bytes).
+    torn = chunks[len(chunks) // 2]
     cut = tmp_path / "crashed.mcap"
-    cut.write_bytes(data[: len(data) // 2])
+    cut.write_bytes(data[: torn.chunk_start_offset + torn.chunk_length // 2])
     out = tmp_path / "rep"
     capsys.readouterr()
     assert cli_main(["report", str(cut), "--out", str(out), "--vel-max-m-s", "2,2,2"]) == 0
@@ -209,7 +218,12 @@ def test_a_log_cut_short_by_a_crash_gets_a_report_of_what_was_written(flight, tm
     part = read_channels(cut)
     key = f"repc/{VEHICLE}/control"
     n = len(part[key])
-    assert 0.2 * len(whole[key]) < n < len(whole[key])
+    # every chunk before the torn one, none from it (bounds by the chunks' times)
+    t_ns = [round(m["t_s"] * 1e9) for m in whole[key]]
+    kept_end = max(c.message_end_time for c in chunks[: len(chunks) // 2])
+    lo = sum(t < torn.message_start_time for t in t_ns)
+    hi = sum(t <= kept_end for t in t_ns)
+    assert 0 < lo <= n <= hi < len(whole[key]), (lo, n, hi)
     assert part[key] == whole[key][:n]
     for name in PLOTS:
         assert (out / name).stat().st_size > 8000, name
