@@ -104,7 +104,8 @@ telemetry:
   listen_endpoints: ["tcp/127.0.0.1:7447"]
 persistence:
   state_dir: /var/lib/repc-companion
-  save_period_s: 30
+  save_after_change_s: 1      # a new or evicted entry is on disk this soon (a crash loses no more)
+  save_period_s: 30          # importances and hit counts
 log:
   path: /var/log/repc-companion/flight.mcap
   keep: 20                     # earlier flights' logs kept beside it as flight-<UTC time>.mcap

@@ -153,7 +153,8 @@ class TakeoffSection(_Section):
 class PersistenceSection(_Section):
     state_dir: str = "./state"
     database_file: str = "experience_db.json"
-    save_period_s: float = Field(30.0, gt=0)
+    save_period_s: float = Field(30.0, gt=0)        # importances and hit counts
+    save_after_change_s: float = Field(1.0, gt=0)   # an entry added or evicted: saved this soon
     load: bool = True
 
 

@@ -69,8 +69,9 @@ class CompanionApp:
         self.noise_events = NoiseSourceEvents(settings.link.vo_component_id,
                                               settings.link.vo_max_age_s)
         self.ctrl = self.cycle.ctrl
-        self.store = DatabaseStore(settings.database_path,
-                                   problem_signature(settings.controller))
+        per = settings.persistence
+        self.store = DatabaseStore(settings.database_path, problem_signature(settings.controller),
+                                   per.save_period_s, per.save_after_change_s)
         self.summary_path = summary_path
         self.worker = SolveWorker(self.ctrl.make_solver())
         self.notifier = Notifier()
@@ -103,7 +104,6 @@ class CompanionApp:
         self._log_failures: FailureReports | None = None     # with the flight log
         self._flavour_reported = False
         self._db_rev = -1
-        self._last_save = time.monotonic()
         self._t_offset = None
         self._t_ap = 0.0     # autopilot clock (its time_usec + time since the sample arrived)
         self._state_new = False   # a state sample arrived since the last cycle
@@ -366,9 +366,7 @@ class CompanionApp:
             self.pub.set_db_snapshot(snapshot)
             if self.flog is not None:
                 self.flog.write("db", db_msg)
-        if time.monotonic() - self._last_save > self.s.persistence.save_period_s:
-            self._last_save = time.monotonic()
-            self.store.save_async(self.ctrl.db.to_dict())
+        self.store.save_if_due(db, time.monotonic())
 
     def _emit(self, t_s: float, ev: EventArgs | None) -> None:
         """Publish what a pure reporter returned (nothing for None)."""
@@ -465,6 +463,7 @@ class CompanionApp:
     async def run(self, stop: asyncio.Event) -> int:
         s = self.s
         _n, msg = self.store.load_into(self.ctrl.db) if s.persistence.load else (0, "not loaded")
+        self.store.mark_saved(self.ctrl.db.changes, time.monotonic())
         log_note = self._open_flight_log() if s.log.path else ""
         self.pub = TelemetryPublisher(s.telemetry)
         self.pub.gate = self.quiet

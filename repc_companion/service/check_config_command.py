@@ -25,8 +25,10 @@ def run(args) -> int:
           f"{c.tightening} tightening, database capacity {c.capacity}")
     print(f"  adaptation {s.adaptation.kind}; mission {type(s.mission).__name__} "
           f"{s.mission.duration_s:.1f} s")
+    per = s.persistence
     print(f"  telemetry {s.telemetry.mode} {list(s.telemetry.listen_endpoints)}; database "
-          f"{s.database_path}")
+          f"{s.database_path} (saved {per.save_after_change_s:g} s after an entry is added or "
+          f"evicted, every {per.save_period_s:g} s otherwise)")
     sup, lg = s.supervisor, s.log
     track = ("off" if sup.tracking_error_max_m == float("inf") else
              f"{sup.tracking_error_max_m:g} m for {sup.tracking_lost_s:g} s")

@@ -3,7 +3,9 @@
 Loaded at start; a corrupt or mismatched file is moved aside (``<name>.rejected-<UTC time>``)
 with a clear message and the flight starts with an empty table: it is never silently lost or
 overwritten. Saves are atomic (``control.persistence``) and run in a background thread from a
-snapshot taken between cycles, periodically and at shutdown.
+snapshot taken between cycles: ``after_change_s`` after the table changed (an entry added or
+evicted: a crash loses at most that much of what was learned), every ``period_s`` otherwise
+(importances and hit counts), and at shutdown.
 """
 
 from __future__ import annotations
@@ -22,9 +24,14 @@ from .logfiles import unused_path, utc_stamp
 
 
 class DatabaseStore:
-    def __init__(self, path, signature: dict):
+    def __init__(self, path, signature: dict, period_s: float = 30.0,
+                 after_change_s: float = 1.0):
         self.path = Path(path)
         self.signature = signature
+        self.period_s = float(period_s)
+        self.after_change_s = float(after_change_s)
+        self._saved_rev: int | None = None   # table revision of the last save (None: unsaved)
+        self._last_save_s = float("-inf")
         self.saves = 0
         self.save_failures = 0      # counted, not listed: a failing disk fails every save
         self.last_error = ""
@@ -48,9 +55,31 @@ class DatabaseStore:
         self.path.rename(aside)
         return aside
 
+    def mark_saved(self, revision: int, now_s: float) -> None:
+        """The table at ``revision`` is what the file holds (just loaded, or just saved)."""
+        self._saved_rev, self._last_save_s = revision, now_s
+
+    def due(self, revision: int, now_s: float) -> bool:
+        """A save is due: the table changed since the last save and ``after_change_s`` has
+        passed since it, or ``period_s`` has (monotonic seconds)."""
+        since = now_s - self._last_save_s
+        return since >= self.period_s or (revision != self._saved_rev
+                                          and since >= self.after_change_s)
+
+    def save_if_due(self, db: ExperienceDatabase, now_s: float) -> bool:
+        """Start a background save of ``db`` when one is due and none is running (a running
+        one is waited for by the next cycle's call, never here)."""
+        if not self.due(db.changes, now_s) or self.saving():
+            return False
+        self.mark_saved(db.changes, now_s)
+        return self.save_async(db.to_dict())
+
+    def saving(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
     def save_async(self, snapshot: dict) -> bool:
         """Write ``snapshot`` (``db.to_dict()``) in the background; skipped while one runs."""
-        if self._thread is not None and self._thread.is_alive():
+        if self.saving():
             return False
         self._thread = threading.Thread(target=self._save, args=(snapshot,),
                                         name="repc-dbsave", daemon=True)
@@ -73,6 +102,7 @@ class DatabaseStore:
             except OSError as exc:
                 self.last_error = f"saving {self.path}: {exc.strerror or exc}"
                 self.save_failures += 1
+                self._saved_rev = None     # the file is behind the table: due again
 
 
 class _Snapshot:
