@@ -26,6 +26,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "repc_companion.adaptation.fit_command",
         "fit the ISSGPR kernel hyperparameters to a flight log (log marginal likelihood)",
     ),
+    "fit-process-noise": (
+        "repc_companion.adaptation.process_noise_command",
+        "measure the model error k steps ahead on a flight log against the tube's process noise",
+    ),
     "report": ("repc_companion.report.command", "plots and summary.md of one flight log"),
     "logs": ("repc_companion.report.logs_command",
              "one line per flight log: how each flight ended, cut short by a crash or not"),

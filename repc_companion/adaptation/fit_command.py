@@ -93,8 +93,10 @@ def transitions(states: list[dict], controls: list[dict], n: int, dt_s: float,
     return out
 
 
-def _pairs(log: str, config: str | None):
-    from repc_companion.adaptation.fit import training_pairs
+def flight_transitions(log: str, config: str | None):
+    """(settings, transitions) of a flight log: the flight's settings (from the log's metadata,
+    or ``config``) and its airborne controller cycles (``transitions``). Raises UserError
+    naming the file and what is missing."""
     from repc_companion.cli import UserError
     from repc_companion.config import ConfigError, build_settings, load_settings
     from repc_companion.report.flightlog import LogError, load_flight
@@ -121,6 +123,14 @@ def _pairs(log: str, config: str | None):
                             getattr(settings.model, "lag_s", None))
     except ValueError as exc:
         raise UserError(f"{log}: {exc}") from None
+    return settings, trans
+
+
+def _pairs(log: str, config: str | None):
+    from repc_companion.adaptation.fit import training_pairs
+    from repc_companion.cli import UserError
+
+    settings, trans = flight_transitions(log, config)
     z, y, counts = training_pairs(settings.adaptation, settings.model,
                                   settings.controller.dt_s, trans)
     if len(z) < 10:

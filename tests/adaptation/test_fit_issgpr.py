@@ -20,6 +20,8 @@ from repc_companion.adaptation.fit import (
 from repc_companion.adaptation.settings import ISSGPRSettings
 from repc_companion.cli import main
 
+from ._flightlog import write_flight_log
+
 
 def _se(z, ell, sf):
     zs = z / np.asarray(ell)
@@ -158,34 +160,20 @@ def test_cli_rejects_too_few_points(tmp_path, capsys):
 def _synthetic_log(tmp_path, with_settings=True):
     """A short logged flight (state + control each cycle) climbing and circling, as the
     daemon writes it; ``demo --log`` adds the settings as metadata."""
-    import json
-
     from repc_companion.config import merge
     from repc_companion.demo.scenarios import DEFAULTS, SCENARIOS
-    from repc_companion.telemetry import schema
-    from repc_companion.telemetry.mcap_log import FlightLog, merge_logs
 
-    raw = tmp_path / "daemon.mcap"
     rng = np.random.default_rng(10)
-    with FlightLog(raw, "sitl1") as log:
-        for k in range(400):
-            t = 0.01 * k
-            ang = 0.5 * t
-            pos = [1.5 * math.cos(ang), 1.5 * math.sin(ang), -min(1.2, 0.5 * t)]
-            vel = [-0.75 * math.sin(ang), 0.75 * math.cos(ang), -0.5 if t < 2.4 else 0.0]
-            vel = (np.array(vel) + 0.001 * rng.normal(size=3)).tolist()
-            log.write("state", schema.state_message(
-                t, pos_ned_m=pos, vel_ned_m_s=vel, cov_diag=[1e-4] * 6, vo_quality_pct=100,
-                q_wxyz=[1.0, 0.0, 0.0, 0.0]))
-            log.write("control", schema.control_message(
-                t, u_ned_m_s2=[0.1 * math.cos(ang), 0.1 * math.sin(ang), -9.81],
-                controller_index=0, hit=True, query_us=1.0, cycle_us=1.0, mode="mission"))
-    if not with_settings:
-        return raw
-    out = tmp_path / "flight.mcap"
-    cfg = merge(DEFAULTS, SCENARIOS["fan_wind_circle"])
-    merge_logs(out, [raw], metadata={"repc.flight": {"config": json.dumps(cfg)}})
-    return out
+    cycles = []
+    for k in range(400):
+        t = 0.01 * k
+        ang = 0.5 * t
+        pos = [1.5 * math.cos(ang), 1.5 * math.sin(ang), -min(1.2, 0.5 * t)]
+        vel = [-0.75 * math.sin(ang), 0.75 * math.cos(ang), -0.5 if t < 2.4 else 0.0]
+        vel = (np.array(vel) + 0.001 * rng.normal(size=3)).tolist()
+        cycles.append((t, pos, vel, [0.1 * math.cos(ang), 0.1 * math.sin(ang), -9.81]))
+    cfg = merge(DEFAULTS, SCENARIOS["fan_wind_circle"]) if with_settings else None
+    return write_flight_log(tmp_path, cycles, cfg)
 
 
 def test_cli_fits_a_logged_flight(tmp_path, capsys):

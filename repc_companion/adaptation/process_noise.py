@@ -1,0 +1,119 @@
+"""How much model error the tube must cover: the process noise W measured on a flight.
+
+W (DESIGN.md 2.3, ``controller.process_noise_accel_m_s2``) is the covariance of what the
+controller's corrected model (nominal f_d plus the learned rho^, eq. 2) fails to predict per
+period. The belief recursion propagates it over the horizon, so what matters is the error k
+periods ahead, not one: a disturbance that stays correlated over the horizon grows the error
+linearly in k, white noise only as sqrt(k). Here both are measured on recorded transitions:
+
+1. Replay the flight's adaptation (its learner and output low-pass) over the transitions as
+   the daemon ran it (``correction`` at cycle k, then ``observe``), giving the corrected
+   model's one-period residual ``r_{k+1} = x_{k+1} - f_d(x_k, u_k) - rho^_k`` (n,).
+2. The k-step prediction error with the applied inputs is ``e_k = sum_j A^(k-1-j) r_j``
+   (A = df_d/dx at hover), for every start inside a run of consecutive cycles.
+3. The tube's open-loop covariance after k periods from zero is ``sum_j A^j W A^j^T``. W is
+   proportional to ``process_noise_accel_m_s2**2``, so the level that makes the model's
+   velocity std at stage N equal the measured one is ``level * measured / model`` per axis.
+
+Pure: arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+VEL = slice(3, 6)   # the velocity rows of the quadrotor models (n = 6 and the lag model's 9)
+
+
+def corrected_residuals(adapt, transitions, predictor) -> list[np.ndarray]:
+    """One-period residuals of the corrected model, split into runs of consecutive cycles.
+
+    Parameters
+    ----------
+    adapt : Adaptation
+        Built for the flight's settings (``make_adaptation``), fresh; it is stepped here.
+    transitions : sequence of (x_k (n,), u_prev (m,), x_prev (n,))
+        Consecutive controller cycles (``fit_command.transitions``); a transition whose
+        ``x_prev`` is not the previous one's ``x_k`` starts a new run.
+    predictor : callable (x (n,), u (m,)) -> (n,)
+        The nominal discrete model f_d.
+
+    Returns
+    -------
+    list of ndarray, each (K, n)
+        Per run, ``x_k - f_d(x_prev, u_prev) - rho^`` with rho^ the correction the daemon
+        used at x_prev (rows with a non-finite value are dropped with their run split).
+    """
+    runs: list[list[np.ndarray]] = []
+    last_x = None
+    corr = None
+    u_before = None
+    for x_k, u_prev, x_prev in transitions:
+        if last_x is None or not np.array_equal(x_prev, last_x):
+            runs.append([])      # a gap: the correction at x_prev, as near as the log allows
+            corr = adapt.correction(x_prev, u_prev if u_before is None else u_before)
+        r = np.asarray(x_k, float) - np.asarray(predictor(x_prev, u_prev), float) - corr.rho_hat
+        if np.isfinite(r).all():
+            runs[-1].append(r)
+        else:
+            runs.append([])
+        corr = adapt.correction(x_k, u_prev)     # the daemon's next cycle: correction first,
+        adapt.observe(x_k, u_prev, x_prev)       # then the learner update
+        last_x, u_before = x_k, u_prev
+    return [np.array(r) for r in runs if len(r)]
+
+
+def k_step_errors(runs: list[np.ndarray], a: np.ndarray, k: int) -> np.ndarray:
+    """``e_k = sum_{j<k} A^(k-1-j) r_{t+j}`` for every start t with k residuals after it in
+    its run; shape (M, n) (M = 0 when no run is long enough)."""
+    out = []
+    for r in runs:
+        m = len(r) - k + 1
+        if m <= 0:
+            continue
+        e = np.zeros((m, r.shape[1]))
+        for j in range(k):
+            e = e @ a.T + r[j:j + m]
+        out.append(e)
+    return np.concatenate(out) if out else np.zeros((0, a.shape[0]))
+
+
+def open_loop_std(a: np.ndarray, w: np.ndarray, k: int) -> np.ndarray:
+    """sqrt(diag(sum_{j<k} A^j W A^j^T)): the model's k-step error std, (n,)."""
+    s = np.zeros_like(w)
+    for _ in range(k):
+        s = a @ s @ a.T + w
+    return np.sqrt(np.clip(np.diagonal(s), 0.0, None))
+
+
+@dataclass(frozen=True)
+class ProcessNoiseFit:
+    """Measured and modelled velocity error std (m/s) per horizon step ``steps`` (K,), axes
+    (K, 3) NED; ``level_m_s2`` (3,) the per-axis process_noise_accel_m_s2 that matches stage
+    N; ``samples`` the number of k-step windows at stage N."""
+
+    steps: tuple[int, ...]
+    measured_m_s: np.ndarray
+    model_m_s: np.ndarray
+    level_m_s2: np.ndarray
+    samples: int
+
+
+def fit_process_noise(runs: list[np.ndarray], a: np.ndarray, w: np.ndarray, level_m_s2: float,
+                      horizon: int, steps=(1, 5, 10)) -> ProcessNoiseFit | None:
+    """Compare the measured k-step velocity error with the tube's open loop (W at
+    ``level_m_s2``) at ``steps`` and the horizon; None when no run spans the horizon."""
+    ks = tuple(sorted({k for k in steps if 0 < k < horizon} | {horizon}))
+    meas, model = [], []
+    for k in ks:
+        e = k_step_errors(runs, a, k)
+        if len(e) < 2:
+            return None
+        meas.append(e[:, VEL].std(axis=0))
+        model.append(open_loop_std(a, w, k)[VEL])
+    meas, model = np.array(meas), np.array(model)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        level = np.where(model[-1] > 0, level_m_s2 * meas[-1] / model[-1], np.inf)
+    return ProcessNoiseFit(ks, meas, model, level, len(k_step_errors(runs, a, horizon)))
