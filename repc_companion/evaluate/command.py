@@ -24,6 +24,49 @@ def add_arguments(p) -> None:
                    help="linear_noise only, Robust EPC vs EPC vs R-MPC; exit 1 unless the "
                         "acceptance ordering holds")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=YAML",
+                   help="a daemon setting for every flight, after the variant's own (e.g. "
+                        "--set controller.process_noise_accel_m_s2=1.0); a campaign directory "
+                        "keeps the settings it was started with")
+
+
+CAMPAIGN_FILE = "campaign.json"
+
+
+def _check_sets(sets: list[str], scenarios: list[str]) -> None:
+    """Every --set is a valid daemon setting in every scenario (one line naming it if not)."""
+    import tempfile
+
+    from repc_companion.cli import UserError
+    from repc_companion.config import ConfigError, build_settings
+    from repc_companion.demo.run import _overrides, demo_config
+
+    try:
+        extra = _overrides(sets)
+        for sc in scenarios:
+            build_settings(demo_config(sc, "robust-epc", 0, 0, Path(tempfile.gettempdir()),
+                                       False, "px4", extra))
+    except ConfigError as exc:
+        raise UserError(f"--set: {exc}") from None
+
+
+def _same_campaign(out: Path, sets: list[str]) -> None:
+    """A campaign directory holds flights of one set of --set values: resuming it with
+    others would mix them (records are not flown again)."""
+    from repc_companion.cli import UserError
+
+    path = out / CAMPAIGN_FILE
+    try:
+        before = json.loads(path.read_text()).get("sets", [])
+    except FileNotFoundError:      # new, or started before --set existed (no overrides then)
+        before = [] if any(out.glob("runs/*/*/*.json")) else None
+    except (OSError, ValueError, AttributeError) as exc:
+        raise UserError(f"{path}: unreadable ({exc}); remove it or use another --out") from None
+    if before is None:
+        path.write_text(json.dumps({"sets": sets}, indent=1))
+    elif before != sets:
+        raise UserError(f"--out {out} holds flights flown with --set {before or 'nothing'}, "
+                        f"not {sets or 'nothing'}: use another --out")
 
 
 def _positive_int(option: str, value, cap: int):
@@ -51,22 +94,24 @@ def run(args) -> int:
         if bad:
             raise UserError(f"--scenarios: unknown scenario {bad[0]!r} (choose from "
                             f"{', '.join(names)})")
+    _check_sets(args.set, args.scenarios or names)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out: cannot create {str(out)!r} ({exc.strerror})") from None
+    _same_campaign(out, args.set)
     if not args.no_figures:
         from repc_companion.evaluate.figures import require_matplotlib
 
         require_matplotlib()
-    specs = plan.build(seeds, args.scenarios, campaign)
+    specs = plan.build(seeds, args.scenarios, campaign, tuple(args.set))
     load0 = os.getloadavg()
     t0 = time.monotonic()
     from repc_companion.evaluate.runner import load_records, run_plan
 
     res = run_plan(specs, out, jobs)
-    res.update(jobs=jobs, seeds=seeds, quick=args.quick, planned=len(specs),
+    res.update(jobs=jobs, seeds=seeds, quick=args.quick, planned=len(specs), sets=args.set,
                load_avg_start=[round(x, 2) for x in load0],
                load_avg_end=[round(x, 2) for x in os.getloadavg()],
                started_unix_s=round(time.time() - (time.monotonic() - t0), 1))

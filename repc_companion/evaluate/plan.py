@@ -48,6 +48,10 @@ class RunSpec:
     scenario: str
     variant: Variant
     seed: int
+    sets: tuple[str, ...] = ()      # campaign-wide overrides (evaluate --set), applied last
+
+    def overrides(self) -> list[str]:
+        return [*self.variant.overrides(), *self.sets]
 
     @property
     def key(self) -> str:
@@ -142,8 +146,10 @@ def scenario_names(campaign=CAMPAIGN) -> list[str]:
     return [s.name for s in campaign]
 
 
-def build(seeds: int, scenarios: list[str] | None = None, campaign=CAMPAIGN) -> list[RunSpec]:
-    """Every flight of the plan, dependencies after what they depend on, seeds 0..N-1."""
+def build(seeds: int, scenarios: list[str] | None = None, campaign=CAMPAIGN,
+          sets: tuple[str, ...] = ()) -> list[RunSpec]:
+    """Every flight of the plan, dependencies after what they depend on, seeds 0..N-1;
+    ``sets`` (SECTION.KEY=YAML) go to every flight after its variant's own."""
     out: list[RunSpec] = []
     for sc in campaign:
         if scenarios is not None and sc.name not in scenarios:
@@ -151,5 +157,5 @@ def build(seeds: int, scenarios: list[str] | None = None, campaign=CAMPAIGN) -> 
         for entry in sc.entries:
             n = seeds if entry.cap is None else min(seeds, entry.cap)
             for seed in range(n):
-                out += [RunSpec(sc.name, v, seed) for v in entry.variants]
+                out += [RunSpec(sc.name, v, seed, tuple(sets)) for v in entry.variants]
     return sorted(out, key=lambda r: (r.depends_on is not None, r.seed))

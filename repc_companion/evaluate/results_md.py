@@ -141,6 +141,10 @@ def write_results(path: Path, groups: dict, claims: list[dict], history: list[di
              f"{ct['wall_s'] / 60:.1f} min wall for {ct['flights']} flights in "
              f"{ct['invocations']} invocation(s), jobs {ct['jobs']}, load average "
              f"(1/5/15 min) at start/end {ct['load']}.", ""]
+    sets = specs[0].sets if specs else ()
+    if sets:
+        lines += ["Every flight with " + ", ".join(f"`{x}`" for x in sets)
+                  + " (`--set`, after each variant's own settings).", ""]
     if paper:
         lines += _claims("The paper's claims", paper)
     lines += _claims("Acceptance (issue 6)", claims)

@@ -92,7 +92,7 @@ def execute(spec: RunSpec, out: Path, fixed_delta_x=None,
     from repc_companion.telemetry.mcap_log import read_channels
 
     t0 = time.monotonic()
-    sets = spec.variant.overrides()
+    sets = spec.overrides()
     if fixed_delta_x is not None:
         fixed_delta_x = pad_bound(spec, fixed_delta_x)
         sets.append("controller.fixed_delta_x=" + json.dumps([float(v) for v in fixed_delta_x]))
@@ -132,7 +132,7 @@ def pad_bound(spec: RunSpec, delta_x) -> list[float]:
     from repc_companion.demo.run import _overrides, demo_config
 
     cfg = demo_config(spec.scenario, "robust-epc", 0, 0, Path(tempfile.gettempdir()), False,
-                      "px4", _overrides(spec.variant.overrides()))
+                      "px4", _overrides(spec.overrides()))
     n = build_settings(cfg).model.n
     return [float(v) for v in delta_x][:n] + [0.0] * max(0, n - len(delta_x))
 

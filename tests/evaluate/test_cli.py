@@ -4,6 +4,7 @@ campaign flies and asserts the acceptance ordering."""
 from __future__ import annotations
 
 import builtins
+import json
 import os
 import subprocess
 import sys
@@ -17,11 +18,37 @@ from repc_companion.cli import main
     (["--jobs", "0"], "--jobs: expected an integer from 1 to 64, got '0'"),
     (["--seeds", "many"], "--seeds: expected an integer from 1 to 1000, got 'many'"),
     (["--scenarios", "moon_landing"], "--scenarios: unknown scenario 'moon_landing'"),
+    (["--set", "controller.alpha"], "--set: --set 'controller.alpha': expected SECTION.KEY="),
+    (["--set", "controller.alpha=2"], "--set: controller.alpha"),
+    (["--set", "controller.no_such_key=1"], "--set: controller.no_such_key"),
 ])
 def test_bad_option_is_one_line(tmp_path, capsys, argv, needle):
     assert main(["evaluate", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("before,now", [
+    (["controller.alpha=0.01"], []), ([], ["controller.alpha=0.01"]),
+    (["controller.alpha=0.01"], ["controller.alpha=0.02"]),
+])
+def test_a_campaign_directory_is_not_resumed_with_other_settings(tmp_path, capsys, before,
+                                                                  now):
+    (tmp_path / "campaign.json").write_text(json.dumps({"sets": before}))
+    argv = [a for x in now for a in ("--set", x)]
+    assert main(["evaluate", "--quick", "--no-figures", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "use another --out" in err and str(before or "nothing") in err
+    assert len(err.splitlines()) == 1 and not (tmp_path / "runs").exists()
+
+
+def test_an_old_campaign_directory_counts_as_flown_without_settings(tmp_path, capsys):
+    rec = tmp_path / "runs" / "linear_noise" / "epc" / "0.json"
+    rec.parent.mkdir(parents=True)
+    rec.write_text("{}")
+    assert main(["evaluate", "--quick", "--no-figures", "--out", str(tmp_path),
+                 "--set", "controller.alpha=0.01"]) == 2
+    assert "holds flights flown with --set nothing" in capsys.readouterr().err
 
 
 def test_missing_matplotlib_names_the_extra(tmp_path, capsys, monkeypatch):

@@ -58,6 +58,14 @@ def test_progress_line():
     assert lines[1].startswith("[  2/4] a/b/0") and "~0.5 min left" in lines[1]
 
 
+def test_campaign_settings_go_to_every_flight_after_its_variant_own():
+    sets = ("controller.process_noise_accel_m_s2=1.0", "controller.feedforward=true")
+    specs = plan.build(2, sets=sets)
+    assert specs and all(s.overrides()[-2:] == list(sets) and s.sets == sets for s in specs)
+    assert all(s.overrides()[:-2] == s.variant.overrides() for s in specs)
+    assert all(s.sets == () for s in plan.build(2))
+
+
 def test_plan_caps_and_overrides():
     specs = plan.build(10)
     by = {}
