@@ -115,7 +115,9 @@ class ControllerSection(_Section):
     # Feed the reference's acceleration forward (the cost is centred on the input that flies
     # the reference, within the velocity limits) instead of on hover + u_c at every stage.
     feedforward: bool = True
-    process_noise_accel_m_s2: float = Field(0.5, ge=0)
+    # W's level: unmodelled acceleration per period, one for all axes or [north, east, down]
+    # (`repc-companion fit-process-noise LOG` measures it on a flight).
+    process_noise_accel_m_s2: float | list[float] = 0.5
     fixed_delta_x: list[float] | None = None
     capacity: int = Field(300, ge=1, le=10000)
     intermediate_horizon: int = Field(10, ge=2, le=200)
@@ -129,6 +131,18 @@ class ControllerSection(_Section):
         if v not in MODES:
             raise ValueError(f"must be one of {', '.join(MODES)}")
         return v
+
+    @field_validator("process_noise_accel_m_s2")
+    @classmethod
+    def _process_noise(cls, v):
+        vals = [v] if isinstance(v, float | int) else list(v)
+        if len(vals) not in (1, 3) or not all(math.isfinite(x) and x >= 0 for x in vals):
+            raise ValueError("must be a finite level >= 0, or three of them [north, east, down]")
+        return v
+
+    def process_noise_levels_m_s2(self) -> np.ndarray:
+        """W's level per axis (north, east, down), shape (3,)."""
+        return np.broadcast_to(np.asarray(self.process_noise_accel_m_s2, float), (3,)).copy()
 
 
 class ConstraintsSection(_Section):
@@ -316,9 +330,9 @@ def controller_settings(c: ControllerSection, k: ConstraintsSection, params: Veh
     labels = ("pn", "pe", "pd", "vn", "ve", "vd", "an", "ae", "ad")[:n]
     xc = Polytope.box(n, {3: (-vn, vn), 4: (-ve, ve), 5: (-vd, vd)}, labels=labels)
     uc = Polytope.box(3, {i: (lo[i], hi[i]) for i in range(3)}, labels=("un", "ue", "ud"))
-    sa = c.process_noise_accel_m_s2 * dt_s
-    w = np.diag([(0.5 * sa * dt_s) ** 2] * 3 + [sa ** 2] * 3 + [(0.2 * sa / dt_s) ** 2 * dt_s]
-                * (n - 6))
+    sa = c.process_noise_levels_m_s2() * dt_s                  # (3,) per axis
+    w = np.diag(np.concatenate([(0.5 * sa * dt_s) ** 2, sa ** 2,
+                                ((0.2 * sa / dt_s) ** 2 * dt_s)[: n - 6]]))
     q = _pad_translational(c.q, n)
     fixed_dx = _pad_translational(c.fixed_delta_x, n)
     if c.mode == "fixed-bound" and c.fixed_delta_x is None:

@@ -101,10 +101,11 @@ class ProcessNoiseFit:
     samples: int
 
 
-def fit_process_noise(runs: list[np.ndarray], a: np.ndarray, w: np.ndarray, level_m_s2: float,
+def fit_process_noise(runs: list[np.ndarray], a: np.ndarray, w: np.ndarray, level_m_s2,
                       horizon: int, steps=(1, 5, 10)) -> ProcessNoiseFit | None:
-    """Compare the measured k-step velocity error with the tube's open loop (W at
-    ``level_m_s2``) at ``steps`` and the horizon; None when no run spans the horizon."""
+    """Compare the measured k-step velocity error with the tube's open loop (W, built at
+    ``level_m_s2``: a float or (3,) per axis) at ``steps`` and the horizon; None when no run
+    spans the horizon. The model's axes are decoupled, so each axis's level scales alone."""
     ks = tuple(sorted({k for k in steps if 0 < k < horizon} | {horizon}))
     meas, model = [], []
     for k in ks:

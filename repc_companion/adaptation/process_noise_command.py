@@ -28,12 +28,17 @@ def add_arguments(p) -> None:
                    help="write the suggested level as a settings overlay")
 
 
-def _current_level(settings) -> float:
+def _current_levels(settings) -> np.ndarray:
+    """The flight's W level per axis (north, east, down), (3,)."""
     from repc_companion.config import ControllerSection
 
-    given = (settings.raw.get("controller") or {}).get("process_noise_accel_m_s2")
-    field = ControllerSection.model_fields["process_noise_accel_m_s2"]
-    return float(field.default if given is None else given)
+    return ControllerSection.model_validate(settings.raw.get("controller") or {}) \
+        .process_noise_levels_m_s2()
+
+
+def _levels_text(levels) -> str:
+    v = np.asarray(levels, float)
+    return f"{v[0]:g}" if np.all(v == v[0]) else "[" + ", ".join(f"{x:g}" for x in v) + "]"
 
 
 def measure(log: str, config: str | None):
@@ -52,7 +57,7 @@ def measure(log: str, config: str | None):
     a = disc.linearize(x0, np.asarray(model.nominal_input(x0), float)).A
     adapt = make_adaptation(settings.adaptation, model, c.dt_s)
     runs = corrected_residuals(adapt, trans, disc.predict)
-    level = _current_level(settings)
+    level = _current_levels(settings)
     fit = fit_process_noise(runs, a, np.asarray(c.process_noise, float), level, c.horizon)
     if fit is None:
         raise UserError(f"{log}: no run of {c.horizon + 1} consecutive airborne controller "
@@ -71,26 +76,29 @@ def run(args) -> int:
           f"(dt {settings.controller.dt_s:g} s), the model corrected by the flight's "
           f"adaptation ({kind}, replayed)")
     print(f"velocity error std k steps ahead (m/s): measured / the tube's open loop with "
-          f"process_noise_accel_m_s2 = {level:g}")
+          f"process_noise_accel_m_s2 = {_levels_text(level)}")
     print(f"{'k':>4s}  " + "  ".join(f"{ax:>17s}" for ax in AXES))
     for k, meas, mod in zip(fit.steps, fit.measured_m_s, fit.model_m_s):
         print(f"{k:4d}  " + "  ".join(f"{m:8.4f} / {w:6.4f}" for m, w in zip(meas, mod)))
     per_axis = ", ".join(f"{ax} {v:.3g}" for ax, v in zip(AXES, fit.level_m_s2))
-    worst = float(np.max(fit.level_m_s2))
     print(f"level matching stage {fit.steps[-1]}, per axis (m/s^2): {per_axis}")
-    verdict = ("covers" if worst <= level else "does NOT cover")
-    print(f"the current {level:g} {verdict} the worst axis ({worst:.3g}); W has one level for "
-          f"all axes, so the suggestion is the worst axis")
-    overlay = {"controller": {"process_noise_accel_m_s2": round(worst, 3)}}
+    short = [ax for ax, need, have in zip(AXES, fit.level_m_s2, level) if need > have]
+    print(f"the current {_levels_text(level)} "
+          + (f"does NOT cover {' and '.join(short)}" if short else "covers every axis"))
+    horizontal = float(max(fit.level_m_s2[:2]))
+    suggested = [round(horizontal, 3), round(horizontal, 3), round(float(fit.level_m_s2[2]), 3)]
+    print("suggested: the larger horizontal level for north and east (which horizontal axis "
+          "errs more follows this flight's path, not the vehicle), the measured down level")
+    overlay = {"controller": {"process_noise_accel_m_s2": suggested}}
     if args.out:
         out = Path(args.out)
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(f"# repc-companion fit-process-noise {args.log}\n"
-                           + yaml.safe_dump(overlay, sort_keys=False))
+                           + yaml.safe_dump(overlay, sort_keys=False, default_flow_style=None))
         except OSError as exc:
             raise UserError(f"--out {out}: cannot write ({exc.strerror})") from None
         print(f"wrote {out}")
     else:
-        sys.stdout.write(yaml.safe_dump(overlay, sort_keys=False))
+        sys.stdout.write(yaml.safe_dump(overlay, sort_keys=False, default_flow_style=None))
     return 0

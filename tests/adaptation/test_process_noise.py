@@ -113,7 +113,7 @@ def test_a_gap_in_the_cycles_starts_a_new_run():
     assert [len(r) for r in runs] == [80, len(trans) - 80]
 
 
-def _cfg(level_m_s2: float):
+def _cfg(level_m_s2):
     from repc_companion.config import merge
     from repc_companion.demo.scenarios import DEFAULTS, SCENARIOS
     return merge(merge(DEFAULTS, SCENARIOS["hover"]), {
@@ -130,13 +130,23 @@ def test_cli_measures_a_logged_flight_and_writes_the_overlay(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "does NOT cover" in text and "process_noise_accel_m_s2 = 0.5" in text
     level = yaml.safe_load(out.read_text())["controller"]["process_noise_accel_m_s2"]
-    assert abs(level - 0.9) < 0.12
+    assert len(level) == 3 and level[0] == level[1]       # one horizontal level
+    assert all(abs(v - 0.9) < 0.12 for v in level), level
+    # the same flight measured against the suggested per-axis levels asks for the same ones:
+    # the required level does not depend on the W it is measured against
+    (tmp_path / "again").mkdir()
+    log2 = write_flight_log(tmp_path / "again", _flight(6, 0.9, 4000), _cfg(level))
+    assert main(["fit-process-noise", str(log2)]) == 0
+    text = capsys.readouterr().out
+    assert f"process_noise_accel_m_s2 = [{level[0]:g}, {level[1]:g}, {level[2]:g}]" in text
+    again = yaml.safe_load(text[text.index("controller:"):])
+    assert np.allclose(again["controller"]["process_noise_accel_m_s2"], level, atol=2e-3)
 
 
 def test_cli_says_when_the_level_covers_the_flight(tmp_path, capsys):
     log = write_flight_log(tmp_path, _flight(7, 0.2, 3000), _cfg(0.5))
     assert main(["fit-process-noise", str(log)]) == 0
-    assert "the current 0.5 covers" in capsys.readouterr().out
+    assert "the current 0.5 covers every axis" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("steps,cfg,needle", [
@@ -148,3 +158,28 @@ def test_cli_errors_are_one_line(tmp_path, capsys, steps, cfg, needle):
     assert main(["fit-process-noise", str(log)]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and str(log) in err and len(err.splitlines()) == 1
+
+
+def test_w_is_one_level_or_one_per_axis_in_the_settings():
+    from repc_companion.config import build_settings
+
+    def w_diag(level):
+        s = build_settings({"controller": {"process_noise_accel_m_s2": level}})
+        return np.diagonal(s.controller.process_noise)
+
+    scalar, per_axis = w_diag(0.5), w_diag([0.5, 0.5, 1.0])
+    assert scalar.shape == (9,)                                   # the lag model
+    assert np.array_equal(scalar[3:6], [(0.5 * DT_S) ** 2] * 3)
+    assert np.array_equal(per_axis[[0, 1, 3, 4, 6, 7]], scalar[[0, 1, 3, 4, 6, 7]])
+    assert np.allclose(per_axis[[2, 5, 8]], 4 * scalar[[2, 5, 8]])  # W ~ level^2
+    assert np.array_equal(w_diag([0.5] * 3), scalar)
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan"), [1.0, 2.0], [0.5, -0.1, 0.5]])
+def test_a_bad_w_level_names_the_field_and_the_value(value):
+    from repc_companion.config import ConfigError, build_settings
+
+    with pytest.raises(ConfigError) as exc:
+        build_settings({"controller": {"process_noise_accel_m_s2": value}})
+    msg = str(exc.value)
+    assert msg.startswith("controller.process_noise_accel_m_s2") and str(value) in msg
