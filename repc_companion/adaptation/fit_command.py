@@ -93,37 +93,49 @@ def transitions(states: list[dict], controls: list[dict], n: int, dt_s: float,
     return out
 
 
-def flight_transitions(log: str, config: str | None):
-    """(settings, transitions) of a flight log: the flight's settings (from the log's metadata,
-    or ``config``) and its airborne controller cycles (``transitions``). Raises UserError
-    naming the file and what is missing."""
+def flight_settings(fl, config: str | None):
+    """The settings a loaded flight log was flown with: ``config`` (a path) when given, else
+    the log's own metadata. Raises UserError naming what is missing."""
     from repc_companion.cli import UserError
     from repc_companion.config import ConfigError, build_settings, load_settings
+
+    try:
+        if config is not None:
+            return load_settings(config)
+        if fl.config is not None:
+            return build_settings(fl.config)
+    except ConfigError as exc:
+        raise UserError(f"flight settings: {exc}") from None
+    raise UserError(f"{fl.path}: the log carries no flight settings (a daemon's own log?); "
+                    f"pass the daemon's settings file with --config")
+
+
+def transitions_of(fl, settings):
+    """The airborne controller cycles (``transitions``) of a loaded flight log."""
+    from repc_companion.cli import UserError
+
+    if not fl.state or not fl.control:
+        raise UserError(f"{fl.path}: needs both the state and the control channel "
+                        f"({len(fl.state)} state, {len(fl.control)} control messages)")
+    try:
+        return transitions(fl.state, fl.control, settings.model.n, settings.controller.dt_s,
+                           getattr(settings.model, "lag_s", None))
+    except ValueError as exc:
+        raise UserError(f"{fl.path}: {exc}") from None
+
+
+def flight_transitions(log: str, config: str | None):
+    """(settings, transitions) of a flight log (:func:`flight_settings`,
+    :func:`transitions_of`). Raises UserError naming the file and what is missing."""
+    from repc_companion.cli import UserError
     from repc_companion.report.flightlog import LogError, load_flight
 
     try:
         fl = load_flight(log)
     except LogError as exc:
         raise UserError(str(exc)) from None
-    try:
-        if config is not None:
-            settings = load_settings(config)
-        elif fl.config is not None:
-            settings = build_settings(fl.config)
-        else:
-            raise UserError(f"{log}: the log carries no flight settings (a daemon's own log?); "
-                            f"pass the daemon's settings file with --config")
-    except ConfigError as exc:
-        raise UserError(f"flight settings: {exc}") from None
-    if not fl.state or not fl.control:
-        raise UserError(f"{log}: needs both the state and the control channel "
-                        f"({len(fl.state)} state, {len(fl.control)} control messages)")
-    try:
-        trans = transitions(fl.state, fl.control, settings.model.n, settings.controller.dt_s,
-                            getattr(settings.model, "lag_s", None))
-    except ValueError as exc:
-        raise UserError(f"{log}: {exc}") from None
-    return settings, trans
+    settings = flight_settings(fl, config)
+    return settings, transitions_of(fl, settings)
 
 
 def _pairs(log: str, config: str | None):

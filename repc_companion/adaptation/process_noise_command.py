@@ -42,15 +42,22 @@ def _levels_text(levels) -> str:
 
 
 def measure(log: str, config: str | None):
-    """(settings, current level, ProcessNoiseFit) of a flight log; UserError when the log is
-    too short."""
-    from repc_companion.adaptation.factory import make_adaptation
+    """(settings, current levels (3,), ProcessNoiseFit) of a flight log; UserError when the
+    log is unusable or too short."""
     from repc_companion.adaptation.fit_command import flight_transitions
+
+    settings, trans = flight_transitions(log, config)
+    return (settings, *measure_transitions(settings, trans, log))
+
+
+def measure_transitions(settings, trans, where: str):
+    """(current levels (3,), ProcessNoiseFit) of a flight's transitions under its settings;
+    UserError naming ``where`` when no run spans the horizon."""
+    from repc_companion.adaptation.factory import make_adaptation
     from repc_companion.adaptation.process_noise import corrected_residuals, fit_process_noise
     from repc_companion.cli import UserError
     from repc_companion.control.discretize import Discretizer
 
-    settings, trans = flight_transitions(log, config)
     model, c = settings.model, settings.controller
     disc = Discretizer(model, c.dt_s)
     x0 = np.zeros(model.n)
@@ -60,9 +67,31 @@ def measure(log: str, config: str | None):
     level = _current_levels(settings)
     fit = fit_process_noise(runs, a, np.asarray(c.process_noise, float), level, c.horizon)
     if fit is None:
-        raise UserError(f"{log}: no run of {c.horizon + 1} consecutive airborne controller "
+        raise UserError(f"{where}: no run of {c.horizon + 1} consecutive airborne controller "
                         f"cycles ({sum(len(r) for r in runs)} cycles in {len(runs)} runs)")
-    return settings, level, fit
+    return level, fit
+
+
+def report_lines(fit, level) -> list[str]:
+    """The measurement as lines of text (the command's output and the flight report's)."""
+    lines = [f"velocity error std k steps ahead (m/s): measured / the tube's open loop with "
+             f"process_noise_accel_m_s2 = {_levels_text(level)}",
+             f"{'k':>4s}  " + "  ".join(f"{ax:>17s}" for ax in AXES)]
+    for k, meas, mod in zip(fit.steps, fit.measured_m_s, fit.model_m_s):
+        lines.append(f"{k:4d}  " + "  ".join(f"{m:8.4f} / {w:6.4f}" for m, w in zip(meas, mod)))
+    per_axis = ", ".join(f"{ax} {v:.3g}" for ax, v in zip(AXES, fit.level_m_s2))
+    lines.append(f"level matching stage {fit.steps[-1]}, per axis (m/s^2): {per_axis}")
+    short = [ax for ax, need, have in zip(AXES, fit.level_m_s2, level) if need > have]
+    lines.append(f"the current {_levels_text(level)} "
+                 + (f"does NOT cover {' and '.join(short)}" if short else "covers every axis"))
+    return lines
+
+
+def suggestion(fit) -> list[float]:
+    """[h, h, down]: the larger horizontal level for north and east (which horizontal axis
+    errs more follows the flight's path, not the vehicle), the measured down level."""
+    horizontal = round(float(max(fit.level_m_s2[:2])), 3)
+    return [horizontal, horizontal, round(float(fit.level_m_s2[2]), 3)]
 
 
 def run(args) -> int:
@@ -75,21 +104,10 @@ def run(args) -> int:
     print(f"{args.log}: {fit.samples} windows of {fit.steps[-1]} steps "
           f"(dt {settings.controller.dt_s:g} s), the model corrected by the flight's "
           f"adaptation ({kind}, replayed)")
-    print(f"velocity error std k steps ahead (m/s): measured / the tube's open loop with "
-          f"process_noise_accel_m_s2 = {_levels_text(level)}")
-    print(f"{'k':>4s}  " + "  ".join(f"{ax:>17s}" for ax in AXES))
-    for k, meas, mod in zip(fit.steps, fit.measured_m_s, fit.model_m_s):
-        print(f"{k:4d}  " + "  ".join(f"{m:8.4f} / {w:6.4f}" for m, w in zip(meas, mod)))
-    per_axis = ", ".join(f"{ax} {v:.3g}" for ax, v in zip(AXES, fit.level_m_s2))
-    print(f"level matching stage {fit.steps[-1]}, per axis (m/s^2): {per_axis}")
-    short = [ax for ax, need, have in zip(AXES, fit.level_m_s2, level) if need > have]
-    print(f"the current {_levels_text(level)} "
-          + (f"does NOT cover {' and '.join(short)}" if short else "covers every axis"))
-    horizontal = float(max(fit.level_m_s2[:2]))
-    suggested = [round(horizontal, 3), round(horizontal, 3), round(float(fit.level_m_s2[2]), 3)]
+    print("\n".join(report_lines(fit, level)))
     print("suggested: the larger horizontal level for north and east (which horizontal axis "
           "errs more follows this flight's path, not the vehicle), the measured down level")
-    overlay = {"controller": {"process_noise_accel_m_s2": suggested}}
+    overlay = {"controller": {"process_noise_accel_m_s2": suggestion(fit)}}
     if args.out:
         out = Path(args.out)
         try:

@@ -40,7 +40,7 @@ def make_report(log, out, vel_max_m_s=None) -> dict:
     Raises ``flightlog.LogError`` for an unusable log, ImportError without matplotlib."""
     from . import plots as P
     from .flightlog import load_flight
-    from .summary import report_laps, report_metrics, write_summary
+    from .summary import process_noise, report_laps, report_metrics, write_summary
 
     P.pyplot()                                  # fail before anything is written
     fl = load_flight(log, vel_max_m_s)
@@ -55,12 +55,14 @@ def make_report(log, out, vel_max_m_s=None) -> dict:
                 lambda f, path: P.plot_per_lap(metrics["intermediate_steps_per_lap"], path)}
     for name in PLOTS:
         draw[name](fl, out / name)
-    write_summary(fl, metrics, list(PLOTS), out / "summary.md", laps)
+    pn = process_noise(fl)
+    write_summary(fl, metrics, list(PLOTS), out / "summary.md", laps, pn)
     doc = {"log": str(log), "metrics_source": "truth" if fl.has_truth else "estimate",
            "vel_max_m_s": None if fl.vel_max_m_s is None else [float(x) for x in
                                                                 fl.vel_max_m_s],
            "metrics": metrics, "laps": laps, "daemon": fl.summary_event,
-           "unfinished": fl.unfinished or None}
+           "unfinished": fl.unfinished or None,
+           "process_noise": {k: v for k, v in pn.items() if k != "lines"}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     return {"metrics": metrics, "plots": [str(out / n) for n in PLOTS],
             "summary": str(out / "summary.md"), "unfinished": fl.unfinished}

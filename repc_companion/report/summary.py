@@ -87,8 +87,48 @@ def _esc(s: str) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
-def write_summary(fl, metrics: dict, plots: list[str], path, laps: list[dict] = ()) -> str:
-    """Write summary.md; returns its text. ``laps``: :func:`report_laps`' list."""
+def process_noise(fl) -> dict:
+    """The flight's process-noise measurement (``fit-process-noise``) as plain data: steps,
+    measured and modelled velocity error std per axis, the levels the flight had and needed,
+    the suggestion, and the text lines; or ``{"skipped": reason}`` (no settings in the log,
+    too short)."""
+    from repc_companion.adaptation.fit_command import flight_settings, transitions_of
+    from repc_companion.adaptation.process_noise_command import (
+        measure_transitions,
+        report_lines,
+        suggestion,
+    )
+    from repc_companion.cli import UserError
+
+    try:
+        settings = flight_settings(fl, None)
+        level, fit = measure_transitions(settings, transitions_of(fl, settings), fl.path)
+    except UserError as exc:
+        return {"skipped": str(exc)}
+    return {"steps": list(fit.steps), "measured_m_s": fit.measured_m_s.round(5).tolist(),
+            "model_m_s": fit.model_m_s.round(5).tolist(),
+            "level_m_s2": level.tolist(), "level_needed_m_s2": fit.level_m_s2.round(4).tolist(),
+            "suggested_m_s2": suggestion(fit), "lines": report_lines(fit, level)}
+
+
+def _process_noise_lines(pn: dict | None) -> list[str]:
+    if pn is None:
+        return []
+    head = ["", "## Process noise W: the model's error k steps ahead", ""]
+    if "skipped" in pn:
+        return [*head, f"Not measured: {_esc(pn['skipped'])} (`repc-companion "
+                       "fit-process-noise LOG --config FILE` takes the settings)."]
+    return [*head, "The corrected model's velocity error with the applied inputs (the "
+                   "flight's adaptation replayed) against the tube's open loop under W "
+                   "(`repc-companion fit-process-noise`):", "", "```", *pn["lines"],
+                   f"suggested: controller.process_noise_accel_m_s2: {pn['suggested_m_s2']}",
+                   "```"]
+
+
+def write_summary(fl, metrics: dict, plots: list[str], path, laps: list[dict] = (),
+                  process_noise: dict | None = None) -> str:
+    """Write summary.md; returns its text. ``laps``: :func:`report_laps`' list;
+    ``process_noise``: :func:`process_noise`' dict (None: no section)."""
     cfg = fl.config or {}
     lines = [f"# Flight report: {fl.path}", ""]
     if fl.unfinished:
@@ -131,6 +171,7 @@ def write_summary(fl, metrics: dict, plots: list[str], path, laps: list[dict] = 
             if isinstance(d, dict):
                 lines.append(f"| {k} p50 / p99 / max | {_cell(d.get('p50'))} / "
                              f"{_cell(d.get('p99'))} / {_cell(d.get('max'))} |")
+    lines += _process_noise_lines(process_noise)
     lines += ["", "## Plots", ""]
     lines += [f"- [{p}]({p})" for p in plots]
     lines += ["", "## Events", "", "| t (s) | source | severity | kind | message |",

@@ -120,6 +120,14 @@ def test_summary_carries_the_truth_metrics_of_demo_metrics(flight, report):
     # The events list: the daemon's and the plant's.
     assert "| daemon | info | startup |" in md and "| plant |" in md
     assert "mission_finished" in md or "done" in md
+    # The process-noise measurement: the one fit-process-noise prints for this log.
+    from repc_companion.adaptation.process_noise_command import measure
+    _s, level, fit = measure(str(flight["log"]), None)
+    pn = got["process_noise"]
+    assert pn["steps"] == list(fit.steps) and pn["level_m_s2"] == level.tolist()
+    assert pn["level_needed_m_s2"] == pytest.approx(fit.level_m_s2.tolist(), abs=1e-4)
+    sec = md.split("## Process noise W", 1)[1].split("\n## ", 1)[0]
+    assert "level matching stage 25" in sec and "suggested: controller." in sec
 
 
 def test_a_log_without_truth_gets_the_estimate_based_report(flight, tmp_path):
@@ -146,6 +154,9 @@ def test_a_log_without_truth_gets_the_estimate_based_report(flight, tmp_path):
     assert got2["laps"] and all(r["violating_steps"] is None and r["max_violation"] is None
                                 for r in got2["laps"])
     assert "violation metrics n/a" in (out2 / "summary.md").read_text()
+    # No settings: W is not measured, and the report says how to measure it.
+    assert "skipped" in got2["process_noise"]
+    assert "Not measured:" in (out2 / "summary.md").read_text()
 
 
 def test_lap_table_rows_and_unknowns():
