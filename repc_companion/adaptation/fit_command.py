@@ -19,6 +19,9 @@ import numpy as np
 
 #: Height above the mission's starting point from which the daemon learns (``ControlCycle``).
 AIRBORNE_M = 0.3
+#: The supervisor modes in which the daemon learns (``service.cycle._LEARNING_STATES``): in
+#: the others (landing, hold) the autopilot flies and the logged command is not what flew.
+LEARNING_MODES = frozenset({"takeoff", "mission"})
 
 
 def add_arguments(p) -> None:
@@ -45,8 +48,9 @@ def _thrust_acc(a_filt: np.ndarray, q) -> np.ndarray:
 
 def transitions(states: list[dict], controls: list[dict], n: int, dt_s: float,
                 lag_s: float | None = None):
-    """(x_k, u_{k-1}, x_{k-1}) of consecutive controller cycles once airborne, as
-    ``ControlCycle.run`` hands them to ``Adaptation.observe``.
+    """(x_k, u_{k-1}, x_{k-1}) of consecutive controller cycles once airborne, in the modes
+    the daemon learns in (``LEARNING_MODES``), as ``ControlCycle.run`` hands them to
+    ``Adaptation.observe``.
 
     ``n`` is the model's state dimension: 6 (position, velocity: logged) or 9 with the
     attitude-lag model (``lag_s``), whose thrust-acceleration states are rebuilt like the
@@ -86,9 +90,10 @@ def transitions(states: list[dict], controls: list[dict], n: int, dt_s: float,
         u = np.array(c["u_ned_m_s2"], dtype=float)
         if ground_z is None:
             ground_z = float(x[2])
-        if prev is not None and x[2] < ground_z - AIRBORNE_M:
+        learning = c.get("mode", "mission") in LEARNING_MODES
+        if prev is not None and learning and x[2] < ground_z - AIRBORNE_M:
             out.append((x, prev[1], prev[0]))
-        prev = (x, u)
+        prev = (x, u) if learning else None
         a_filt = a_filt + k_lag * (u - a_filt)
     return out
 

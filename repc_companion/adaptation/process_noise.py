@@ -20,6 +20,7 @@ Pure: arrays in, arrays out.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,3 +119,87 @@ def fit_process_noise(runs: list[np.ndarray], a: np.ndarray, w: np.ndarray, leve
     with np.errstate(divide="ignore", invalid="ignore"):
         level = np.where(model[-1] > 0, level_m_s2 * meas[-1] / model[-1], np.inf)
     return ProcessNoiseFit(ks, meas, model, level, len(k_step_errors(runs, a, horizon)))
+
+
+class ModelErrorMonitor:
+    """The same check live, per control cycle: the corrected model's velocity error N steps
+    ahead against the tube's open-loop std under W (``fit_process_noise``'s comparison).
+
+    ``update(r)`` takes one period's residual ``x_k - (f_d(x_{k-1}, u_{k-1}) + rho^)`` (n,)
+    of consecutive controller cycles. The N-step error keeps as a sliding sum,
+    ``S_k = A S_{k-1} + r_k - A^N r_{k-N}`` (= sum_j A^j r_{k-j}, j < N), in a preallocated
+    ring of the last N residuals; its second moment is an exponential average with time
+    constant ``window_s``, corrected for its zero start (divided by the weights' sum).
+    ``ratio()`` is sqrt(that) / the model's std per velocity axis (3,), None until
+    ``window_s`` of consecutive cycles: 1 means W covers the flight exactly, above 1 the tube
+    expects less model error than the vehicle makes. ``reset()`` after a gap (a cycle without
+    the controller). Fixed memory, two (n, n) products per update (~15 us on the development
+    VM, after the setpoint is sent); never raises on bad numbers (a non-finite residual
+    resets).
+
+    Parameters
+    ----------
+    a : (n, n) the discrete A at hover
+    w : (n, n) W per period
+    horizon : N
+    dt_s : control period
+    window_s : averaging time constant (s)
+    """
+
+    def __init__(self, a: np.ndarray, w: np.ndarray, horizon: int, dt_s: float,
+                 window_s: float = 10.0):
+        self.a = np.asarray(a, float)
+        self.a_n = np.linalg.matrix_power(self.a, int(horizon))
+        self.horizon = int(horizon)
+        self.model_std = open_loop_std(self.a, np.asarray(w, float), self.horizon)[VEL]
+        self._beta = min(1.0, float(dt_s) / float(window_s))
+        self._warm = int(np.ceil(float(window_s) / float(dt_s))) + self.horizon
+        with np.errstate(divide="ignore"):
+            self._inv_std = np.where(self.model_std > 0, 1.0 / self.model_std, np.inf)
+        self._ring = np.zeros((self.horizon, self.a.shape[0]))
+        self._s = np.zeros(self.a.shape[0])
+        self._m2 = [0.0, 0.0, 0.0]
+        self._m2_unbiased = [0.0, 0.0, 0.0]
+        self._m2_max = [0.0, 0.0, 0.0]     # the flight's largest second moment (once warm)
+        self.reset()
+
+    def reset(self) -> None:
+        self._ring[:] = 0.0
+        self._s[:] = 0.0
+        self._m2[:] = [0.0, 0.0, 0.0]
+        self._m2_unbiased[:] = [0.0, 0.0, 0.0]
+        self._decay = 1.0
+        self._k = 0               # residuals since the last reset
+
+    def update(self, r: np.ndarray) -> None:
+        r = np.asarray(r, float)
+        if r.shape != self._s.shape or not math.isfinite(float(r.sum())):
+            self.reset()          # (a sum is non-finite when any element is)
+            return
+        i = self._k % self.horizon
+        s = self.a @ self._s
+        s += r
+        s -= self.a_n @ self._ring[i]
+        self._s = s
+        self._ring[i] = r
+        self._k += 1
+        if self._k < self.horizon:
+            return                # the sum does not span the horizon yet
+        m2, b = self._m2, self._beta
+        self._decay *= 1.0 - b
+        unbias = 1.0 / (1.0 - self._decay)   # the average starts at 0: weights sum to this
+        for j, v in enumerate(s[VEL].tolist()):     # three floats: cheaper than numpy here
+            m = m2[j] + b * (v * v - m2[j])
+            m2[j] = m
+            self._m2_unbiased[j] = m * unbias
+            if self._k >= self._warm and m * unbias > self._m2_max[j]:
+                self._m2_max[j] = m * unbias
+
+    def ratio(self) -> np.ndarray | None:
+        """Measured / modelled N-step velocity error std per axis (3,), None while warming."""
+        return np.sqrt(self._m2_unbiased) * self._inv_std if self._k >= self._warm else None
+
+    @property
+    def max_ratio(self) -> np.ndarray:
+        """The flight's largest ratio per axis (3,) (zeros until warm)."""
+        return np.sqrt(self._m2_max) * self._inv_std

@@ -29,6 +29,7 @@ from repc_companion.service.dbstore import DatabaseStore
 from repc_companion.service.event_args import EventArgs
 from repc_companion.service.gcpacer import GcPacer
 from repc_companion.service.logfiles import LogPathError, prepare_log_path
+from repc_companion.service.model_error_events import ModelErrorEvents
 from repc_companion.service.noise_events import NoiseSourceEvents
 from repc_companion.service.notify import Notifier
 from repc_companion.service.quiet import QuietWindow
@@ -66,6 +67,8 @@ class CompanionApp:
         self.vo_reader = PositionSourceReader(settings.link.vo_component_id,
                                               settings.link.vo_max_age_s,
                                               settings.link.vo_system_id)
+        c = settings.controller
+        self.model_error_events = ModelErrorEvents(c.horizon * c.dt_s)
         self.noise_events = NoiseSourceEvents(settings.link.vo_component_id,
                                               settings.link.vo_max_age_s)
         self.ctrl = self.cycle.ctrl
@@ -349,6 +352,9 @@ class CompanionApp:
         if out.control is not None:
             cm = schema.control_message(now, **out.control)
             cm["lap"] = out.lap          # repc.v1 extension: mission lap (-1 during takeoff)
+            if out.model_error_ratio is not None:   # repc.v1 extension: W checked in flight
+                cm["model_error_ratio"] = out.model_error_ratio
+                self._emit(now, self.model_error_events.update(out.model_error_ratio, now))
             cm.update(out.extra or {})
             self.pub.publish_control(cm)
             if self.flog is not None:
@@ -611,6 +617,8 @@ class CompanionApp:
                                   "helper_timeouts": self.quiet.timeouts}
                                  if self.quiet is not None else None),
                 "tracking_error_max_m": round(self.cycle.tracking_error_max_m, 4),
+                "model_error_ratio_max": [round(v, 3) for v in
+                                          self.cycle.model_error.max_ratio.tolist()],
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
                 "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,

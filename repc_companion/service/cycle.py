@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from repc_companion.adaptation.factory import make_adaptation
+from repc_companion.adaptation.process_noise import ModelErrorMonitor
 from repc_companion.config import Settings
+from repc_companion.control.discretize import Discretizer
 from repc_companion.control.robust_epc import Estimate, RobustEPC, Status
 from repc_companion.link.codec import Heartbeat, Odometry
 from repc_companion.link.measurement_noise import (
@@ -72,6 +74,7 @@ class CycleOutput:
     result: object = None                           # ControlResult or None
     lap: int = -1                                   # mission lap (-1: takeoff / none)
     extra: dict | None = None                       # control-payload extension (the app's)
+    model_error_ratio: list | None = None           # (3,) N-step model error / W's (warm)
 
 
 class ControlCycle:
@@ -82,6 +85,11 @@ class ControlCycle:
         self.ctrl = ctrl or RobustEPC(settings.model, settings.controller)
         self.dt_s = settings.controller.dt_s
         self.adapt = make_adaptation(settings.adaptation, settings.model, self.dt_s)
+        # W checked in flight: the corrected model's error N steps ahead against the tube's
+        a = Discretizer(settings.model, self.dt_s).linearize(
+            np.zeros(settings.model.n), np.array([0.0, 0.0, -GRAVITY_M_S2])).A
+        self.model_error = ModelErrorMonitor(a, settings.controller.process_noise,
+                                             settings.controller.horizon, self.dt_s)
         self.sup = Supervisor(settings.supervisor)
         self.base_mission = settings.mission
         self.mission = None           # the flown mission (takeoff from where we are + mission)
@@ -268,8 +276,11 @@ class ControlCycle:
         (``CycleOutput.state``, ``control``, ``tube``), the lag filter, the learner update for
         the last transition, the next cycle's mission horizon (one period ahead of this
         one's), and the controller's look-ahead at the predicted next cycle."""
+        out = self._tel[0] if self._tel is not None else None
         self._fill_telemetry()
         self._apply_filter()
+        look, self._look = self._look, None
+        self._check_model(look, out)
         if self._to_learn is not None:
             self.adapt.observe(*self._to_learn)
             self._to_learn = None
@@ -278,9 +289,9 @@ class ControlCycle:
         if t is not None and self.mission is not None:
             t_next = t + self.dt_s
             self._next_horizon = (self.mission, t_next, self._mission_rows(t_next))
-        look, self._look = self._look, None
         self._pre = None
         if look is None:
+            self._pred_next = None
             self.ctrl.prepare_next()
             return
         # The next cycle, predicted by the model from this one: its learned correction and
@@ -289,6 +300,7 @@ class ControlCycle:
         # prediction error, millimetres; the correction is low-pass filtered at a few Hz).
         x, u, cov, V, held = look
         x_pred = self.ctrl.predict(x, u, self._corr_now)
+        self._pred_next = x_pred
         corr_next = self.adapt.correction(x_pred, u)
         rows = None if held or self._next_horizon is None else self._next_horizon[2]
         ref, u_ff = self._reference_from(rows, x_pred, corr_next.u_comp)
@@ -296,6 +308,19 @@ class ControlCycle:
             self._pre = (u, self._next_horizon[1], self.offset_ned_m, corr_next, ref, u_ff)
         self.ctrl.prepare_next(Estimate(x_pred, cov, V), ref, corr_next, u_ff)
 
+    def _check_model(self, look, out) -> None:
+        """The model-error monitor: this cycle's residual against the previous cycle's
+        prediction, over consecutive learning cycles (airborne, TAKEOFF/MISSION; a break
+        restarts its window). The warm ratio goes into the cycle's control payload."""
+        if look is None or self._to_learn is None or self._pred_next is None:
+            self.model_error.reset()
+            return
+        self.model_error.update(look[0] - self._pred_next)
+        ratio = self.model_error.ratio()
+        if out is not None and ratio is not None:
+            out.model_error_ratio = [round(v, 3) for v in ratio.tolist()]
+
+    _pred_next = None   # the model's prediction of the next controller cycle's state (n,)
     _pre = None    # (u_prev, mission time, offset, correction, reference, input reference)
     _corr_now = None
 

@@ -113,6 +113,28 @@ def test_a_gap_in_the_cycles_starts_a_new_run():
     assert [len(r) for r in runs] == [80, len(trans) - 80]
 
 
+def test_only_the_cycles_the_daemon_learns_in_are_measured():
+    """Landing / hold cycles (the autopilot flies, the logged command is not what flew) are
+    left out and split the runs, as the daemon's learner and monitor skip them."""
+    from repc_companion.adaptation.fit_command import transitions
+    from repc_companion.telemetry import schema
+
+    cycles = _flight(10, 0.5, 300)
+    modes = ["takeoff"] * 100 + ["landing"] * 50 + ["mission"] * 150
+    states = [schema.state_message(t, pos_ned_m=p, vel_ned_m_s=v, cov_diag=[1e-4] * 6,
+                                   vo_quality_pct=100) for t, p, v, _u in cycles]
+    controls = [schema.control_message(t, u_ned_m_s2=u, controller_index=0, hit=True,
+                                       query_us=1.0, cycle_us=1.0, mode=m)
+                for (t, _p, _v, u), m in zip(cycles, modes)]
+    trans = transitions(states, controls, 6, DT_S)
+    model, disc, _ = _model()
+    runs = corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
+                               trans, disc.predict)
+    # airborne from the 0.3 m climb on; the landing block and the cycle after it are out
+    assert [len(r) for r in runs][-1] == 149 and len(runs) == 2
+    assert all(np.asarray(x_k)[2] < -0.3 for x_k, _u, _x_prev in trans)
+
+
 def _cfg(level_m_s2):
     from repc_companion.config import merge
     from repc_companion.demo.scenarios import DEFAULTS, SCENARIOS
@@ -183,3 +205,42 @@ def test_a_bad_w_level_names_the_field_and_the_value(value):
         build_settings({"controller": {"process_noise_accel_m_s2": value}})
     msg = str(exc.value)
     assert msg.startswith("controller.process_noise_accel_m_s2") and str(value) in msg
+
+
+def test_the_live_monitor_agrees_with_the_offline_measurement():
+    from repc_companion.adaptation.process_noise import ModelErrorMonitor
+
+    model, disc, a = _model()
+    trans = _transitions(_flight(9, 0.8, 5000, correlated_s=0.3))
+    runs = corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
+                               trans, disc.predict)
+    fit = fit_process_noise(runs, a, _w(0.5), 0.5, 25)
+    mon = ModelErrorMonitor(a, _w(0.5), 25, DT_S, window_s=20.0)
+    assert np.allclose(mon.model_std, fit.model_m_s[-1])
+    seen = []
+    for r in runs[0]:
+        mon.update(r)
+        seen.append(mon.ratio())
+    assert seen[mon._warm - 2] is None and seen[-1] is not None
+    # the sliding sum is the k-step error of the offline measurement, window for window
+    e = k_step_errors(runs, a, 25)
+    assert np.allclose(mon._s, e[-1], atol=1e-12)
+    # a long average of its square: the offline level ratio (level needed / 0.5), within the
+    # exponential average's weighting of the flight
+    assert np.allclose(seen[-1], fit.level_m_s2 / 0.5, rtol=0.25), (seen[-1], fit.level_m_s2)
+    assert np.all(mon.max_ratio >= seen[-1] - 1e-12)
+
+
+def test_the_live_monitor_resets_on_a_bad_residual_and_on_request():
+    from repc_companion.adaptation.process_noise import ModelErrorMonitor
+
+    _, _, a = _model()
+    mon = ModelErrorMonitor(a, _w(0.5), 25, DT_S, window_s=0.5)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        mon.update(np.concatenate([np.zeros(3), rng.normal(0, 0.5 * DT_S, 3)]))
+    assert mon.ratio() is not None and np.all(np.abs(mon.ratio() - 1.0) < 0.5)
+    mon.update(np.full(6, np.nan))
+    assert mon.ratio() is None and np.all(mon._s == 0)
+    mon.update(np.zeros(5))                                         # wrong shape: reset too
+    assert mon.ratio() is None
