@@ -84,7 +84,10 @@ def render(st: MonitorState, now_s: float, width: int = WIDTH) -> list[str]:
     c = st.control
     if c is not None:
         lap = "" if c["lap"] is None or c["lap"] < 0 else f"   lap {c['lap'] + 1}"
-        L.append(f"mode      {c['mode'] or '-'}   status {c['status'] or 'ok'}{lap}")
+        me = c.get("model_error")        # None while the daemon's monitor warms up
+        flag = "  W TOO SMALL" if me is not None and max(me) > 1.25 else ""
+        L.append(f"mode      {c['mode'] or '-'}   status {c['status'] or 'ok'}{lap}   "
+                 f"model err/W {_v(me, '.2f')}{flag}")
     else:
         L.append("mode      - (no control message yet)")
     s = st.state

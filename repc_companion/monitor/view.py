@@ -119,7 +119,8 @@ def _control(m: dict) -> dict:
             "u": _vec(m.get("u_ned_m_s2"), 3), "thrust": _num(m.get("thrust_norm")),
             "ref_pos": _vec(m.get("setpoint_pos_ned_m"), 3),
             "ref_vel": _vec(m.get("setpoint_vel_ned_m_s"), 3),
-            "lap": lap if isinstance(lap, int) and not isinstance(lap, bool) else None}
+            "lap": lap if isinstance(lap, int) and not isinstance(lap, bool) else None,
+            "model_error": _vec(m.get("model_error_ratio"), 3)}
 
 
 def _tube(m: dict) -> dict:

@@ -229,3 +229,16 @@ def test_reference_line_shows_the_tracking_error_the_failsafe_judges():
     line = next(x for x in render(st, 2.0, width=120) if x.startswith("reference")).rstrip()
     assert line == ("reference pos NED +1.300 -2.400 -1.500 m   vel +0.00 +2.00 +0.00 m/s   "
                     "error 0.500 m")                 # the state is at (1.0, -2.0, -1.5)
+
+
+def test_mode_line_shows_the_model_error_against_w_within_80_columns():
+    st = flown(5)
+    line = next(x for x in render(st, 2.0) if x.startswith("mode")).rstrip()
+    assert line.endswith("lap 2   model err/W - - -")          # warming up: not sent
+    for ratio, tail in (([0.41, 0.62, 0.3], "model err/W 0.41 0.62 0.30"),
+                        ([1.9, 0.62, 0.3], "model err/W 1.90 0.62 0.30  W TOO SMALL")):
+        m = control(2.0, 3)
+        m["model_error_ratio"] = ratio
+        fold(st, ("sample", "control", b(m), 2.0))
+        line = next(x for x in render(st, 2.0) if x.startswith("mode"))
+        assert len(line) == 80 and line.rstrip().endswith(tail)
