@@ -81,35 +81,38 @@ def _transitions(cycles):
     return [(xs[k], us[k - 1], xs[k - 1]) for k in range(1, len(xs))]
 
 
+def _runs(trans):
+    """The residual runs of ``trans`` without adaptation (the flights' noise is all there)."""
+    model, disc, _ = _model()
+    return corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
+                               trans, disc.predict)
+
+
+def _measured(seed, level_m_s2, steps, correlated_s=0.0):
+    """A simulated flight's residual runs and their measurement against W at 0.5."""
+    runs = _runs(_transitions(_flight(seed, level_m_s2, steps, correlated_s)))
+    return runs, fit_process_noise(runs, _model()[2], _w(0.5), 0.5, 25)
+
+
 def test_a_flight_with_known_white_noise_gives_its_level_back():
-    model, disc, a = _model()
-    trans = _transitions(_flight(3, 1.2, 6000))
-    adapt = make_adaptation(AdaptationSettings(kind="none"), model, DT_S)
-    runs = corrected_residuals(adapt, trans, disc.predict)
-    assert len(runs) == 1 and runs[0].shape == (len(trans), 6)
-    fit = fit_process_noise(runs, a, _w(0.5), 0.5, 25)
+    runs, fit = _measured(3, 1.2, 6000)
+    assert len(runs) == 1 and runs[0].shape == (5999, 6)
     assert fit.steps == (1, 5, 10, 25)
     assert np.allclose(fit.model_m_s[-1], 5 * 0.5 * DT_S, rtol=1e-6)
     assert np.all(np.abs(fit.level_m_s2 - 1.2) < 0.12), fit.level_m_s2
 
 
 def test_a_disturbance_correlated_over_the_horizon_needs_a_larger_level():
-    model, disc, a = _model()
-    trans = _transitions(_flight(4, 0.3, 6000, correlated_s=1.0))
-    runs = corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
-                               trans, disc.predict)
-    fit = fit_process_noise(runs, a, _w(0.5), 0.5, 25)
+    fit = _measured(4, 0.3, 6000, correlated_s=1.0)[1]
     one_step = fit.measured_m_s[0] / DT_S           # the per-period size: about 0.3
     assert np.all(np.abs(one_step - 0.3) < 0.05)
     assert np.all(fit.level_m_s2 > 3 * one_step)    # ~ sqrt(25) for a near-constant one
 
 
 def test_a_gap_in_the_cycles_starts_a_new_run():
-    model, disc, _ = _model()
     trans = _transitions(_flight(5, 0.5, 200))
     trans = trans[:80] + trans[100:]
-    runs = corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
-                               trans, disc.predict)
+    runs = _runs(trans)
     assert [len(r) for r in runs] == [80, len(trans) - 80]
 
 
@@ -127,9 +130,7 @@ def test_only_the_cycles_the_daemon_learns_in_are_measured():
                                        query_us=1.0, cycle_us=1.0, mode=m)
                 for (t, _p, _v, u), m in zip(cycles, modes)]
     trans = transitions(states, controls, 6, DT_S)
-    model, disc, _ = _model()
-    runs = corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
-                               trans, disc.predict)
+    runs = _runs(trans)
     # airborne from the 0.3 m climb on; the landing block and the cycle after it are out
     assert [len(r) for r in runs][-1] == 149 and len(runs) == 2
     assert all(np.asarray(x_k)[2] < -0.3 for x_k, _u, _x_prev in trans)
@@ -210,11 +211,8 @@ def test_a_bad_w_level_names_the_field_and_the_value(value):
 def test_the_live_monitor_agrees_with_the_offline_measurement():
     from repc_companion.adaptation.process_noise import ModelErrorMonitor
 
-    model, disc, a = _model()
-    trans = _transitions(_flight(9, 0.8, 5000, correlated_s=0.3))
-    runs = corrected_residuals(make_adaptation(AdaptationSettings(kind="none"), model, DT_S),
-                               trans, disc.predict)
-    fit = fit_process_noise(runs, a, _w(0.5), 0.5, 25)
+    a = _model()[2]
+    runs, fit = _measured(9, 0.8, 5000, correlated_s=0.3)
     mon = ModelErrorMonitor(a, _w(0.5), 25, DT_S, window_s=20.0)
     assert np.allclose(mon.model_std, fit.model_m_s[-1])
     seen = []
