@@ -161,9 +161,12 @@ class ModelErrorMonitor:
         self._m2 = [0.0, 0.0, 0.0]
         self._m2_unbiased = [0.0, 0.0, 0.0]
         self._m2_max = [0.0, 0.0, 0.0]     # the flight's largest second moment (once warm)
-        self.reset()
+        self._decay = 1.0                  # (1 - beta)^updates: the average's missing weight
+        self._k = 0                        # residuals since the last reset
 
     def reset(self) -> None:
+        if self._k == 0:
+            return                # nothing since the last reset (on the ground): no work
         self._ring[:] = 0.0
         self._s[:] = 0.0
         self._m2[:] = [0.0, 0.0, 0.0]

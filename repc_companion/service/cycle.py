@@ -315,7 +315,11 @@ class ControlCycle:
         if look is None or self._to_learn is None or self._pred_next is None:
             self.model_error.reset()
             return
-        self.model_error.update(look[0] - self._pred_next)
+        r = look[0] - self._pred_next
+        if float(np.abs(r).max()) > self.s.adaptation.max_abs_residual:
+            self.model_error.reset()    # an outlier the learner rejects too (a reset, a jump)
+            return
+        self.model_error.update(r)
         ratio = self.model_error.ratio()
         if out is not None and ratio is not None:
             out.model_error_ratio = [round(v, 3) for v in ratio.tolist()]
@@ -402,6 +406,7 @@ class ControlCycle:
             self.offset_ned_m = self.offset_ned_m + (x[:3] - self._pos_prev)
         if dec.reset_learners:
             self.adapt.reset()
+            self._pred_next = None      # an estimator reset: the jump is not model error
         out = CycleOutput(None, dec.command, list(dec.events))
         result = ref = None
         if dec.setpoint == Setpoint.CONTROLLER and finite:
