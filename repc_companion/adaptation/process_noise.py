@@ -28,6 +28,15 @@ import numpy as np
 VEL = slice(3, 6)   # the velocity rows of the quadrotor models (n = 6 and the lag model's 9)
 
 
+def hover_a(model, dt_s: float) -> np.ndarray:
+    """The discrete A (n, n) of ``model`` at x = 0 and its nominal (hover) input, as the tube
+    propagates W."""
+    from repc_companion.control.discretize import Discretizer
+
+    x0 = np.zeros(model.n)
+    return Discretizer(model, dt_s).linearize(x0, np.asarray(model.nominal_input(x0), float)).A
+
+
 def corrected_residuals(adapt, transitions, predictor) -> list[np.ndarray]:
     """One-period residuals of the corrected model, split into runs of consecutive cycles.
 

@@ -54,16 +54,18 @@ def measure_transitions(settings, trans, where: str):
     """(current levels (3,), ProcessNoiseFit) of a flight's transitions under its settings;
     UserError naming ``where`` when no run spans the horizon."""
     from repc_companion.adaptation.factory import make_adaptation
-    from repc_companion.adaptation.process_noise import corrected_residuals, fit_process_noise
+    from repc_companion.adaptation.process_noise import (
+        corrected_residuals,
+        fit_process_noise,
+        hover_a,
+    )
     from repc_companion.cli import UserError
     from repc_companion.control.discretize import Discretizer
 
     model, c = settings.model, settings.controller
-    disc = Discretizer(model, c.dt_s)
-    x0 = np.zeros(model.n)
-    a = disc.linearize(x0, np.asarray(model.nominal_input(x0), float)).A
+    a = hover_a(model, c.dt_s)
     adapt = make_adaptation(settings.adaptation, model, c.dt_s)
-    runs = corrected_residuals(adapt, trans, disc.predict)
+    runs = corrected_residuals(adapt, trans, Discretizer(model, c.dt_s).predict)
     level = _current_levels(settings)
     fit = fit_process_noise(runs, a, np.asarray(c.process_noise, float), level, c.horizon)
     if fit is None:

@@ -16,9 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from repc_companion.adaptation.factory import make_adaptation
-from repc_companion.adaptation.process_noise import ModelErrorMonitor
+from repc_companion.adaptation.process_noise import ModelErrorMonitor, hover_a
 from repc_companion.config import Settings
-from repc_companion.control.discretize import Discretizer
 from repc_companion.control.robust_epc import Estimate, RobustEPC, Status
 from repc_companion.link.codec import Heartbeat, Odometry
 from repc_companion.link.measurement_noise import (
@@ -86,9 +85,8 @@ class ControlCycle:
         self.dt_s = settings.controller.dt_s
         self.adapt = make_adaptation(settings.adaptation, settings.model, self.dt_s)
         # W checked in flight: the corrected model's error N steps ahead against the tube's
-        a = Discretizer(settings.model, self.dt_s).linearize(
-            np.zeros(settings.model.n), np.array([0.0, 0.0, -GRAVITY_M_S2])).A
-        self.model_error = ModelErrorMonitor(a, settings.controller.process_noise,
+        self.model_error = ModelErrorMonitor(hover_a(settings.model, self.dt_s),
+                                             settings.controller.process_noise,
                                              settings.controller.horizon, self.dt_s)
         self.sup = Supervisor(settings.supervisor)
         self.base_mission = settings.mission
