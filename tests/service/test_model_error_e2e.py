@@ -21,7 +21,7 @@ def _fly(tmp_path, *sets):
     args = argparse.Namespace(scenario="fan_wind_circle", controller="robust-epc", seed=0,
                               log=str(log), state_dir=None, realtime=False, flavour="px4",
                               timeout=120.0, json=True,
-                              set=["controller.feedforward=false", *sets])
+                              set=["controller.feedforward=false", "mission.laps=2", *sets])
     work = tmp_path / "work"
     work.mkdir()
     summary = fly(args, work)
