@@ -171,6 +171,7 @@ def summarize(cfg, truth_path, daemon_log, summary_path, wall_s, merged_path=Non
             "misses": daemon["misses"], "query_us": _pp(daemon["query_us"]),
             "cycle_us": _pp(daemon["cycle_us"]), "deadline_misses": daemon["deadline_misses"],
             "final_state": daemon["state"], "stop_reason": daemon.get("stop_reason", ""),
+            "model_error_ratio_max": daemon.get("model_error_ratio_max"),
             "sim_s": round(sim_s, 2), "wall_s": round(wall_s, 2),
             "cpu_s": round(daemon.get("cpu_s", 0.0), 2)}
 
@@ -200,7 +201,7 @@ def run(args) -> int:
               f"{summary['wall_s']} s wall)")
         for k in ("violations", "violating_steps", "max_violation", "tracking_rms_m",
                   "db_size", "hits", "misses", "intermediate_steps_per_lap", "query_us",
-                  "cycle_us", "deadline_misses", "final_state"):
+                  "cycle_us", "deadline_misses", "model_error_ratio_max", "final_state"):
             print(f"  {k:28s} {summary[k]}")
     if summary["final_state"] != "done":
         print(f"repc-companion demo: the flight did not complete (final state "

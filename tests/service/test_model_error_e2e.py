@@ -35,7 +35,7 @@ def default_w(tmp_path_factory):
 
 
 def test_the_default_w_is_reported_too_small_in_the_fan_field(default_w):
-    log, _summary, events, control = default_w
+    log, summary, events, control = default_w
     warn = [e for e in events if e["kind"] == "process_noise_exceeded"]
     assert len(warn) == 1 and warn[0]["severity"] == "warning"
     assert "north" in warn[0]["message"]
@@ -43,6 +43,7 @@ def test_the_default_w_is_reported_too_small_in_the_fan_field(default_w):
     assert len(ratios) > 300
     stats = next(e for e in events if e["kind"] == "summary")["data"]
     live_max = np.array(stats["model_error_ratio_max"])
+    assert summary["model_error_ratio_max"] == stats["model_error_ratio_max"]   # the demo's
     assert np.all(live_max >= np.max(ratios, axis=0) - 1e-3)
     # The live 10 s average against the offline measurement over the whole flight.
     _s, level, fit = measure(str(log), None)
