@@ -91,11 +91,21 @@ def k_step_errors(runs: list[np.ndarray], a: np.ndarray, k: int) -> np.ndarray:
 
 
 def open_loop_std(a: np.ndarray, w: np.ndarray, k: int) -> np.ndarray:
-    """sqrt(diag(sum_{j<k} A^j W A^j^T)): the model's k-step error std, (n,)."""
-    s = np.zeros_like(w)
-    for _ in range(k):
-        s = a @ s @ a.T + w
-    return np.sqrt(np.clip(np.diagonal(s), 0.0, None))
+    """sqrt(diag(sum_{j<k} A^j W A^j^T)): the model's k-step error std, (n,): the tube's own
+    recursion (``control.tube.propagate_belief``) from zero, without feedback or
+    measurements."""
+    from repc_companion.control.tube import propagate_belief
+
+    n = a.shape[0]
+    sigma = propagate_belief(a, np.zeros((n, 1)), np.zeros((k, 1, n)), np.zeros((n, n)), w,
+                             np.zeros((0, n)), np.zeros((0, 0)))[k]
+    return np.sqrt(np.clip(np.diagonal(sigma), 0.0, None))
+
+
+def levels_m_s2(w: np.ndarray, dt_s: float) -> np.ndarray:
+    """W's level per axis (north, east, down), (3,): ``process_noise_accel_m_s2`` as
+    ``config.controller_settings`` built W from it (W_vv = (level dt)^2)."""
+    return np.sqrt(np.diagonal(np.asarray(w, float))[VEL]) / dt_s
 
 
 @dataclass(frozen=True)
@@ -127,7 +137,7 @@ def fit_process_noise(runs: list[np.ndarray], a: np.ndarray, w: np.ndarray, leve
     meas, model = np.array(meas), np.array(model)
     with np.errstate(divide="ignore", invalid="ignore"):
         level = np.where(model[-1] > 0, level_m_s2 * meas[-1] / model[-1], np.inf)
-    return ProcessNoiseFit(ks, meas, model, level, len(k_step_errors(runs, a, horizon)))
+    return ProcessNoiseFit(ks, meas, model, level, len(e))      # e: the horizon's windows
 
 
 class ModelErrorMonitor:
@@ -168,7 +178,6 @@ class ModelErrorMonitor:
         self._ring = np.zeros((self.horizon, self.a.shape[0]))
         self._s = np.zeros(self.a.shape[0])
         self._m2 = [0.0, 0.0, 0.0]
-        self._m2_unbiased = [0.0, 0.0, 0.0]
         self._m2_max = [0.0, 0.0, 0.0]     # the flight's largest second moment (once warm)
         self._decay = 1.0                  # (1 - beta)^updates: the average's missing weight
         self._k = 0                        # residuals since the last reset
@@ -179,7 +188,6 @@ class ModelErrorMonitor:
         self._ring[:] = 0.0
         self._s[:] = 0.0
         self._m2[:] = [0.0, 0.0, 0.0]
-        self._m2_unbiased[:] = [0.0, 0.0, 0.0]
         self._decay = 1.0
         self._k = 0               # residuals since the last reset
 
@@ -203,13 +211,14 @@ class ModelErrorMonitor:
         for j, v in enumerate(s[VEL].tolist()):     # three floats: cheaper than numpy here
             m = m2[j] + b * (v * v - m2[j])
             m2[j] = m
-            self._m2_unbiased[j] = m * unbias
             if self._k >= self._warm and m * unbias > self._m2_max[j]:
                 self._m2_max[j] = m * unbias
 
     def ratio(self) -> np.ndarray | None:
         """Measured / modelled N-step velocity error std per axis (3,), None while warming."""
-        return np.sqrt(self._m2_unbiased) * self._inv_std if self._k >= self._warm else None
+        if self._k < self._warm:
+            return None
+        return np.sqrt(np.array(self._m2) * (1.0 / (1.0 - self._decay))) * self._inv_std
 
     @property
     def max_ratio(self) -> np.ndarray:

@@ -28,14 +28,6 @@ def add_arguments(p) -> None:
                    help="write the suggested level as a settings overlay")
 
 
-def _current_levels(settings) -> np.ndarray:
-    """The flight's W level per axis (north, east, down), (3,)."""
-    from repc_companion.config import ControllerSection
-
-    return ControllerSection.model_validate(settings.raw.get("controller") or {}) \
-        .process_noise_levels_m_s2()
-
-
 def _levels_text(levels) -> str:
     v = np.asarray(levels, float)
     return f"{v[0]:g}" if np.all(v == v[0]) else "[" + ", ".join(f"{x:g}" for x in v) + "]"
@@ -58,6 +50,7 @@ def measure_transitions(settings, trans, where: str):
         corrected_residuals,
         fit_process_noise,
         hover_a,
+        levels_m_s2,
     )
     from repc_companion.cli import UserError
     from repc_companion.control.discretize import Discretizer
@@ -66,7 +59,7 @@ def measure_transitions(settings, trans, where: str):
     a = hover_a(model, c.dt_s)
     adapt = make_adaptation(settings.adaptation, model, c.dt_s)
     runs = corrected_residuals(adapt, trans, Discretizer(model, c.dt_s).predict)
-    level = _current_levels(settings)
+    level = levels_m_s2(c.process_noise, c.dt_s)
     fit = fit_process_noise(runs, a, np.asarray(c.process_noise, float), level, c.horizon)
     if fit is None:
         raise UserError(f"{where}: no run of {c.horizon + 1} consecutive airborne controller "

@@ -8,8 +8,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    import numpy as np
-
+    from repc_companion.adaptation.process_noise import levels_m_s2
     from repc_companion.cli import UserError
     from repc_companion.config import ConfigError, load_settings
 
@@ -23,7 +22,7 @@ def run(args) -> int:
           f"hover throttle {s.vehicle_params.hover_throttle:.3f}")
     print(f"  link {s.link.url} (autopilot {s.supervisor.autopilot}, component "
           f"{s.link.source_component})")
-    w = np.sqrt(np.diagonal(c.process_noise)[3:6]) / c.dt_s      # W's level per axis, m/s^2
+    w = levels_m_s2(c.process_noise, c.dt_s)
     print(f"  controller {s.mode}: N={c.horizon}, dt={c.dt_s} s, alpha={c.alpha}, "
           f"{c.tightening} tightening, database capacity {c.capacity}; process noise "
           f"{' / '.join(f'{x:g}' for x in w)} m/s^2 (N / E / D)")

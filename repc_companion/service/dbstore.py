@@ -72,19 +72,13 @@ class DatabaseStore:
         if not self.due(db.changes, now_s) or self.saving():
             return False
         self.mark_saved(db.changes, now_s)
-        return self.save_async(db.to_dict())
-
-    def saving(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def save_async(self, snapshot: dict) -> bool:
-        """Write ``snapshot`` (``db.to_dict()``) in the background; skipped while one runs."""
-        if self.saving():
-            return False
-        self._thread = threading.Thread(target=self._save, args=(snapshot,),
+        self._thread = threading.Thread(target=self._save, args=(db.to_dict(),),
                                         name="repc-dbsave", daemon=True)
         self._thread.start()
         return True
+
+    def saving(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
 
     def save_now(self, snapshot: dict) -> None:
         self.wait()

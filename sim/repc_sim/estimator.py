@@ -69,7 +69,7 @@ class NavEstimator:
         p0 = np.diag(
             [pos0_sigma_m**2] * 3 + [vel0_sigma_m_s**2] * 3 + [bias_init_sigma_m_s2**2] * 3
         )
-        self._kf = LinearKF(f, g.copy(), q, x0, p0, inv=_inv_spd)
+        self._kf = LinearKF(f, g, q, x0, p0, inv=_inv_spd)
         self._h_pos = np.hstack([i3, z3, z3])
         self._h_pos_vel = np.hstack([np.eye(6), np.zeros((6, 3))])
         self._cov: np.ndarray | None = None
