@@ -12,6 +12,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("repc_companion.service.run_command", "run the companion daemon"),
     "demo": ("repc_companion.demo.run", "fly a bundled SITL scenario (plant + daemon)"),
     "check-config": ("repc_companion.service.check_config_command", "validate a settings file"),
+    "preflight": ("repc_companion.service.preflight_command",
+                  "check the vehicle and this machine are ready for the daemon (commands "
+                  "nothing)"),
     "bench": ("repc_companion.bench.core", "time the Robust EPC decision against daqp and OSQP"),
     "evaluate": ("repc_companion.evaluate.command", "fly the paper's comparisons (R1-R6) in SITL"),
     "bench-adaptation": (

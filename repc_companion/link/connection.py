@@ -71,6 +71,11 @@ _ODOMETRY_ID = mavlink.MAVLink_odometry_message.id
 Listener = Callable[[object, float], None]
 
 
+#: SET_ATTITUDE_TARGET type_mask ignoring body rates, throttle and attitude (a lockstep tick)
+LOCKSTEP_TICK_MASK = 1 | 2 | 4 | 64 | 128
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+
+
 @dataclass(slots=True)
 class Slot:
     """Latest value of one message type: ``value``, monotonic receive time, count so far."""
@@ -858,6 +863,12 @@ class MavlinkConnection:
             sig.timestamp += 1
         return self._send_packed(mav, buf)
 
+    def send_lockstep_tick(self) -> bool:
+        """A SET_ATTITUDE_TARGET that sets nothing (attitude, rates and thrust ignored): a
+        lockstep simulator advances one step on it, an autopilot ignores it. Sent while the
+        companion does not command, so that a lockstep plant's time runs."""
+        return self.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=LOCKSTEP_TICK_MASK)
+
     def send_command_long(self, command: int, params=(), confirmation: int = 0,
                           target_system: int | None = None,
                           target_component: int | None = None) -> bool:
@@ -942,6 +953,16 @@ class MavlinkConnection:
             unsub()
             if not fut.done():
                 fut.cancel()
+
+    async def read_params(self, names, flavour: str, *, timeout_s: float = 1.0,
+                          retries: int = 2) -> dict[str, float | None]:
+        """name -> value (decoded for ``flavour``, None when no answer came) of each of
+        ``names``, read one after the other with :meth:`read_param`."""
+        values: dict[str, float | None] = {}
+        for name in names:
+            pv = await self.read_param(name, timeout_s=timeout_s, retries=retries)
+            values[name] = None if pv is None else pv.value(flavour)
+        return values
 
     async def arm(self, arm: bool = True, force: bool = False, timeout_s: float = 1.0):
         return await self.command_pair(codec.cmd_arm(arm, force), timeout_s=timeout_s)

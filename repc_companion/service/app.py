@@ -43,9 +43,6 @@ from repc_companion.telemetry.publisher import TelemetryPublisher
 
 log = logging.getLogger("repc_companion")
 
-_TICK_MASK = 1 | 2 | 4 | 64 | 128   # ignore body rates, throttle and attitude
-_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
-
 
 def pin_blas_threads() -> None:
     """One OpenBLAS/MKL thread: the loop's small matrices gain nothing from more and lose
@@ -163,12 +160,9 @@ class CompanionApp:
     async def _check_params(self) -> None:
         """Read the parameters the flight depends on; the supervisor judges and gates."""
         sup = self.s.supervisor
-        values = {}
-        for name in sup.required_params:
-            pv = await self.conn.read_param(name, timeout_s=sup.param_timeout_s,
-                                            retries=sup.param_retries)
-            values[name] = None if pv is None else pv.value(sup.autopilot)
-        self.cycle.sup.set_param_check(values)
+        self.cycle.sup.set_param_check(await self.conn.read_params(
+            sup.required_params, sup.autopilot, timeout_s=sup.param_timeout_s,
+            retries=sup.param_retries))
 
     # ------------------------------------------------------------------ start-up
     def _warm_up(self) -> None:
@@ -274,7 +268,7 @@ class CompanionApp:
         elif self.s.loop.trigger == "state":
             # Lockstep tick: a setpoint that ignores attitude, rates and thrust lets a lockstep
             # plant advance while we do not command (an autopilot ignores it).
-            conn.send_attitude_target(_IDENTITY_Q, 0.0, type_mask=_TICK_MASK)
+            conn.send_lockstep_tick()
         t_sent = time.monotonic()
         if self.quiet is not None:
             self._open_quiet(deadline, odom_slot if arrival else None, t_sent)
