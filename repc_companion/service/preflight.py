@@ -141,12 +141,33 @@ def check_link(url: str, error: str) -> Check:
     return Check("link", PASS, f"link.url {url}: open")
 
 
+def no_heartbeat_hint(counters: dict) -> str:
+    """What the link's counters (``LinkCounters.as_dict``) say when no autopilot heartbeat
+    came: nothing at all, garbage, or messages refused by signing."""
+    got, decoded = counters.get("received", 0), counters.get("decoded", 0)
+    if counters.get("unsigned_refused", 0):
+        return (f"{counters['unsigned_refused']} unsigned messages refused: link.signing_key "
+                "is set, the autopilot does not sign (give it the same key)")
+    if counters.get("bad_signature", 0):
+        return (f"{counters['bad_signature']} messages with a wrong signature: the "
+                "autopilot's key is not link.signing_key's")
+    if got == 0:
+        return ("nothing received: wiring, baud rate, the autopilot's MAVLink instance on "
+                "this port, link.url")
+    if decoded == 0 and counters.get("dropped_malformed", 0):
+        return (f"{counters['dropped_malformed']} malformed frames and nothing readable: a "
+                "wrong baud rate, or not MAVLink on this port")
+    return (f"{got} messages received, none an autopilot's heartbeat of link.target_system "
+            "(a GCS or another component only?)")
+
+
 def check_autopilot(flavour: str | None, configured: str, waited_s: float, system: int = 0,
-                    armed: bool = False, mode: str = "") -> Check:
-    """The autopilot's heartbeat: ``flavour`` None when none came within ``waited_s``."""
+                    armed: bool = False, mode: str = "", counters: dict | None = None) -> Check:
+    """The autopilot's heartbeat: ``flavour`` None when none came within ``waited_s``
+    (``counters``, the link's, then say why)."""
     if flavour is None:
-        return Check("autopilot", FAIL, f"no autopilot heartbeat in {waited_s:g} s (wiring, "
-                     "baud rate, the autopilot's MAVLink instance on this port, link.url)")
+        return Check("autopilot", FAIL, f"no autopilot heartbeat in {waited_s:g} s; "
+                     f"{no_heartbeat_hint(counters or {})}")
     state = f"system {system}, {'ARMED' if armed else 'disarmed'}, mode {mode or '?'}"
     if flavour != configured:
         return Check("autopilot", FAIL, f"the autopilot is {flavour} ({state}), "

@@ -209,7 +209,8 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
     checks = [pf.check_link(s.link.url, "")]
     sup = s.supervisor
     if hb is None:
-        return [*checks, pf.check_autopilot(None, sup.autopilot, heartbeat_wait_s)]
+        return [*checks, pf.check_autopilot(None, sup.autopilot, heartbeat_wait_s,
+                                            counters=conn.counters.as_dict())]
     checks.append(pf.check_autopilot(hb.flavour, sup.autopilot, heartbeat_wait_s,
                                      hb.src_system, hb.armed, hb.mode_name))
     if hb.flavour != sup.autopilot:

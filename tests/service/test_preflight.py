@@ -48,11 +48,22 @@ def test_render_lists_every_check_and_the_verdict():
 def test_autopilot_missing_or_of_the_other_flavour_fails():
     none = pf.check_autopilot(None, "px4", 5.0)
     assert none.verdict == pf.FAIL and "no autopilot heartbeat in 5 s" in none.message
+    assert "nothing received: wiring, baud rate" in none.message
     other = pf.check_autopilot("ardupilot", "px4", 5.0, 1, False, "STABILIZE")
     assert other.verdict == pf.FAIL
     assert "supervisor.autopilot is px4" in other.message and "STABILIZE" in other.message
     ok = pf.check_autopilot("px4", "px4", 5.0, 1, True, "POSCTL")
     assert ok.verdict == pf.PASS and "ARMED" in ok.message and "POSCTL" in ok.message
+
+
+def test_no_heartbeat_hints_from_the_link_counters():
+    hint = pf.no_heartbeat_hint
+    assert hint({"received": 0}).startswith("nothing received")
+    assert hint({"received": 40, "decoded": 0, "dropped_malformed": 40}).startswith(
+        "40 malformed frames and nothing readable: a wrong baud rate")
+    assert "link.signing_key is set" in hint({"received": 9, "unsigned_refused": 9})
+    assert "wrong signature" in hint({"received": 9, "bad_signature": 2})
+    assert hint({"received": 12, "decoded": 12}).startswith("12 messages received, none")
 
 
 def test_parameters_follow_the_supervisors_judgement_and_policy():
@@ -139,7 +150,8 @@ def test_estimate_verdicts():
 def test_noise_source_verdicts():
     V = np.diag([0.03 ** 2] * 3 + [1.0] * 3)
     seen = pf.check_noise_source(197, 1, "ODOMETRY", V, "covariance", "worst", 2.0)
-    assert seen.verdict == pf.PASS and "sigma pos 0.030 m, vel 1.000 m/s" in seen.message
+    assert seen.verdict == pf.PASS
+    assert "sigma pos 0.030 m (covariance), vel 1.000 m/s (worst)" in seen.message
     missing = pf.check_noise_source(197, 1, "", V, "covariance", "covariance", 2.0)
     assert missing.verdict == pf.WARN and "link.vo_component_id" in missing.message
     none = pf.check_noise_source(0, None, "", V, "covariance", "covariance", 2.0)

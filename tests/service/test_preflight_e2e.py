@@ -123,7 +123,8 @@ def test_no_autopilot_and_a_database_of_another_layout(tmp_path):
     checks = _by_name(report)
     assert checks["link"]["verdict"] == "pass"
     assert checks["autopilot"]["verdict"] == "fail"
-    assert "no autopilot heartbeat in 0.5 s" in checks["autopilot"]["message"]
+    assert checks["autopilot"]["message"].startswith("no autopilot heartbeat in 0.5 s; "
+                                                     "nothing received")
     assert "state stream" not in checks
     assert checks["database"]["verdict"] == "warn"
     assert "written for another problem layout" in checks["database"]["message"]
