@@ -18,6 +18,7 @@ from pathlib import Path
 
 import yaml
 
+from repc_companion.cli import main as cli_main
 from repc_companion.demo.run import demo_config, free_port, stop_process
 from repc_companion.telemetry.mcap_log import read_channels
 
@@ -143,13 +144,15 @@ def test_the_mavlink_port_taken_is_a_link_failure_with_the_hint(tmp_path):
     assert str(port) in link["message"]
 
 
-def test_bad_arguments_and_settings_are_one_line(tmp_path):
+def test_bad_arguments_and_settings_are_one_line(tmp_path, capsys):
     cfg, _port = _config(tmp_path, "px4", realtime=True)
-    rc, report, err = _preflight(cfg, "--window", "-1")
-    assert rc == 2 and report is None
-    assert err.strip() == "repc-companion preflight: --window must be in (0, 3600) s, got -1"
+    assert cli_main(["preflight", "--config", str(cfg), "--window", "-1"]) == 2
+    out = capsys.readouterr()
+    assert out.out == ""
+    assert out.err.strip() == ("repc-companion preflight: --window must be in (0, 3600) s, "
+                               "got -1")
     bad = tmp_path / "bad.yaml"
     bad.write_text("controller:\n  alpha: 2.0\n")
-    rc, report, err = _preflight(bad)
-    assert rc == 2 and report is None
-    assert len(err.strip().splitlines()) == 1 and "controller.alpha" in err
+    assert cli_main(["preflight", "--config", str(bad)]) == 2
+    out = capsys.readouterr()
+    assert len(out.err.strip().splitlines()) == 1 and "controller.alpha" in out.err
