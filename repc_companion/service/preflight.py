@@ -196,8 +196,8 @@ def check_params(policy: str, autopilot: str, values: dict | None) -> list[Check
 
 @dataclass(frozen=True, slots=True)
 class StreamStats:
-    """The state messages seen: ``count``, the span between the first and the last (s) and
-    the largest gap between two (s), on the clock the loop runs on."""
+    """Times of the state messages seen on one clock: ``count``, the span between the first
+    and the last (s) and the largest gap between two (s; negative: the times went back)."""
 
     count: int
     span_s: float
@@ -209,34 +209,47 @@ class StreamStats:
 
 
 def stream_stats(times_s: Sequence[float]) -> StreamStats:
-    """:class:`StreamStats` of arrival (or sample) times in s, in order."""
+    """:class:`StreamStats` of arrival (or sample) times in s, in the order received."""
     if len(times_s) < 2:
         return StreamStats(len(times_s), 0.0, math.inf)
     gaps = [b - a for a, b in itertools.pairwise(times_s)]
+    if min(gaps) < 0:
+        return StreamStats(len(times_s), times_s[-1] - times_s[0], min(gaps))
     return StreamStats(len(times_s), times_s[-1] - times_s[0], max(gaps))
 
 
-def check_state_stream(message: str, stats: StreamStats, window_s: float, rate_hz: float,
-                       state_timeout_s: float, clock: str, interval_ack: str,
-                       link_error: str = "") -> Check:
-    """The state stream ``message`` (ODOMETRY or LOCAL_POSITION_NED) over ``window_s``:
+def check_state_stream(message: str, stamped: StreamStats, arrived: StreamStats,
+                       window_s: float, rate_hz: float, state_timeout_s: float,
+                       gap_clock: str, interval_ack: str, link_error: str = "") -> Check:
+    """The state stream ``message`` (ODOMETRY or LOCAL_POSITION_NED) over ``window_s``, from
+    the samples' own time stamps (``stamped``: the source's rate, whatever our scheduling)
+    and their arrivals (``arrived``, monotonic s). The rate is the stamps' (the arrivals' when
+    the stamps do not increase); the largest gap is on ``gap_clock`` (the supervisor's
+    ``heartbeat_clock``: "wall" on a vehicle, "autopilot" against a lockstep simulator).
     ``rate_hz`` is what the daemon asks for (``link.odometry_rate_hz``), ``state_timeout_s``
-    the supervisor's (a gap longer than that hands the vehicle back), ``clock`` the clock the
-    times are on, ``interval_ack`` how the SET_MESSAGE_INTERVAL request was answered and
-    ``link_error`` the link's last decode error (why samples may have been refused)."""
+    the supervisor's (a longer gap hands the vehicle back), ``interval_ack`` how the
+    SET_MESSAGE_INTERVAL request was answered and ``link_error`` the link's last decode error
+    (why samples may have been refused)."""
     asked = f"SET_MESSAGE_INTERVAL {rate_hz:g} Hz {interval_ack}"
-    if stats.count < 2:
+    if arrived.count < 2:
         why = f"; the link's last error: {link_error}" if link_error else ""
-        return Check("state stream", FAIL, f"{stats.count} {message} from the autopilot in "
+        return Check("state stream", FAIL, f"{arrived.count} {message} from the autopilot in "
                      f"{window_s:g} s ({asked}){why}: the daemon has no state to fly on")
-    text = (f"{message} {stats.rate_hz:.1f} Hz over {stats.span_s:.1f} s ({clock} clock), "
-            f"largest gap {stats.max_gap_s * 1e3:.0f} ms ({asked})")
-    if stats.max_gap_s > state_timeout_s:
+    stamps_ok = stamped.span_s > 0 and stamped.max_gap_s >= 0
+    rate = stamped if stamps_ok else arrived
+    gaps = arrived if gap_clock == "wall" or not stamps_ok else stamped
+    note = "" if stamps_ok else "; its time stamps do not increase (time_usec)"
+    text = (f"{message} {rate.rate_hz:.1f} Hz over {rate.span_s:.1f} s "
+            f"({'time stamps' if stamps_ok else 'arrivals'}), largest gap "
+            f"{gaps.max_gap_s * 1e3:.0f} ms ({'wall' if gaps is arrived else 'autopilot'} "
+            f"clock; {asked}){note}")
+    if gaps.max_gap_s > state_timeout_s:
         return Check("state stream", FAIL, f"{text}: a gap above supervisor.state_timeout_s "
                      f"{state_timeout_s:g} s hands the vehicle back")
-    if stats.rate_hz < RATE_WARN_FRACTION * rate_hz:
+    if rate.rate_hz < RATE_WARN_FRACTION * rate_hz or not stamps_ok:
         return Check("state stream", WARN, f"{text}: below the requested {rate_hz:g} Hz, the "
-                     "loop flies on older states (raise the stream's rate on the autopilot)")
+                     "loop flies on older states (raise the stream's rate on the autopilot)"
+                     if stamps_ok else text)
     return Check("state stream", PASS, text)
 
 

@@ -15,8 +15,9 @@ code, and prints one verdict per check (``service.preflight``):
 It never commands the vehicle. It sends what the daemon sends before it flies: its heartbeat,
 PARAM_REQUEST_READ of the required parameters, SET_MESSAGE_INTERVAL for the state stream (as
 the daemon would; the autopilot keeps that rate until it reboots) and, with ``loop.trigger:
-state`` (a lockstep simulator), the no-op tick that lets the simulator's time run. Exit 0: ready
-(warnings allowed); 1: a check failed; 2: a mistake in the settings or arguments.
+state``, the daemon's no-op tick on each state sample (every field ignored: an autopilot
+ignores it, a lockstep simulator's time runs on it). Exit 0: ready (warnings allowed); 1: a
+check failed; 2: a mistake in the settings or arguments.
 """
 
 from __future__ import annotations
@@ -193,14 +194,15 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
 
     source = StateSource.from_settings(s)
     lockstep = s.loop.trigger == "state"
-    clock = "autopilot" if lockstep else "wall"
     cap = int(window_s * 4 * max(s.link.odometry_rate_hz, 100.0)) + 10
-    times: list[float] = []
+    stamps: list[float] = []        # the samples' time_usec (s)
+    arrivals: list[float] = []      # their arrival (monotonic s)
     recording = ticking = False
 
     def on_state(value, t_rx: float) -> None:
-        if recording and len(times) < cap:
-            times.append(value.time_usec * 1e-6 if lockstep else t_rx)
+        if recording and len(arrivals) < cap:
+            stamps.append(value.time_usec * 1e-6)
+            arrivals.append(t_rx)
         if ticking:
             conn.send_lockstep_tick()
 
@@ -215,7 +217,7 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
                                      hb.src_system, hb.armed, hb.mode_name))
     if hb.flavour != sup.autopilot:
         return checks      # another flavour's mode numbers: it is sent nothing more
-    if lockstep:          # as the daemon does: a lockstep plant's time runs on our ticks
+    if lockstep:          # as the daemon does before it commands (a lockstep plant steps on it)
         ticking = True
         conn.send_lockstep_tick()
     acks = []
@@ -234,8 +236,9 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
     checks += pf.check_params(sup.param_check, sup.autopilot, values)
     message = "ODOMETRY" if source.kind == "odometry" else "LOCAL_POSITION_NED"
     checks.append(pf.check_state_stream(
-        message, pf.stream_stats(times), window_s, s.link.odometry_rate_hz,
-        sup.state_timeout_s, clock, pf.ack_text(acks[0]), conn.last_error))
+        message, pf.stream_stats(stamps), pf.stream_stats(arrivals), window_s,
+        s.link.odometry_rate_hz, sup.state_timeout_s, sup.heartbeat_clock,
+        pf.ack_text(acks[0]), conn.last_error))
     odom = None if last is None else last.value
     resets = None if first is None or last is None else (first.value.reset_counter,
                                                          odom.reset_counter)

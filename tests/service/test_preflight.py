@@ -99,6 +99,8 @@ def test_stream_stats_rate_and_gap_agree_with_numpy(ts):
     t = sorted(ts)
     s = pf.stream_stats(t)
     assert s.max_gap_s == max(np.diff(t))
+    if min(np.diff(ts)) < 0:
+        assert pf.stream_stats(ts).max_gap_s == min(np.diff(ts))
     if t[-1] > t[0]:
         assert math.isclose(s.rate_hz, (len(t) - 1) / (t[-1] - t[0]))
 
@@ -112,17 +114,27 @@ def _stream(rate_hz: float, n: int, gap_at: int | None = None, gap_s: float = 0.
 
 
 def test_state_stream_verdicts():
-    args = ("ODOMETRY",)
-    kw = dict(window_s=2.0, rate_hz=100.0, state_timeout_s=0.2, clock="wall",
+    kw = dict(window_s=2.0, rate_hz=100.0, state_timeout_s=0.2, gap_clock="wall",
               interval_ack="accepted")
-    ok = pf.check_state_stream(*args, _stream(100.0, 200), **kw)
-    assert ok.verdict == pf.PASS and "ODOMETRY 100.0 Hz" in ok.message
-    assert "SET_MESSAGE_INTERVAL 100 Hz accepted" in ok.message
-    slow = pf.check_state_stream(*args, _stream(30.0, 60), **kw)
+    regular = _stream(100.0, 200)
+    ok = pf.check_state_stream("ODOMETRY", regular, regular, **kw)
+    assert ok.verdict == pf.PASS
+    assert ok.message.startswith("ODOMETRY 100.0 Hz over 2.0 s (time stamps), largest gap 10 ms "
+                                 "(wall clock; SET_MESSAGE_INTERVAL 100 Hz accepted)")
+    slow = pf.check_state_stream("ODOMETRY", _stream(30.0, 60), _stream(30.0, 60), **kw)
     assert slow.verdict == pf.WARN and "below the requested 100 Hz" in slow.message
-    gap = pf.check_state_stream(*args, _stream(100.0, 200, 50, 0.5), **kw)
+    late = _stream(100.0, 200, 50, 0.5)
+    gap = pf.check_state_stream("ODOMETRY", regular, late, **kw)
     assert gap.verdict == pf.FAIL and "supervisor.state_timeout_s 0.2 s" in gap.message
-    none = pf.check_state_stream(*args, pf.stream_stats([]), **kw,
+    # a lockstep plant (heartbeat_clock autopilot): the gaps are on its stamps
+    lock = dict(kw, gap_clock="autopilot")
+    assert pf.check_state_stream("ODOMETRY", regular, late, **lock).verdict == pf.PASS
+    back = pf.stream_stats([0.0, 0.01, 0.005, 0.02])
+    assert back.max_gap_s < 0
+    w = pf.check_state_stream("ODOMETRY", back, regular, **kw)
+    assert w.verdict == pf.WARN and "time stamps do not increase" in w.message
+    assert "(arrivals)" in w.message
+    none = pf.check_state_stream("ODOMETRY", pf.stream_stats([]), pf.stream_stats([]), **kw,
                                  link_error="decode ODOMETRY: frame ENU refused")
     assert none.verdict == pf.FAIL and "0 ODOMETRY from the autopilot in 2 s" in none.message
     assert "frame ENU refused" in none.message

@@ -83,7 +83,7 @@ def test_px4_plant_in_real_time_is_ready_and_is_not_commanded(tmp_path):
     stream = checks["state stream"]["message"]
     rate = float(stream.split(" Hz")[0].split()[-1])
     assert 90.0 <= rate <= 110.0, stream
-    assert "SET_MESSAGE_INTERVAL 100 Hz accepted" in stream
+    assert "(wall clock; SET_MESSAGE_INTERVAL 100 Hz accepted)" in stream
     assert "component 197 of system 1, ODOMETRY" in checks["noise source"]["message"]
     assert _plant_events(truth) == []                 # no mode change, no arming
     assert not (tmp_path / "state").exists()          # preflight writes nothing
@@ -107,7 +107,7 @@ def test_ardupilot_guid_options_0_fails_with_the_fix_in_lockstep(tmp_path):
     assert "GUID_OPTIONS = 0" in checks["parameters"]["message"]
     assert FIX in checks["parameters"]["message"]
     stream = checks["state stream"]["message"]
-    assert stream.startswith("LOCAL_POSITION_NED 100.0 Hz") and "autopilot clock" in stream
+    assert stream.startswith("LOCAL_POSITION_NED 100.0 Hz") and "(autopilot clock;" in stream
     assert "VISION_POSITION_ESTIMATE" in checks["noise source"]["message"]
     assert _plant_events(truth) == []
 
