@@ -30,7 +30,9 @@ from repc_companion.service import estimate_native as _estimate_native
 from repc_companion.service.supervisor import (
     Command,
     ControllerStatus,
+    Event,
     Setpoint,
+    Severity,
     State,
     Supervisor,
     SupervisorInputs,
@@ -102,6 +104,8 @@ class ControlCycle:
         self._pos_prev = None
         self._ground_z = None
         self._started = False
+        self._seen_disarmed = False   # loop.start on_arm: a heartbeat said disarmed
+        self._armed_reported = False
         self._a_filt = np.array([0.0, 0.0, -GRAVITY_M_S2])
         self.last_result = None
         self.cycles = 0
@@ -341,6 +345,31 @@ class ControlCycle:
         self.offset_ned_m = np.zeros(3)
         self._ground_z = float(x[2])
 
+    def _start_gate(self, now_s: float, hb, armed: bool) -> Event | None:
+        """The go (``loop.start``), latched once given. ``auto``: at once. ``on_arm``: on an
+        arming the daemon saw, i.e. armed after a heartbeat that said disarmed. A vehicle that
+        is already armed when the daemon first hears it (the daemon restarted in flight, a
+        pilot flying it by hand) is never taken over: one warning, and the go waits until it
+        is disarmed and armed again. Returns that warning's event (None otherwise)."""
+        if self.s.loop.start == "auto":
+            self._started = True
+            return None
+        if hb is None:
+            return None
+        if not armed:
+            self._seen_disarmed = True
+            return None
+        if self._seen_disarmed:
+            self._started = True
+            return None
+        if self._armed_reported:
+            return None
+        self._armed_reported = True
+        return Event(now_s, "start_refused_armed", Severity.WARNING,
+                     "the vehicle was already armed when the daemon came up (a restart in "
+                     "flight, or flown by hand): not taking control; it starts on the next "
+                     "arming (disarm, then arm on the ground)")
+
     # -------------------------------------------------------------- the cycle
     def run(self, now_s: float, inp: CycleInputs) -> CycleOutput:
         t0 = time.perf_counter_ns()
@@ -384,8 +413,7 @@ class ControlCycle:
         if res is not None:
             ctrl_status = (ControllerStatus.NOT_OK if res.status in _BAD else
                            ControllerStatus.INTERMEDIATE if not res.hit else ControllerStatus.OK)
-        if not self._started and (self.s.loop.start == "auto" or armed):
-            self._started = True          # latched: the go is given once
+        gate_event = None if self._started else self._start_gate(now_s, hb, armed)
         sin = SupervisorInputs(
             start_requested=self._started,
             heartbeat_age_s=inp.heartbeat_age_s, in_offboard_mode=in_offboard, armed=armed,
@@ -406,6 +434,8 @@ class ControlCycle:
             self.adapt.reset()
             self._pred_next = None      # an estimator reset: the jump is not model error
         out = CycleOutput(None, dec.command, list(dec.events))
+        if gate_event is not None:
+            out.events.append(gate_event)
         result = ref = None
         if dec.setpoint == Setpoint.CONTROLLER and finite:
             airborne = self._ground_z is not None and x[2] < self._ground_z - 0.3

@@ -1,4 +1,5 @@
-"""`loop.start: on_arm`: a daemon started at boot commands nothing until the pilot arms."""
+"""`loop.start: on_arm`: a daemon started at boot commands nothing until the pilot arms, and
+never takes over a vehicle that was armed before it came up."""
 
 from __future__ import annotations
 
@@ -34,6 +35,35 @@ def test_on_arm_gate_waits_for_the_pilot(tmp_path):
     finally:
         d.stop()
         ap.close()
+
+
+def test_a_vehicle_armed_before_the_daemon_came_up_is_not_taken_over(tmp_path):
+    """A restart in flight (systemd's Restart=on-failure) or a pilot flying by hand: the
+    daemon warns and waits for a disarm and a new arming."""
+    d = Daemon(tmp_path, {"loop": {"start": "on_arm"}})
+    ap = FakePX4(d.port)
+    ap.armed = True
+    ap.start()
+    try:
+        d.start()
+        assert ap.wait(lambda: ap.of_type("PARAM_REQUEST_READ") or not d.alive(), 60.0)
+        time.sleep(2.0)
+        assert d.alive(), d.output()[-2000:]
+        assert not ap.commands(MAV_CMD_DO_SET_MODE)
+        assert not ap.commands(MAV_CMD_COMPONENT_ARM_DISARM)
+        assert not ap.setpoints()
+        ap.armed = False                 # the pilot lands and disarms, then arms again
+        time.sleep(0.5)                  # (heartbeats at 10 Hz)
+        t_arm = time.monotonic()
+        ap.armed = True
+        req = ap.wait(lambda: ap.commands(MAV_CMD_DO_SET_MODE, since=t_arm), 10.0)
+        assert req, d.output()[-2000:]
+    finally:
+        d.stop()
+        ap.close()
+    refused = [e for e in d.events() if e["kind"] == "start_refused_armed"]
+    assert len(refused) == 1 and refused[0]["severity"] == "warning"
+    assert "not taking control" in refused[0]["message"]
 
 
 def test_companion_configs_use_the_gate():
