@@ -12,20 +12,24 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 
 
+def _commands_nothing(d: Daemon, ap: FakePX4) -> None:
+    """Wait until the daemon is up and has read its parameters (its PARAM_REQUEST_READ;
+    start-up takes seconds on a loaded machine), then autopilot and state present for 2 s:
+    no mode request, no arming, no setpoints."""
+    assert ap.wait(lambda: ap.of_type("PARAM_REQUEST_READ") or not d.alive(), 60.0)
+    time.sleep(2.0)
+    assert d.alive(), d.output()[-2000:]
+    assert not ap.commands(MAV_CMD_DO_SET_MODE)
+    assert not ap.commands(MAV_CMD_COMPONENT_ARM_DISARM)
+    assert not ap.setpoints()
+
+
 def test_on_arm_gate_waits_for_the_pilot(tmp_path):
     d = Daemon(tmp_path, {"loop": {"start": "on_arm"}})
     ap = FakePX4(d.port).start()
     try:
         d.start()
-        # Wait until the daemon is up and has read its parameters (its PARAM_REQUEST_READ;
-        # start-up takes seconds on a loaded machine), then autopilot and state present for
-        # 2 s: no mode request, no arming, no setpoints.
-        assert ap.wait(lambda: ap.of_type("PARAM_REQUEST_READ") or not d.alive(), 60.0)
-        time.sleep(2.0)
-        assert d.alive(), d.output()[-2000:]
-        assert not ap.commands(MAV_CMD_DO_SET_MODE)
-        assert not ap.commands(MAV_CMD_COMPONENT_ARM_DISARM)
-        assert not ap.setpoints()
+        _commands_nothing(d, ap)
         # The pilot arms: the daemon streams setpoints, then requests the offboard mode.
         t_arm = time.monotonic()
         ap.armed = True
@@ -46,12 +50,7 @@ def test_a_vehicle_armed_before_the_daemon_came_up_is_not_taken_over(tmp_path):
     ap.start()
     try:
         d.start()
-        assert ap.wait(lambda: ap.of_type("PARAM_REQUEST_READ") or not d.alive(), 60.0)
-        time.sleep(2.0)
-        assert d.alive(), d.output()[-2000:]
-        assert not ap.commands(MAV_CMD_DO_SET_MODE)
-        assert not ap.commands(MAV_CMD_COMPONENT_ARM_DISARM)
-        assert not ap.setpoints()
+        _commands_nothing(d, ap)
         ap.armed = False                 # the pilot lands and disarms, then arms again
         time.sleep(0.5)                  # (heartbeats at 10 Hz)
         t_arm = time.monotonic()
