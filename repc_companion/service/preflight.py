@@ -194,6 +194,27 @@ def check_params(policy: str, autopilot: str, values: dict | None) -> list[Check
     return out + [Check("parameters", WARN, w) for w in v.warnings]
 
 
+#: A command's round trip above this (s) is a warning: a wired link answers within a few ms.
+ROUND_TRIP_WARN_S = 0.02
+
+
+def check_round_trip(round_trips_s: Sequence[float]) -> Check:
+    """The link's latency from the commands' round trips (request -> COMMAND_ACK, s; the
+    unanswered ones left out)."""
+    if not round_trips_s:
+        return Check("round trip", WARN, "no command was answered (COMMAND_ACK): the "
+                     "autopilot ignores SET_MESSAGE_INTERVAL, or the link drops our messages")
+    worst = max(round_trips_s)
+    text = (f"command -> COMMAND_ACK {min(round_trips_s) * 1e3:.1f} ms, worst "
+            f"{worst * 1e3:.1f} ms ({len(round_trips_s)} command"
+            f"{'s' * (len(round_trips_s) != 1)})")
+    if worst > ROUND_TRIP_WARN_S:
+        return Check("round trip", WARN, f"{text}: above {ROUND_TRIP_WARN_S * 1e3:.0f} ms, "
+                     "slow for a 100 Hz attitude loop (a telemetry radio or a congested "
+                     "link? use a wired UART, USB or Ethernet link)")
+    return Check("round trip", PASS, text)
+
+
 @dataclass(frozen=True, slots=True)
 class StreamStats:
     """Times of the state messages seen on one clock: ``count``, the span between the first

@@ -220,10 +220,13 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
     if lockstep:          # as the daemon does before it commands (a lockstep plant steps on it)
         ticking = True
         conn.send_lockstep_tick()
-    acks = []
+    acks, round_trips = [], []
     for msg_id, rate_hz in source.message_intervals():
+        t_sent = time.monotonic()
         ack = await conn.request_message_interval(msg_id, rate_hz, timeout_s=_COMMAND_WAIT_S)
         acks.append(None if ack is None else ack.result)
+        if ack is not None:
+            round_trips.append(time.monotonic() - t_sent)
     params = None if sup.param_check == "off" else asyncio.create_task(conn.read_params(
         sup.required_params, sup.autopilot, timeout_s=sup.param_timeout_s,
         retries=sup.param_retries))       # as the daemon reads them
@@ -233,6 +236,7 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
     recording = False
     values = await params if params is not None else None
     last = source.latest(conn)
+    checks.append(pf.check_round_trip(round_trips))
     checks += pf.check_params(sup.param_check, sup.autopilot, values)
     message = "ODOMETRY" if source.kind == "odometry" else "LOCAL_POSITION_NED"
     checks.append(pf.check_state_stream(

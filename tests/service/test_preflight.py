@@ -190,6 +190,15 @@ def test_machine_verdicts():
     assert pf.check_telemetry(False, "peer", [], "disabled", "").verdict == pf.PASS
 
 
+def test_round_trip_verdicts():
+    ok = pf.check_round_trip([0.002, 0.004])
+    assert ok.verdict == pf.PASS and ok.message == ("command -> COMMAND_ACK 2.0 ms, worst 4.0 ms "
+                                                    "(2 commands)")
+    slow = pf.check_round_trip([0.002, 0.080])
+    assert slow.verdict == pf.WARN and "telemetry radio" in slow.message
+    assert pf.check_round_trip([]).verdict == pf.WARN
+
+
 def test_ack_text():
     assert pf.ack_text(None) == "not answered"
     assert pf.ack_text(0) == "accepted"
