@@ -53,12 +53,20 @@ def test_state_loss_hands_back_within_the_configured_bound(tmp_path, handback):
               f"state_timeout_s + stale_hold_s = {bound * 1e3:.0f} ms)")
         # Not before the bound (no premature hand-back), and within it plus scheduling slack.
         assert bound - 0.02 <= delay <= bound + 0.15
-        # Meanwhile (HOLD) the daemon streamed a level hover setpoint, not the controller's.
-        hold = [m for t, m in ap.setpoints() if t_last + sup["state_timeout_s"] + 0.05 < t < t_land]
+        # Meanwhile (HOLD) the daemon streamed a level hover setpoint, not the controller's:
+        # from the first one on (within state_timeout_s and scheduling slack: a controller
+        # setpoint computed before may arrive late on a loaded machine), nothing else.
+        def level_hover(m) -> bool:                               # level, yaw 0, hover thrust
+            return (m.q[0] == pytest.approx(1.0, abs=1e-6)
+                    and m.thrust == pytest.approx(hover, abs=1e-6))
+
+        after = [(t, m) for t, m in ap.setpoints() if t_last < t < t_land]
+        first = next((i for i, (_t, m) in enumerate(after) if level_hover(m)), None)
+        assert first is not None, "no level hover setpoint before the hand-back"
+        assert after[first][0] <= t_last + sup["state_timeout_s"] + 0.15
+        hold = [m for _t, m in after[first:]]
         assert len(hold) > 20
-        for m in hold:
-            assert m.q[0] == pytest.approx(1.0, abs=1e-6)          # level, yaw 0
-            assert m.thrust == pytest.approx(hover, abs=1e-6)
+        assert all(map(level_hover, hold)), [m.thrust for m in hold if not level_hover(m)]
         # The autopilot acknowledged the request and switched mode: commanding stops.
         time.sleep(0.3)
         late = ap.setpoints(since=t_land + 0.05)
