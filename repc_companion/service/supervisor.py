@@ -18,6 +18,8 @@ Failsafes (every transition publishes exactly one :class:`Event` with ``to_state
   -> STOPPED (stop commanding).
 * the autopilot leaves the offboard mode while we fly it (ARMING, TAKEOFF, MISSION, HOLD)
   -> STOPPED in the same cycle ("pilot took over").
+* the autopilot reports disarmed in TAKEOFF, MISSION or HOLD (a kill switch, its auto-disarm,
+  its own failsafe; the mode may stay) -> STOPPED in the same cycle, nothing handed back.
 * state sample older than ``state_timeout_s``, absent or non-finite in TAKEOFF/MISSION -> HOLD
   (level hover setpoint); fresh again for ``recover_s`` (hysteresis against a flapping
   state) before ``stale_hold_s`` has passed -> back (if ``resume_after_stale``; the mission
@@ -384,6 +386,8 @@ _COMMANDING = frozenset(
 )
 _FLYING_OFFBOARD = frozenset({State.ARMING, State.TAKEOFF, State.MISSION, State.HOLD})
 _TRACKING = frozenset({State.TAKEOFF, State.MISSION})
+#: Armed since ARMING: a disarmed heartbeat here is a kill switch or an autopilot's doing.
+_AIRBORNE = frozenset({State.TAKEOFF, State.MISSION, State.HOLD})
 
 
 def _fresh(age_s: float | None, timeout_s: float) -> bool:
@@ -666,6 +670,14 @@ class Supervisor:
                 "pilot_took_over",
                 Severity.WARNING,
                 f"pilot took over: autopilot left {mode} in {st.name}; stopped commanding",
+            )
+        if st in _AIRBORNE and not inp.armed:
+            return _Transition(
+                State.STOPPED,
+                "disarmed_in_flight",
+                Severity.CRITICAL,
+                f"the autopilot reports disarmed in {st.name} (kill switch, auto-disarm or "
+                "an autopilot failsafe): stopped commanding",
             )
         if st in _TRACKING and state_ok:
             lost = self._tracking_lost(now_s, inp.tracking_error_m)

@@ -100,6 +100,27 @@ def test_mode_changed_externally_stops_commanding_within_one_cycle(tmp_path):
     assert "pilot_took_over" in kinds(d.events())
 
 
+def test_disarmed_in_flight_stops_commanding_within_one_cycle(tmp_path):
+    """A kill switch (or the autopilot's auto-disarm) in OFFBOARD: the mode stays, the
+    heartbeat says disarmed. Nothing more is commanded: no setpoint, no hand-back."""
+    with airborne(tmp_path) as (ap, d):
+        ap.armed = False
+        t_kill = ap.set_mode(ap.custom_mode)      # the disarmed heartbeat, sent at once
+        # The fake vehicle never left the ground: disarmed and landed, the flight is done and
+        # the daemon exits on its own (loop.exit_when_done), handing nothing back.
+        rc = d.wait(15.0)
+        after = ap.setpoints(since=t_kill)
+        assert len(after) <= 1, [round((t - t_kill) * 1e3, 1) for t, _m in after]
+        assert ap.commands(MAV_CMD_NAV_LAND, since=t_kill) == []
+        assert ap.commands(MAV_CMD_DO_SET_MODE, since=t_kill) == []
+    assert rc == 0, d.output()[-2000:]
+    summary = d.summary()
+    assert summary["state"] == "done"
+    assert summary["stop_reason"].startswith("disarmed_in_flight: ")
+    ev = [e for e in d.events() if e["kind"] == "disarmed_in_flight"]
+    assert len(ev) == 1 and ev[0]["severity"] == "critical"
+
+
 def test_mode_changed_externally_lockstep_no_setpoint_answers_the_next_state(tmp_path):
     """Lockstep (loop.trigger: state): every ODOMETRY sent after the mode-change heartbeat is
     answered by a non-commanding tick, never by an attitude/thrust setpoint.

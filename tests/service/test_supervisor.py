@@ -20,6 +20,7 @@ from repc_companion.service.supervisor import (
     ControllerStatus,
     Decision,
     Setpoint,
+    Severity,
     State,
     Supervisor,
     SupervisorInputs,
@@ -507,6 +508,28 @@ def test_pilot_takeover_stops_in_the_same_cycle(phase):
     assert d.state is State.STOPPED and d.setpoint is Setpoint.NONE and d.command is None
     assert [e.kind for e in d.events if e.to_state] == ["pilot_took_over"]
     assert "pilot took over" in d.events[-1].message
+
+
+@pytest.mark.parametrize("phase", [State.TAKEOFF, State.MISSION, State.HOLD])
+def test_disarmed_in_flight_stops_commanding_in_the_same_cycle(phase):
+    """A kill switch or the autopilot's auto-disarm: nothing more is sent (no hand-back
+    command to a disarmed vehicle), and it is DONE once down."""
+    f = flight()
+    f.ap.ignore.add(Command.HOLD)
+    if phase is State.HOLD:
+        f.until(State.MISSION)
+        f.ap.state_stream = False
+    f.until(phase)
+    f.ap.armed = False
+    d = f.step()
+    assert d.state is State.STOPPED and d.setpoint is Setpoint.NONE and d.command is None
+    assert [e.kind for e in d.events if e.to_state] == ["disarmed_in_flight"]
+    assert d.events[-1].severity is Severity.CRITICAL and phase.name in d.events[-1].message
+    later = f.run(0.5)
+    assert {dd.setpoint for dd in later} == {Setpoint.NONE}
+    assert {dd.command for dd in later} == {None}
+    f.ap.landed, f.ap.state_stream = True, True
+    assert f.step().state is State.DONE
 
 
 def test_stopped_becomes_done_when_landed_and_disarmed():
