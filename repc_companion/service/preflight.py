@@ -175,6 +175,20 @@ def check_autopilot(flavour: str | None, configured: str, waited_s: float, syste
     return Check("autopilot", PASS, f"{flavour} ({state})")
 
 
+def check_start(start: str, armed: bool | None) -> Check:
+    """What starting the daemon will do (``loop.start``), given the vehicle's arming now
+    (None: no autopilot of the configured flavour)."""
+    if start == "auto":
+        return Check("start", WARN, "loop.start auto: the daemon arms the vehicle and takes "
+                     "off as soon as it runs (for SITL; set on_arm on a vehicle)")
+    if armed:
+        return Check("start", WARN, "loop.start on_arm, and the vehicle is ARMED now: the "
+                     "daemon will not take it over; it starts on the next arming (disarm, "
+                     "then arm on the ground)")
+    return Check("start", PASS, "loop.start on_arm: the daemon commands nothing until the "
+                 "pilot arms the vehicle")
+
+
 def check_params(policy: str, autopilot: str, values: dict | None) -> list[Check]:
     """The parameter check of the supervisor (``judge_params``) under ``policy``
     (``supervisor.param_check``); ``values`` None when it was not run (off, or no autopilot).

@@ -217,6 +217,7 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
                                      hb.src_system, hb.armed, hb.mode_name))
     if hb.flavour != sup.autopilot:
         return checks      # another flavour's mode numbers: it is sent nothing more
+    checks.append(pf.check_start(s.loop.start, hb.armed))
     if lockstep:          # as the daemon does before it commands (a lockstep plant steps on it)
         ticking = True
         conn.send_lockstep_tick()

@@ -190,6 +190,14 @@ def test_machine_verdicts():
     assert pf.check_telemetry(False, "peer", [], "disabled", "").verdict == pf.PASS
 
 
+def test_start_verdicts():
+    auto = pf.check_start("auto", False)
+    assert auto.verdict == pf.WARN and "set on_arm on a vehicle" in auto.message
+    assert pf.check_start("on_arm", False).verdict == pf.PASS
+    armed = pf.check_start("on_arm", True)
+    assert armed.verdict == pf.WARN and "will not take it over" in armed.message
+
+
 def test_round_trip_verdicts():
     ok = pf.check_round_trip([0.002, 0.004])
     assert ok.verdict == pf.PASS and ok.message == ("command -> COMMAND_ACK 2.0 ms, worst 4.0 ms "

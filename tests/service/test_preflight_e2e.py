@@ -72,15 +72,17 @@ def test_px4_plant_in_real_time_is_ready_and_is_not_commanded(tmp_path):
         log.close()
     print("\n" + json.dumps(report, indent=1))
     assert rc == 0, (err, report)
-    assert report["ready"]
+    assert report["ready"] and report["verdict"] == "warn"
     checks = _by_name(report)
-    # every check passes; the round trip is a timing (a loaded machine may warn): its form only
-    assert [c["name"] for c in report["checks"] if c["verdict"] != "pass"] in ([],
-                                                                           ["round trip"])
+    # every check passes but the start (the demo's settings: loop.start auto) and perhaps the
+    # round trip, a timing (a loaded machine may warn): its form only
+    assert [c["name"] for c in report["checks"] if c["verdict"] != "pass"] in (
+        ["start"], ["start", "round trip"])
+    assert checks["start"]["message"].startswith("loop.start auto: the daemon arms")
     assert checks["round trip"]["message"].startswith("command -> COMMAND_ACK ")
     assert set(checks) == {"kernels", "database", "flight log", "telemetry", "link",
-                           "autopilot", "round trip", "parameters", "state stream", "estimate",
-                           "noise source"}
+                           "autopilot", "start", "round trip", "parameters", "state stream",
+                           "estimate", "noise source"}
     assert checks["autopilot"]["message"].startswith("px4 (system 1, disarmed")
     assert "COM_OF_LOSS_T = 1 s" in checks["parameters"]["message"]
     stream = checks["state stream"]["message"]
