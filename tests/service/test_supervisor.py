@@ -495,14 +495,21 @@ def test_heartbeat_lost_stops_commanding(phase):
     assert f.sup.state is State.STOPPED  # no heartbeat: cannot know the vehicle is down
 
 
-@pytest.mark.parametrize("phase", [State.ARMING, State.TAKEOFF, State.MISSION, State.HOLD])
-def test_pilot_takeover_stops_in_the_same_cycle(phase):
+def _flight_in(phase: State):
+    """A flight brought to ``phase`` (HOLD: the state stream stopped in MISSION), with the
+    command that would move it on ignored."""
     f = flight()
     f.ap.ignore.add(Command.ARM if phase is State.ARMING else Command.HOLD)
     if phase is State.HOLD:
         f.until(State.MISSION)
         f.ap.state_stream = False
     f.until(phase)
+    return f
+
+
+@pytest.mark.parametrize("phase", [State.ARMING, State.TAKEOFF, State.MISSION, State.HOLD])
+def test_pilot_takeover_stops_in_the_same_cycle(phase):
+    f = _flight_in(phase)
     f.ap.offboard = False
     d = f.step()
     assert d.state is State.STOPPED and d.setpoint is Setpoint.NONE and d.command is None
@@ -514,12 +521,7 @@ def test_pilot_takeover_stops_in_the_same_cycle(phase):
 def test_disarmed_in_flight_stops_commanding_in_the_same_cycle(phase):
     """A kill switch or the autopilot's auto-disarm: nothing more is sent (no hand-back
     command to a disarmed vehicle), and it is DONE once down."""
-    f = flight()
-    f.ap.ignore.add(Command.HOLD)
-    if phase is State.HOLD:
-        f.until(State.MISSION)
-        f.ap.state_stream = False
-    f.until(phase)
+    f = _flight_in(phase)
     f.ap.armed = False
     d = f.step()
     assert d.state is State.STOPPED and d.setpoint is Setpoint.NONE and d.command is None
