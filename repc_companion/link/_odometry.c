@@ -31,7 +31,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define ODOMETRY_API 5
+#define ODOMETRY_API 6
 
 #define HEADER_LEN 10
 #define PAYLOAD_LEN 233 /* "<Qfff4fffffff21f21fBBBBb" */
@@ -262,9 +262,9 @@ static PyObject *build(const unsigned char *frame, Py_ssize_t start, Py_ssize_t 
     int frame_id = p[OFF_FRAME], child = p[OFF_CHILD];
     if (frame_id != FRAME_LOCAL_NED && frame_id != FRAME_LOCAL_FRD)
         Py_RETURN_NONE; /* DecodeError: the Python builder raises it */
-    int body = child == FRAME_BODY_FRD;
-    if (!body && child != FRAME_LOCAL_NED && child != FRAME_LOCAL_FRD &&
-        child != FRAME_BODY_NED && child != FRAME_GLOBAL)
+    /* BODY_NED (retired) is BODY_FRD for velocities (MAVLink's MAV_FRAME definition) */
+    int body = child == FRAME_BODY_FRD || child == FRAME_BODY_NED;
+    if (!body && child != FRAME_LOCAL_NED && child != FRAME_LOCAL_FRD && child != FRAME_GLOBAL)
         Py_RETURN_NONE;
 
     double buf[85];

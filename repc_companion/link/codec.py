@@ -155,8 +155,9 @@ class Odometry:
     q_wxyz : ndarray (4,)
         Attitude body FRD -> local NED, normalized; NaN when not sent.
     vel_ned_m_s : ndarray (3,)
-        Linear velocity in NED. When ``child_frame_id`` is BODY_FRD the sent body velocity is
-        rotated by ``q_wxyz`` (NaN if the attitude is unknown).
+        Linear velocity in NED. When ``child_frame_id`` is BODY_FRD (or the retired BODY_NED,
+        which is BODY_FRD for velocities) the sent body velocity is rotated by ``q_wxyz`` (NaN
+        if the attitude is unknown).
     rates_frd_rad_s : ndarray (3,)
         Body angular rates (roll, pitch, yaw speed).
     pose_cov : ndarray (6, 6) or None
@@ -621,7 +622,11 @@ def _rotate_velocity_cov(square: tuple[float, ...], rows: tuple[float, ...]) -> 
             x[0], x[3], x[6], *c[21:24], x[1], x[4], x[7], *c[27:30], x[2], x[5], x[8], *c[33:36])
 
 
-_VELOCITY_FRAMES_AS_SENT = (*_POSE_FRAMES, mavlink.MAV_FRAME_BODY_NED, 0)
+#: Velocity frames rotated to NED by the attitude: BODY_FRD, and the retired BODY_NED, which
+#: MAVLink defines as BODY_FRD for velocities ("Same as MAV_FRAME_BODY_FRD when used with
+#: velocity/acceleration values"; PX4 reads both as body FRD).
+_BODY_VELOCITY_FRAMES = (_BODY_FRD, mavlink.MAV_FRAME_BODY_NED)
+_VELOCITY_FRAMES_AS_SENT = (*_POSE_FRAMES, 0)
 
 
 def _unsupported_frame(field: str, frame: int) -> str:
@@ -650,7 +655,8 @@ def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel
     q_wxyz : sequence of float (4,)
         Attitude as sent (normalized here; NaN when zero or non-finite).
     vel_m_s : sequence of float (3,)
-        vx, vy, vz in ``child_frame_id`` (BODY_FRD is rotated to NED by ``q_wxyz``).
+        vx, vy, vz in ``child_frame_id`` (BODY_FRD and BODY_NED are rotated to NED by
+        ``q_wxyz``).
     rates_frd_rad_s : sequence of float (3,)
     pose_cov_tri, vel_cov_tri : sequence of float (21,)
         Upper triangles of the 6 x 6 covariances.
@@ -666,7 +672,7 @@ def odometry_from_fields(time_usec, frame_id, child_frame_id, pos_m, q_wxyz, vel
         raise DecodeError(_unsupported_frame("frame_id", frame_id))
     q = unit_quat(q_wxyz)
     vel_sq, vel_info = unpack_upper_triangle_square(vel_cov_tri, 6)
-    if child_frame_id == _BODY_FRD:
+    if child_frame_id in _BODY_VELOCITY_FRAMES:
         rows = _rotation_rows(q)
         vel_m_s = _rotate(rows, vel_m_s)
         if vel_sq is not None:

@@ -3,7 +3,7 @@
 ``repc_companion.link._odometry`` (plain C, ``_odometry.c``) builds the :class:`codec.Odometry`
 of a checked MAVLink 2 frame straight from the datagram: payload zero-extension, float32
 fields, unit quaternion, the two covariances (unknown, non-finite / negative diagonal,
-diagonal-only with NaN or zero off-diagonals), BODY_FRD velocity and velocity covariance
+diagonal-only with NaN or zero off-diagonals), BODY_FRD (and BODY_NED) velocity and covariance
 rotated to NED, one read-only float64 array and its views. ``codec.odometry_from_fields`` is
 the reference it equals bit for bit (tests/link/test_odometry_native.py); the compiled builder
 returns None, and :func:`frames.decode_frame` runs the Python builder, for what it does not do
@@ -43,7 +43,7 @@ from repc_companion.native import (
 from . import codec, covariance
 from ._mav import mavlink
 
-API = 5  # the argument lists called here (ODOMETRY_API in _odometry.c)
+API = 6  # the argument lists called here (ODOMETRY_API in _odometry.c)
 ENV_VAR = "REPC_LINK_KERNELS"
 IMPLS = FALLBACK_IMPLS
 

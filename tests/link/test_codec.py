@@ -68,18 +68,21 @@ def test_odometry_round_trip_local_ned(pos, qv, vel, quality, reset, t_us, var):
     assert not od.pos_ned_m.flags.writeable
 
 
-def test_odometry_body_frd_velocity_is_rotated_to_ned():
+@pytest.mark.parametrize("child", [mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_NED])
+def test_odometry_body_velocity_is_rotated_to_ned(child):
+    """BODY_FRD, and the retired BODY_NED: MAVLink defines it as BODY_FRD for velocities
+    (older bridges send it; PX4 reads both as body FRD)."""
     # yaw 90 deg: body forward = NED east.
     q = _yaw_quat(math.pi / 2)
     cov = np.full((6, 6), NAN)
     np.fill_diagonal(cov, [0.01, 0.04, 0.09, 1, 1, 1])
-    msg = through_wire(_odom_msg([1, 2, -3], q, [2.0, 0.0, 0.5], child=mavlink.MAV_FRAME_BODY_FRD,
+    msg = through_wire(_odom_msg([1, 2, -3], q, [2.0, 0.0, 0.5], child=child,
                                  vel_cov=pack_upper_triangle(cov)))
     od = codec.decode(msg)
     np.testing.assert_allclose(od.vel_ned_m_s, [0.0, 2.0, 0.5], atol=1e-6)
     # variances swap between north and east
     np.testing.assert_allclose(np.diag(od.vel_cov)[:3], [0.04, 0.01, 0.09], rtol=1e-6)
-    assert od.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
+    assert od.child_frame_id == child
 
 
 @settings(max_examples=40, deadline=None)
