@@ -184,6 +184,34 @@ class RobustEPC:
         return dm
 
     # ------------------------------------------------------------ bounds
+    def _fallback_sigma(self):
+        """(n, n) the covariance assumed when the estimate's cannot be used:
+        ``settings.fallback_cov``, else the one whose bound is ``fixed_delta_x`` (0.1)."""
+        s = self.s
+        if s.fallback_cov is not None:
+            return s.fallback_cov
+        n = self.model.n
+        delta = s.fixed_delta_x if s.fixed_delta_x is not None else np.full(n, 0.1)
+        return np.diag(delta ** 2 / self.level_sq)
+
+    def _fallback_bounds(self, offset0=None):
+        """:meth:`_bounds` for the fallback covariance held at every stage (no propagation):
+        the conservative tube when the belief recursion has no finite answer."""
+        s = self.s
+        N, n = s.horizon, self.model.n
+        sigma = np.broadcast_to(self._fallback_sigma(), (N + 1, n, n))
+        dx = box_bounds(sigma, self.level_sq)
+        du = diag_bounds(input_variances(self._gains, sigma), self.level_sq)
+        if s.tightening == "box":
+            return (tighten_box(self._gx, self._gx_lim, dx[1:]),
+                    tighten_box(self._gu, self._gu_lim, du), dx, du)
+        gx_t = tighten_marginal(self._gx, self._gx_lim, sigma[1:], self.level)
+        gu_t = tighten_marginal(self._gu, self._gu_lim, input_covariances(self._gains, sigma),
+                                self.level)
+        if offset0 is not None:
+            gx_t = gx_t - self._offset_margin(offset0)
+        return gx_t, gu_t, dx, du
+
     def _bounds(self, sigma0, meas_cov, offset0=None):
         """Tightened limits per stage and the delta bounds (eqs. 3, 7-9). ``offset0`` (n,):
         x0 - mu0 of eq. 19's projection (None: none), used by the marginal tightening."""
@@ -224,6 +252,8 @@ class RobustEPC:
             # The least change that stops the ratchet: the next state (stage 1), which becomes
             # the next cycle's x0, is held to at least the stage-0 bound.
             np.maximum(dx[1], dx[0], out=dx[1])
+        if not math.isfinite(dx.sum() + du.sum()):        # (the bounds are >= 0)
+            raise np.linalg.LinAlgError("the belief recursion has no finite bound")
         if s.tightening == "box":
             # eq. 9, g~ = g - delta |G|^T (tighten_box with the cached |G|^T)
             gx_t = self._gx_lim[None, :] - dx[1:] @ self._agx_t
@@ -324,13 +354,13 @@ class RobustEPC:
                    else f"shape {cov.shape}")
         if problem is not None:
             status, reason = Status.BAD_COVARIANCE, problem
-            cov = s.fallback_cov if s.fallback_cov is not None else np.diag(
-                (s.fixed_delta_x if s.fixed_delta_x is not None else np.full(n, 0.1)) ** 2
-                / self.level_sq)
+            cov = self._fallback_sigma()
         meas_cov = estimate.meas_cov
+        p = s.meas_matrix.shape[0]
+        if meas_cov is not None and p == 0:
+            meas_cov = None           # no measured rows: nothing for a V to weigh
         if meas_cov is not None:
             meas_cov = np.asarray(meas_cov, dtype=float)
-            p = s.meas_matrix.shape[0]
             if meas_cov.shape != (p, p) or covariance_problem(
                     meas_cov, impl=self.kernel_impl) is not None:
                 status = status or Status.BAD_COVARIANCE
@@ -367,9 +397,18 @@ class RobustEPC:
         mu0, where = (x0, "inside") if s.controller == "reactive" else \
             self._initial_mean(x0, g0)
         dm = self._model_caches(mu0, u_star)
-        gx_t, gu_t, dx, du = self._bounds(
-            cov, meas_cov, x0 - mu0 if where == "projected" and s.tightening == "marginal"
-            else None)
+        offset0 = x0 - mu0 if where == "projected" and s.tightening == "marginal" else None
+        try:
+            gx_t, gu_t, dx, du = self._bounds(cov, meas_cov, offset0)
+        except np.linalg.LinAlgError:
+            # The belief recursion has no finite answer (C P C^T + V singular, e.g. zero W,
+            # V and P, or a covariance beyond float64's range): an infinite bound would turn
+            # the tightened limits into NaN (inf * 0), which a solver reads as no limit. Fly
+            # the conservative tube instead, as for an invalid covariance.
+            gx_t, gu_t, dx, du = self._fallback_bounds(offset0)
+            status = status or Status.BAD_COVARIANCE
+            reason = reason or ("belief propagation has no finite bound (C P C^T + V "
+                                "singular): the fallback covariance's tube")
         t2 = time.perf_counter_ns()
         c_tilde = dm.c0 + corr.rho_hat                                # eq. 2
         timings = {"bounds_us": (t2 - t1) / 1e3}
@@ -450,10 +489,10 @@ class RobustEPC:
         # shape: the numpy step then takes the cycle)
         x0, cov = estimate.x, estimate.cov
         v = estimate.meas_cov
-        if v is None:
+        p = self.s.meas_matrix.shape[0]
+        if v is None or p == 0:       # (no measured rows: nothing for a V to weigh)
             v = self.s.meas_noise
         elif v is not self._v_checked:
-            p = self.s.meas_matrix.shape[0]
             if not _plain(v, (p, p)) or kernels.compiled.covariance_check(v, p, 1e-9,
                                                                           1e-12) != 0:
                 return None

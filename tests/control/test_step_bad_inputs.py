@@ -4,6 +4,7 @@ at construction with a ValueError naming the setting and the value."""
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -134,6 +135,38 @@ def test_tightened_set_empty_with_huge_covariance(scale):
     res = _ctrl().step(Estimate(np.zeros(6), scale * np.eye(6)), REF)
     _assert_sane(res)
     assert res.status == Status.TIGHTENED_EMPTY, (res.status, res.reason)
+
+
+@pytest.mark.parametrize("tightening", ["box", "marginal"])
+def test_belief_recursion_without_finite_answer_flies_the_fallback_tube(tightening):
+    """Zero W, P and V: C P C^T + V is singular and the recursion has no finite bound. An
+    infinite bound must not become NaN limits (inf * 0), which a solver reads as no limit
+    (the plan then left the 1 m/s box: 1.83 m/s): the fallback covariance's tube is flown,
+    reported as bad_covariance, and nothing warns."""
+    ctrl = RobustEPC(quad_model(), quad_settings(process_noise=0.0, tightening=tightening))
+    far = np.zeros((25, 6))
+    far[:, 0] = 100.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = ctrl.step(Estimate(np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6))), far)
+    _assert_sane(res)
+    assert res.status is Status.BAD_COVARIANCE and "no finite bound" in res.reason
+    assert np.isfinite(res.delta_x).all() and res.delta_x[1:, 3].min() > 0
+    h, gamma = ctrl.last_qp
+    assert np.isfinite(h).all() and np.isfinite(gamma).all()
+    # the intermediate plan's predicted north velocity (from rest at hover: Bc u) stays
+    # inside the tightened box
+    v_n = (ctrl._prob_i.Bc @ res.u_sequence).reshape(-1, 6)[:, 3]
+    assert v_n.max() <= 1.0 - res.delta_x[1:, 3].min() + 1e-6, v_n.max()
+
+
+def test_no_measured_rows_with_an_empty_v():
+    """p = 0 and the matching (0, 0) V, numpy and compiled paths: no V to weigh, no error."""
+    s = _base(meas_matrix=np.zeros((0, 6)))
+    ctrl = RobustEPC(quad_model(), dataclasses.replace(s, process_noise=1e-6))
+    for _ in range(5):
+        res = ctrl.step(Estimate(X0, COV, np.zeros((0, 0))), REF)
+        assert res.status in GOOD, res
 
 
 garbage_floats = st.one_of(
