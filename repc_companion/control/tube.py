@@ -358,8 +358,9 @@ class BeliefPropagator:
         try:
             sigma = propagate_belief(self.a, self.b, self.gains, sigma0, self.w, self.c, v)
         except np.linalg.LinAlgError:
-            # C P C^T + V numerically singular (a covariance beyond float64's range against
-            # V): no finite bound past stage 0, so the tightened sets are empty.
+            # C P C^T + V numerically singular (zero P and V, or a covariance beyond
+            # float64's range against V): no finite bound past stage 0 (RobustEPC then flies
+            # its fallback covariance's tube).
             dx = np.full((self.N + 1, self.n), np.inf)
             dx[0] = box_bounds(sigma0, level)
             return dx, np.full((self.N, self.gains.shape[1]), np.inf), False
