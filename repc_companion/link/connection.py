@@ -672,6 +672,8 @@ class MavlinkConnection:
         if value.src_component != self.target_component or (
                 self.target_system is not None and value.src_system != self.target_system):
             return  # not the autopilot's: only the per-source slot
+        if cls is codec.CommandAck and not self._ack_is_ours(value):
+            return  # the autopilot's answer to another system (a GCS): not our command's
         prev = self._slots.get(cls)
         self._slots[cls] = Slot(value, t_rx, 1 if prev is None else prev.count + 1)
         if cls is codec.CommandAck:
@@ -699,9 +701,13 @@ class MavlinkConnection:
                 fut.set_result(hb)
         self._autopilot_waiters.clear()
 
+    def _ack_is_ours(self, ack: codec.CommandAck) -> bool:
+        """Addressed to this system and component (0: not filled in, MAVLink 1 or an
+        autopilot that does not set the extension fields)."""
+        return (ack.target_system in (0, self.source_system)
+                and ack.target_component in (0, self.source_component))
+
     def _on_ack(self, ack: codec.CommandAck) -> None:
-        if ack.target_system not in (0, self.source_system):
-            return
         for q in self._ack_queues.get(ack.command, ()):
             q.put_nowait(ack)
 

@@ -197,6 +197,35 @@ def test_offboard_handshake_per_flavour(autopilot, custom0, param2, mode_name):
     run(main())
 
 
+def test_acks_addressed_to_another_system_or_component_are_not_ours():
+    """The autopilot answers a GCS's command (target 255) or another onboard component's: a
+    listener, ``latest`` and a waiting command never take it for ours (an ack of a GCS's
+    DO_SET_MODE once marked the daemon's OFFBOARD request and hand-back as acknowledged)."""
+    async def main():
+        async with linked(peer_kw=dict(ignore_first={mavlink.MAV_CMD_DO_SET_MODE: 99})) as (
+                conn, peer):
+            await conn.wait_autopilot(2.0)
+            seen = []
+            conn.subscribe(codec.CommandAck, lambda v, t: seen.append((v.target_system,
+                                                                       v.target_component)))
+            waiting = asyncio.ensure_future(conn.set_offboard_mode(timeout_s=0.6))
+            await asyncio.sleep(0.1)
+            for target in ((255, 190), (1, 100)):      # a GCS; another component of ours
+                peer.send(mavlink.MAVLink_command_ack_message(
+                    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, *target))
+            assert await waiting is None                # never acknowledged to us
+            assert seen == [] and conn.latest(codec.CommandAck) is None
+            for target in ((1, 191), (0, 0)):           # ours; not filled in (MAVLink 1)
+                peer.send(mavlink.MAVLink_command_ack_message(
+                    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, *target))
+            for _ in range(100):
+                if len(seen) == 2:
+                    break
+                await asyncio.sleep(0.01)
+            assert seen == [(1, 191), (0, 0)]
+    run(main())
+
+
 def test_malformed_and_decode_errors_are_counted_not_raised():
     async def main():
         async with linked(peer_kw=dict(heartbeat_hz=0)) as (conn, peer):

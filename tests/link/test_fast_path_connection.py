@@ -265,7 +265,7 @@ def test_read_done_callbacks_see_the_eager_messages_before_the_deferred_ones():
                  conn.latest(codec.AttitudeQuaternion) is not None)))
             att = mavlink.MAVLink_attitude_quaternion_message(5, 1, 0, 0, 0, 0, 0, 0, [0] * 4)
             # COMMAND_ACK is pymavlink's to parse (not a hot message)
-            ack = mavlink.MAVLink_command_ack_message(176, 0, 0, 0, 255, 191)
+            ack = mavlink.MAVLink_command_ack_message(176, 0, 0, 0, 1, 191)
             deliver(conn, peer, peer.pack(att) + peer.pack(heartbeat()) + peer.pack(ack)
                     + peer.pack(odometry(1)))
             # the state sample and the heartbeat before the callback; the attitude and the
