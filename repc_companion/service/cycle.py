@@ -335,8 +335,24 @@ class ControlCycle:
     _next_horizon = None
     _last_mission_t = None
 
+    _PRE_TAKEOFF = (State.IDLE, State.PREFLIGHT, State.ARMING)
+
+    def _takeoff_refusal(self, x) -> str:
+        """Why a takeoff from the estimate ``x`` (n,) cannot be flown ("" when it can): the
+        climb to the mission's start needs the start above the vehicle (NED z smaller), as
+        ``with_takeoff`` requires. An estimator origin below the vehicle, or a mission start
+        at ground level, would otherwise end the loop when TAKEOFF is entered."""
+        start_z = float(self.base_mission.start_ned_m[2])
+        if start_z < x[2]:
+            return ""
+        return (f"the mission starts at z = {round(start_z, 2) + 0.0:.2f} m (NED, up is "
+                f"negative), not above the vehicle's estimate z = "
+                f"{round(float(x[2]), 2) + 0.0:.2f} m: check the mission against the "
+                "estimator's origin")       # (round + 0.0: no "-0.00")
+
     def _start_mission(self, x):
-        """Takeoff from the current position to the mission start, then the mission."""
+        """Takeoff from the current position to the mission start, then the mission (once a
+        flight: a HOLD that resumes TAKEOFF keeps it)."""
         to = self.s.takeoff
         self.mission = with_takeoff(self.base_mission, to.climb_speed_m_s,
                                     from_ned_m=tuple(float(v) for v in x[:3]),
@@ -421,15 +437,20 @@ class ControlCycle:
             covariance_valid=bool(cov_ok), reset_counter=None if odom is None else
             int(odom.reset_counter), controller_status=ctrl_status,
             takeoff_complete=takeoff_done, mission_finished=finished,
-            acked=inp.acked, rejected=inp.rejected, tracking_error_m=self.tracking_error_m)
-        prev_state = self.sup.state
+            acked=inp.acked, rejected=inp.rejected, tracking_error_m=self.tracking_error_m,
+            takeoff_refusal=self._takeoff_refusal(x) if finite and self.mission is None
+            and self.sup.state in self._PRE_TAKEOFF else "")
         dec = self.sup.update(now_s, sin)
         self.state = dec.state
-        if dec.state == State.TAKEOFF and prev_state != State.TAKEOFF and finite:
+        if (dec.state == State.TAKEOFF and self.mission is None and finite
+                and not self._takeoff_refusal(x)):     # (refused before TAKEOFF: never here)
             self._start_mission(x)
         self._mission_t_hint = dec.mission_t_s
         if dec.reanchor_reference and finite and self._pos_prev is not None:
-            self.offset_ned_m = self.offset_ned_m + (x[:3] - self._pos_prev)
+            jump = x[:3] - self._pos_prev      # the estimator's reset: its frame moved
+            self.offset_ned_m = self.offset_ned_m + jump
+            if self._ground_z is not None:
+                self._ground_z += float(jump[2])
         if dec.reset_learners:
             self.adapt.reset()
             self._pred_next = None      # an estimator reset: the jump is not model error

@@ -20,6 +20,9 @@ Failsafes (every transition publishes exactly one :class:`Event` with ``to_state
   -> STOPPED in the same cycle ("pilot took over").
 * the autopilot reports disarmed in TAKEOFF, MISSION or HOLD (a kill switch, its auto-disarm,
   its own failsafe; the mode may stay) -> STOPPED in the same cycle, nothing handed back.
+* a takeoff the estimate makes impossible (``takeoff_refusal``: the mission's start not above
+  the vehicle) -> STOPPED from IDLE (refused: nothing commanded), HANDBACK from PREFLIGHT or
+  ARMING; TAKEOFF is never entered with it.
 * state sample older than ``state_timeout_s``, absent or non-finite in TAKEOFF/MISSION -> HOLD
   (level hover setpoint); fresh again for ``recover_s`` (hysteresis against a flapping
   state) before ``stale_hold_s`` has passed -> back (if ``resume_after_stale``; the mission
@@ -332,6 +335,9 @@ class SupervisorInputs:
     * ``acked`` / ``rejected``: commands the autopilot accepted / rejected since the previous
       cycle.
     * ``takeoff_complete`` / ``mission_finished``: from the mission at ``Decision.mission_t_s``.
+    * ``takeoff_refusal``: why a takeoff from the current estimate cannot be flown ("" when it
+      can), e.g. the mission's start not above the vehicle: leaving IDLE is refused
+      (STOPPED), and PREFLIGHT or ARMING hands back instead of taking off.
     """
 
     start_requested: bool = True
@@ -349,6 +355,7 @@ class SupervisorInputs:
     acked: frozenset[Command] = frozenset()
     rejected: frozenset[Command] = frozenset()
     tracking_error_m: float | None = None
+    takeoff_refusal: str = ""
 
 
 @dataclass(slots=True)
@@ -714,6 +721,10 @@ class Supervisor:
                                f"refusing to fly: {v.message} (param_check is require; "
                                "check the link or set supervisor.param_check: warn)")
         if hb_ok and state_ok and inp.start_requested and self.param_gate_open:
+            if inp.takeoff_refusal:
+                self._m.refused = True
+                return _Transition(State.STOPPED, "takeoff_refused", Severity.ERROR,
+                                   f"refusing to fly: {inp.takeoff_refusal}")
             return _Transition(
                 State.PREFLIGHT,
                 "preflight",
@@ -729,6 +740,9 @@ class Supervisor:
             return _Transition(
                 State.IDLE, "state_stale", Severity.WARNING, "state stale before takeoff: waiting"
             )
+        if inp.takeoff_refusal:
+            return self._to_handback("takeoff_refused", f"refusing to take off: "
+                                     f"{inp.takeoff_refusal}")
         if inp.in_offboard_mode and elapsed > s.prestream_s:
             return _Transition(
                 State.ARMING, "offboard_engaged", Severity.INFO, f"{s.offboard_mode_name} engaged"
@@ -746,6 +760,9 @@ class Supervisor:
         s = self.settings
         if not state_ok:
             return self._to_handback("state_stale", "state stale while arming")
+        if inp.takeoff_refusal:
+            return self._to_handback("takeoff_refused", f"refusing to take off: "
+                                     f"{inp.takeoff_refusal}")
         if inp.armed:
             return _Transition(State.TAKEOFF, "armed", Severity.INFO, "armed: taking off")
         if elapsed > s.arm_timeout_s:

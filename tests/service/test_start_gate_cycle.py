@@ -14,10 +14,11 @@ from repc_companion.link._mav import mavlink
 from repc_companion.service.cycle import ControlCycle, CycleInputs
 from repc_companion.service.supervisor import State
 
-from .test_cycle_noise_source import _autopilot
+from .test_takeoff_cycle import _odometry
 
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 POSCTL = 3 << 16     # PX4 main mode POSCTL
+ON_GROUND = (0.0, -1.8, 0.0)   # below the hover mission's start (z = -1 m)
 
 
 def _heartbeat(armed: bool) -> codec.Heartbeat:
@@ -37,7 +38,7 @@ def _fly(cyc: ControlCycle, armed_per_cycle, t0: int = 0):
     states, events = [], []
     for k, armed in enumerate(armed_per_cycle, start=t0):
         hb = None if armed is None else _heartbeat(armed)
-        out = cyc.run(0.01 * k, CycleInputs(odometry=_autopilot(k), odometry_age_s=0.001,
+        out = cyc.run(0.01 * k, CycleInputs(odometry=_odometry(k, ON_GROUND), odometry_age_s=0.001,
                                             heartbeat=hb, heartbeat_age_s=0.0))
         cyc.after_send()
         states.append(cyc.state)

@@ -534,6 +534,30 @@ def test_disarmed_in_flight_stops_commanding_in_the_same_cycle(phase):
     assert f.step().state is State.DONE
 
 
+WHY = "the mission starts at z = -1.00 m, not above the vehicle's estimate z = -1.05 m"
+
+
+def test_takeoff_refused_before_anything_is_commanded():
+    f = flight()
+    d = f.step(takeoff_refusal=WHY)
+    assert d.state is State.STOPPED and d.setpoint is Setpoint.NONE and d.command is None
+    assert [e.kind for e in d.events if e.to_state] == ["takeoff_refused"]
+    assert d.events[-1].severity is Severity.ERROR and WHY in d.events[-1].message
+    later = f.run(1.0)
+    assert {dd.state for dd in later} == {State.STOPPED}    # refused: never DONE
+    assert {dd.command for dd in later} == {None} and f.ap.sent == []
+
+
+@pytest.mark.parametrize("phase", [State.PREFLIGHT, State.ARMING])
+def test_takeoff_refused_after_the_mode_request_hands_back(phase):
+    f = _flight_in(phase)
+    d = f.step(takeoff_refusal=WHY)
+    assert d.state is State.HANDBACK and [e.kind for e in d.events if e.to_state] == [
+        "takeoff_refused"]
+    assert WHY in d.events[-1].message
+    assert State.TAKEOFF not in {dd.state for _, dd in f.log}
+
+
 def test_stopped_becomes_done_when_landed_and_disarmed():
     f = in_mission()
     f.ap.offboard = False
