@@ -78,6 +78,22 @@ class CycleOutput:
     model_error_ratio: list | None = None           # (3,) N-step model error / W's (warm)
 
 
+def takeoff_refusal(start_z_m: float, vehicle_z_m: float) -> str:
+    """Why a takeoff from NED height ``vehicle_z_m`` (the estimate) to the mission's start at
+    ``start_z_m`` cannot be flown ("" when it can): the climb needs the start above the vehicle
+    (NED z smaller), as ``with_takeoff`` requires. An estimator origin below the vehicle, or a
+    mission start at ground level, would otherwise end the loop when TAKEOFF is entered."""
+    if start_z_m < vehicle_z_m:
+        return ""
+    return (f"the mission starts at z = {_z_text(start_z_m)} m (NED, up is negative), not "
+            f"above the vehicle's estimate z = {_z_text(vehicle_z_m)} m: check the mission "
+            "against the estimator's origin")
+
+
+def _z_text(z_m: float) -> str:
+    return f"{round(z_m, 2) + 0.0:.2f}"       # (round + 0.0: no "-0.00")
+
+
 class ControlCycle:
     """Flight logic for one vehicle. ``settings`` from ``config.load_settings``."""
 
@@ -338,17 +354,7 @@ class ControlCycle:
     _PRE_TAKEOFF = (State.IDLE, State.PREFLIGHT, State.ARMING)
 
     def _takeoff_refusal(self, x) -> str:
-        """Why a takeoff from the estimate ``x`` (n,) cannot be flown ("" when it can): the
-        climb to the mission's start needs the start above the vehicle (NED z smaller), as
-        ``with_takeoff`` requires. An estimator origin below the vehicle, or a mission start
-        at ground level, would otherwise end the loop when TAKEOFF is entered."""
-        start_z = float(self.base_mission.start_ned_m[2])
-        if start_z < x[2]:
-            return ""
-        return (f"the mission starts at z = {round(start_z, 2) + 0.0:.2f} m (NED, up is "
-                f"negative), not above the vehicle's estimate z = "
-                f"{round(float(x[2]), 2) + 0.0:.2f} m: check the mission against the "
-                "estimator's origin")       # (round + 0.0: no "-0.00")
+        return takeoff_refusal(float(self.base_mission.start_ned_m[2]), float(x[2]))
 
     def _start_mission(self, x):
         """Takeoff from the current position to the mission start, then the mission (once a

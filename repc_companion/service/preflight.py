@@ -326,6 +326,16 @@ def check_estimate(odom, resets: tuple[int, int] | None, cov_source: str) -> Che
     return Check("estimate", PASS, text)
 
 
+def check_takeoff(refusal: str, start_z_m: float, vehicle_z_m: float) -> Check:
+    """The climb from the vehicle's estimated height to the mission's start (NED z);
+    ``refusal`` the daemon's reason to refuse it ("" when it would fly it)."""
+    if refusal:
+        return Check("takeoff", FAIL, f"the daemon would refuse to fly (takeoff_refused): "
+                     f"{refusal}")
+    return Check("takeoff", PASS, f"climb {vehicle_z_m - start_z_m:.2f} m from z = "
+                 f"{vehicle_z_m + 0.0:+.2f} m to the mission's start at z = {start_z_m:+.2f} m")
+
+
 def check_noise_source(component: int, system: int | None, seen: str, V,
                        pos_source: str, vel_source: str, window_s: float) -> Check:
     """Where the belief propagation's measurement noise V comes from: the position source

@@ -9,8 +9,9 @@ code, and prints one verdict per check (``service.preflight``):
   session;
 * the autopilot: its heartbeat and flavour, armed state and mode, the parameters the
   supervisor requires, the state stream's rate and largest gap over ``--window`` seconds, the
-  newest estimate (finite, covariance usable, attitude sent, no estimator reset), and where
-  the measurement noise V would come from (the position source or the autopilot).
+  newest estimate (finite, covariance usable, attitude sent, no estimator reset), the
+  takeoff from there (the mission's start above the vehicle), and where the measurement
+  noise V would come from (the position source or the autopilot).
 
 It never commands the vehicle. It sends what the daemon sends before it flies: its heartbeat,
 PARAM_REQUEST_READ of the required parameters, SET_MESSAGE_INTERVAL for the state stream (as
@@ -25,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import errno
 import json
+import math
 import os
 import shutil
 import time
@@ -248,9 +250,19 @@ async def _watch(s, conn, window_s: float, heartbeat_wait_s: float) -> list[pf.C
     resets = None if first is None or last is None else (first.value.reset_counter,
                                                          odom.reset_counter)
     checks.append(pf.check_estimate(odom, resets, source.cov_source))
+    if odom is not None and math.isfinite(float(odom.pos_ned_m[2])):
+        checks.append(_takeoff_check(s, float(odom.pos_ned_m[2])))
     if last is not None:
         checks.append(_noise_check(s, conn, last, window_s))
     return checks
+
+
+def _takeoff_check(s, vehicle_z_m: float) -> pf.Check:
+    """The takeoff the daemon would fly from the vehicle's estimated height."""
+    from repc_companion.service.cycle import takeoff_refusal
+
+    start_z = float(s.mission.start_ned_m[2])
+    return pf.check_takeoff(takeoff_refusal(start_z, vehicle_z_m), start_z, vehicle_z_m)
 
 
 def _noise_check(s, conn, sample, window_s: float) -> pf.Check:

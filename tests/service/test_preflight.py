@@ -198,6 +198,20 @@ def test_start_verdicts():
     assert armed.verdict == pf.WARN and "will not take it over" in armed.message
 
 
+def test_takeoff_verdicts():
+    from repc_companion.service.cycle import takeoff_refusal
+
+    ok = pf.check_takeoff(takeoff_refusal(-1.0, 0.02), -1.0, 0.02)
+    assert ok.verdict == pf.PASS and ok.message == (
+        "climb 1.02 m from z = +0.02 m to the mission's start at z = -1.00 m")
+    bad = pf.check_takeoff(takeoff_refusal(-1.0, -1.05), -1.0, -1.05)
+    assert bad.verdict == pf.FAIL and bad.message.startswith(
+        "the daemon would refuse to fly (takeoff_refused): the mission starts at z = -1.00 m")
+    assert "estimate z = -1.05 m" in bad.message
+    assert takeoff_refusal(0.0, -0.0001).endswith("estimate z = 0.00 m: check the mission "
+                                                  "against the estimator's origin")
+
+
 def test_round_trip_verdicts():
     ok = pf.check_round_trip([0.002, 0.004])
     assert ok.verdict == pf.PASS and ok.message == ("command -> COMMAND_ACK 2.0 ms, worst 4.0 ms "

@@ -82,7 +82,8 @@ def test_px4_plant_in_real_time_is_ready_and_is_not_commanded(tmp_path):
     assert checks["round trip"]["message"].startswith("command -> COMMAND_ACK ")
     assert set(checks) == {"kernels", "database", "flight log", "telemetry", "link",
                            "autopilot", "start", "round trip", "parameters", "state stream",
-                           "estimate", "noise source"}
+                           "estimate", "takeoff", "noise source"}
+    assert checks["takeoff"]["message"].endswith("to the mission's start at z = -1.00 m")
     assert checks["autopilot"]["message"].startswith("px4 (system 1, disarmed")
     assert "COM_OF_LOSS_T = 1 s" in checks["parameters"]["message"]
     stream = checks["state stream"]["message"]
