@@ -78,6 +78,11 @@ class CycleOutput:
     model_error_ratio: list | None = None           # (3,) N-step model error / W's (warm)
 
 
+#: The thrust acceleration of the level hover setpoint (read-only).
+_HOVER_U = np.array([0.0, 0.0, -GRAVITY_M_S2])
+_HOVER_U.flags.writeable = False
+
+
 def takeoff_refusal(start_z_m: float, vehicle_z_m: float) -> str:
     """Why a takeoff from NED height ``vehicle_z_m`` (the estimate) to the mission's start at
     ``start_z_m`` cannot be flown ("" when it can): the climb needs the start above the vehicle
@@ -487,18 +492,22 @@ class ControlCycle:
             self.last_result = result
             if dec.controller_degraded:
                 out.setpoint = self.hover_setpoint()
+                u_sent = _HOVER_U
             else:
-                out.setpoint = attitude_thrust_setpoint(result.u_applied, self.yaw,
-                                                        self.params, self.curve)
-            self._u_prev = result.u_applied
+                q, thrust, u_realized = attitude_thrust_setpoint(result.u_applied, self.yaw,
+                                                                 self.params, self.curve)
+                out.setpoint = (q, thrust)
+                # what the vehicle is told to fly: the command after the tilt and thrust
+                # limits (the lag state, the learners and the look-ahead model it)
+                u_sent = result.u_applied if u_realized is None else u_realized
+            self._u_prev = u_sent
             self._x_prev = x
-            self._look = (x, result.u_applied, cov, V,
-                          self.mission is None or dec.mission_t_s is None)
-            self._filter_command(result.u_applied)
+            self._look = (x, u_sent, cov, V, self.mission is None or dec.mission_t_s is None)
+            self._filter_command(u_sent)
             self.counts["controller"] += 1
         elif dec.setpoint in (Setpoint.HOVER_LEVEL, Setpoint.CONTROLLER):
             out.setpoint = self.hover_setpoint()
-            self._filter_command(np.array([0.0, 0.0, -GRAVITY_M_S2]))
+            self._filter_command(_HOVER_U)
             self.counts["hover"] += 1
         elif dec.setpoint == Setpoint.NEUTRAL:
             out.setpoint = self.neutral_setpoint()

@@ -237,15 +237,18 @@ def attitude_thrust_setpoint(
     params: VehicleParams,
     curve: ThrustCurve | None = None,
 ) -> tuple:
-    """``(q_wxyz, thrust_norm)`` of :func:`thrust_vector_to_setpoint`: what the loop sends,
-    without the rest of the ``AttitudeSetpoint`` (q is a 4-tuple of floats on the compiled
-    path, the (4,) array otherwise; the same numbers)."""
+    """``(q_wxyz, thrust_norm, u_realized)`` of :func:`thrust_vector_to_setpoint`: what the
+    loop sends, without the rest of the ``AttitudeSetpoint`` (q is a 4-tuple of floats on the
+    compiled path, the (4,) array otherwise; the same numbers). ``u_realized`` is the thrust
+    acceleration the setpoint realizes, (3,) ndarray, when a limit changed the request (tilt,
+    thrust range, no upward component); None when the request is flown as given."""
     curve = params.thrust_curve if curve is None else curve
     r = _compiled(u_ned_m_s2, yaw_rad, params, curve, False)
-    if r is not None:
-        return r[0], r[1]
+    if r is not None:      # r[5:8]: tilt_clamped, thrust_saturated, inverted_request
+        return r[0], r[1], (np.array(r[3]) if r[5] or r[6] or r[7] else None)
     sp = _thrust_vector_to_setpoint_py(u_ned_m_s2, yaw_rad, params, curve, False)
-    return sp.q_wxyz, float(sp.thrust_norm)
+    limited = sp.tilt_clamped or sp.thrust_saturated or sp.inverted_request
+    return sp.q_wxyz, float(sp.thrust_norm), (sp.u_applied_ned_m_s2 if limited else None)
 
 
 def _compiled(u_ned_m_s2, yaw_rad, params, curve, zyx_yaw_exact):

@@ -138,3 +138,39 @@ def test_cycles_one_period_apart_use_the_reference_formed_after_the_send(tmp_pat
 
     assert fly(0.0) == [0] * 11                    # on the grid: formed after the send
     assert fly(0.0007) == [1] * 11                 # 0.7 ms off it every other cycle
+
+
+def test_the_lag_state_and_the_learners_take_the_command_the_limits_let_through(tmp_path):
+    """A command the input box allows but the tilt cone does not (a box corner): the
+    setpoint flies it tilt-clamped, and the lag filter, the learners' previous input and the
+    look-ahead take that realized vector, not the request (which overstated the thrust by
+    1.5 m/s^2 upward and 0.74 m/s^2 per horizontal axis)."""
+    import dataclasses
+
+    from repc_companion.link import codec
+    from repc_companion.service.cycle import CycleInputs
+    from repc_companion.service.supervisor import Decision, Setpoint, State
+    from repc_companion.vehicle.attitude import thrust_vector_to_setpoint
+
+    cyc = _cycle(tmp_path)
+    _lo, hi = cyc.params.input_bounds_ned_m_s2()
+    corner = np.array([hi[0], hi[1], -GRAVITY_M_S2])
+    expected = thrust_vector_to_setpoint(corner, cyc.yaw, cyc.params, cyc.curve)
+    assert expected.tilt_clamped
+    step = cyc.ctrl.step
+    cyc.ctrl.step = lambda *a: dataclasses.replace(step(*a), u_applied=corner.copy())
+    cyc.sup.update = lambda now, inp: Decision(state=State.MISSION,
+                                               setpoint=Setpoint.CONTROLLER, command=None,
+                                               events=())
+    cyc.sup._state = State.MISSION
+    tri = np.full(21, np.nan)
+    tri[[0, 6, 11, 15, 18, 20]] = 1e-4
+    odom = codec.odometry_from_fields(1000, 1, 1, (0.0, 0.0, -2.0), (1.0, 0.0, 0.0, 0.0),
+                                      (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tuple(tri), tuple(tri),
+                                      0, 0, 100)
+    out = cyc.run(0.0, CycleInputs(odometry=odom, odometry_age_s=0.001))
+    np.testing.assert_array_equal(np.asarray(out.setpoint[0]), expected.q_wxyz)
+    np.testing.assert_array_equal(cyc._u_prev, expected.u_applied_ned_m_s2)
+    np.testing.assert_array_equal(cyc._u_filter, expected.u_applied_ned_m_s2)
+    np.testing.assert_array_equal(cyc._look[1], expected.u_applied_ned_m_s2)
+    assert np.linalg.norm(cyc._u_prev) < np.linalg.norm(corner) - 1.0

@@ -354,9 +354,14 @@ def test_attitude_thrust_setpoint_is_the_full_setpoints_q_and_thrust(which, u, y
     try:
         u = np.array(u, dtype=np.float64)
         full = thrust_vector_to_setpoint(u, yaw, QUADROTOR_0_79KG)
-        q, thrust = attitude.attitude_thrust_setpoint(u, yaw, QUADROTOR_0_79KG)
+        q, thrust, u_realized = attitude.attitude_thrust_setpoint(u, yaw, QUADROTOR_0_79KG)
     finally:
         setpoint_native.fast = saved
     assert type(q) is (tuple if which == "c" else np.ndarray)
     assert np.asarray(q, dtype=np.float64).tobytes() == full.q_wxyz.tobytes()
     assert struct.pack("<d", thrust) == struct.pack("<d", full.thrust_norm)
+    # the realized thrust acceleration when a limit changed the request, else None
+    if full.tilt_clamped or full.thrust_saturated or full.inverted_request:
+        assert u_realized.tobytes() == full.u_applied_ned_m_s2.tobytes()
+    else:
+        assert u_realized is None
