@@ -43,5 +43,14 @@ class LowPassFilter:
         self.y += self.a * (x - self.y)
         return self.y
 
+    def peek(self, x: np.ndarray) -> np.ndarray:
+        """The output :meth:`step` would give for ``x`` (p,), a new array; the state is kept
+        (a look-ahead: :meth:`load` it if the step is taken)."""
+        return self.y + self.a * (x - self.y)
+
+    def load(self, y: np.ndarray) -> None:
+        """Take ``y`` (p,) (from :meth:`peek`) as the state: that step was taken."""
+        self.y[:] = y
+
     def reset(self) -> None:
         self.y[:] = 0.0

@@ -126,6 +126,27 @@ class Adaptation:
         """
         if self.learner is None:
             return ModelCorrection.zero(self.n, self.m)
+        return self._to_correction(self.filter.step(self._raw(x_k, u_prev)))
+
+    def look_ahead(self, x_k: np.ndarray, u_prev: np.ndarray
+                   ) -> tuple[ModelCorrection, np.ndarray | None]:
+        """The correction a cycle at (``x_k``, ``u_prev``) would get, without stepping the
+        filter, and the filter state it assumes (p,) (None without a learner). The cycle that
+        uses it calls :meth:`commit` with that state instead of :meth:`correction`, so the
+        filter steps once a cycle whether or not the look-ahead was used."""
+        if self.learner is None:
+            return ModelCorrection.zero(self.n, self.m), None
+        y = self.filter.peek(self._raw(x_k, u_prev))
+        return self._to_correction(y), y
+
+    def commit(self, y: np.ndarray | None) -> None:
+        """This cycle uses the :meth:`look_ahead` that assumed filter state ``y``."""
+        if y is not None:
+            self.filter.load(y)
+
+    def _raw(self, x_k, u_prev) -> np.ndarray:
+        """The learner's prediction at (x_k, u_prev), clipped (the filter's output when it
+        has none: the filter holds)."""
         zeta = self._zeta(x_k, u_prev)
         raw = None
         if zeta is not None and np.isfinite(zeta).all():
@@ -133,8 +154,7 @@ class Adaptation:
         if raw is None or not np.isfinite(raw).all():
             raw = self.filter.y  # hold: the filter output stays where it is
         lim = self.settings.max_abs_residual
-        rho_learned = self.filter.step(np.clip(raw, -lim, lim))
-        return self._to_correction(rho_learned)
+        return np.clip(raw, -lim, lim)
 
     def _to_correction(self, rho_learned: np.ndarray) -> ModelCorrection:
         """Learned residual (p,) -> ModelCorrection (rho^ (n,), u_c (m,))."""

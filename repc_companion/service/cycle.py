@@ -324,11 +324,14 @@ class ControlCycle:
         x, u, cov, V, held = look
         x_pred = self.ctrl.predict(x, u, self._corr_now)
         self._pred_next = x_pred
-        corr_next = self.adapt.correction(x_pred, u)
+        # (the filter is not stepped here: the next cycle commits this step if it uses it,
+        # and steps it itself if not: once a cycle either way)
+        corr_next, filt_next = self.adapt.look_ahead(x_pred, u)
         rows = None if held or self._next_horizon is None else self._next_horizon[2]
         ref, u_ff = self._reference_from(rows, x_pred, corr_next.u_comp)
         if rows is not None:
-            self._pre = (u, self._next_horizon[1], self.offset_ned_m, corr_next, ref, u_ff)
+            self._pre = (u, self._next_horizon[1], self.offset_ned_m, corr_next, ref, u_ff,
+                         filt_next)
         self.ctrl.prepare_next(Estimate(x_pred, cov, V), ref, corr_next, u_ff)
 
     def _check_model(self, look, out) -> None:
@@ -348,7 +351,8 @@ class ControlCycle:
             out.model_error_ratio = [round(v, 3) for v in ratio.tolist()]
 
     _pred_next = None   # the model's prediction of the next controller cycle's state (n,)
-    _pre = None    # (u_prev, mission time, offset, correction, reference, input reference)
+    _pre = None    # (u_prev, mission time, offset, correction, reference, input reference,
+    #                 the filter state the correction assumes)
     _corr_now = None
 
     _look = None   # (x, u, cov, V, correction, position held) of the last controller cycle
@@ -483,6 +487,7 @@ class ControlCycle:
                     and abs(pre[1] - mt) < self._HORIZON_MATCH_S
                     and pre[2] is self.offset_ned_m and not dec.reset_learners):
                 corr, ref, u_ff = pre[3], pre[4], pre[5]     # formed by after_send
+                self.adapt.commit(pre[6])                     # its filter step is this one
                 self._last_mission_t = mt
             else:
                 corr = self.adapt.correction(x, u_prev)

@@ -112,6 +112,34 @@ def test_correction_is_always_finite_and_bounded(model, kind):
     assert adapt.observe(np.zeros(5), np.zeros(3), np.zeros(6)) is SampleStatus.REJECTED_SHAPE
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_look_ahead_is_the_next_correction_without_stepping_the_filter(model, kind):
+    """look_ahead leaves the filter as it was; commit of its state is the step correction
+    would have taken (bit for bit); without a learner there is nothing to commit."""
+    adapt = _adapt(model, kind)
+    disc = Discretizer(model, DT_S)
+    x, u = np.zeros(6), model.nominal_input(np.zeros(6))
+    for _ in range(30):
+        x_next = disc.predict(x, u + 0.5)
+        adapt.observe(x_next, u, x)
+        adapt.correction(x_next, u)
+        x = x_next
+    before = adapt.filter.y.copy()
+    ahead, y = adapt.look_ahead(x, u)
+    np.testing.assert_array_equal(adapt.filter.y, before)     # not stepped
+    stepped = adapt.correction(x, u)                          # what the cycle would compute
+    np.testing.assert_array_equal(ahead.rho_hat, stepped.rho_hat)
+    np.testing.assert_array_equal(ahead.u_comp, stepped.u_comp)
+    after = adapt.filter.y.copy()
+    adapt.filter.load(before)
+    adapt.commit(y)
+    np.testing.assert_array_equal(adapt.filter.y, after)
+    none = _adapt(model, "none")
+    corr, y = none.look_ahead(x, u)
+    assert y is None and not corr.u_comp.any()
+    none.commit(y)
+
+
 def test_kind_none_learns_nothing(model):
     adapt = _adapt(model, "none")
     assert not adapt.enabled

@@ -174,3 +174,44 @@ def test_the_lag_state_and_the_learners_take_the_command_the_limits_let_through(
     np.testing.assert_array_equal(cyc._u_filter, expected.u_applied_ned_m_s2)
     np.testing.assert_array_equal(cyc._look[1], expected.u_applied_ned_m_s2)
     assert np.linalg.norm(cyc._u_prev) < np.linalg.norm(corner) - 1.0
+
+
+def test_the_correction_filter_steps_once_a_cycle_whether_the_look_ahead_is_used_or_not(
+        tmp_path):
+    """after_send forms the next cycle's correction at the predicted state; the next cycle
+    uses it when its mission time is on the grid, and recomputes it otherwise (sample
+    jitter, a fallback cycle, no mission). Either way the low-pass filter steps once a cycle:
+    before, the look-ahead stepped it too, so off the grid (a real vehicle's samples) the
+    2 Hz cutoff acted as 4 Hz. A constant learner output c: after K cycles the filter is
+    c (1 - (1 - a)^K) in every case."""
+    from repc_companion.link import codec
+    from repc_companion.service.cycle import CycleInputs
+    from repc_companion.service.supervisor import Decision, Setpoint, State
+
+    tri = np.full(21, np.nan)
+    tri[[0, 6, 11, 15, 18, 20]] = 1e-4
+    jitter = np.random.default_rng(0).uniform(-30e-6, 30e-6, 20)
+    cases = {"on the grid": lambda k: 0.01 * k, "jitter": lambda k: 0.01 * k + jitter[k],
+             "no mission": lambda k: None}
+    for name, mission_t in cases.items():
+        cyc = _cycle(tmp_path / name.replace(" ", "_"))
+        cyc._ground_z = 0.0
+        cyc._start_mission(np.zeros(9))
+        t0 = cyc.takeoff_s + 1.0
+        c = np.linspace(0.01, 0.02, cyc.adapt.filter.y.shape[0])
+        cyc.adapt.learner.predict = lambda zeta, c=c: c.copy()
+        cyc.adapt.observe = lambda *a: None
+        for k in range(20):
+            mt = None if mission_t(k) is None else t0 + mission_t(k)
+            cyc.sup.update = lambda now, inp, mt=mt: Decision(
+                state=State.MISSION if mt is not None else State.HOLD,
+                setpoint=Setpoint.CONTROLLER, command=None, events=(), mission_t_s=mt)
+            cyc.sup._state = State.MISSION
+            odom = codec.odometry_from_fields(
+                int(1e6 * (5.0 + 0.01 * k)), 1, 1, (0.0, -1.8, -1.0), (1.0, 0.0, 0.0, 0.0),
+                (0.0, 0.5, 0.0), (0.0, 0.0, 0.0), tuple(tri), tuple(tri), 0, 0, 100)
+            cyc.run(5.0 + 0.01 * k, CycleInputs(odometry=odom, odometry_age_s=0.001))
+            cyc.after_send()
+        a = cyc.adapt.filter.a
+        np.testing.assert_allclose(cyc.adapt.filter.y, c * (1 - (1 - a) ** 20), rtol=1e-12,
+                                   err_msg=name)
