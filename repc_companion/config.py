@@ -304,6 +304,11 @@ def _vehicle_params(v: VehicleSection) -> VehicleParams:
     fac = v.thr_mdl_fac if v.thr_mdl_fac is not None else curve.thr_mdl_fac
     try:
         new_curve = ThrustCurve(hover_throttle=hover, mass_kg=mass, thr_mdl_fac=fac)
+        if not base.t_min_n < new_curve.hover_thrust_n:
+            raise ConfigError(
+                f"vehicle.mass_kg: {mass:g} kg weighs {new_curve.hover_thrust_n:.4g} N, not "
+                f"more than the minimum thrust of vehicle.params {v.params!r} "
+                f"({base.t_min_n:g} N): too light for that airframe")
         return dataclasses.replace(
             base, mass_kg=mass, thrust_curve=new_curve,
             tilt_max_rad=math.radians(v.tilt_max_deg) if v.tilt_max_deg else base.tilt_max_rad)
@@ -370,6 +375,20 @@ def _lag_inputs(adaptation: dict, n: int) -> dict:
     return out
 
 
+def _check_adaptation(adapt: AdaptationSettings, model, dt_s: float) -> None:
+    """What only building the learners checks (an input size per learner input, the
+    filter's cutoff below Nyquist at the loop's period), at load time: the daemon builds them
+    at start-up, and check-config must refuse what it would refuse."""
+    from repc_companion.adaptation import make_adaptation
+
+    try:
+        make_adaptation(adapt, model, dt_s)
+    except ValueError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith("adaptation.") else f"adaptation.{msg}") \
+            from None
+
+
 def build_settings(raw: dict) -> Settings:
     """Validate a parsed YAML mapping into ``Settings``."""
     from repc_companion.link.measurement_noise import NoiseMapping
@@ -392,6 +411,7 @@ def build_settings(raw: dict) -> Settings:
     adapt = dataclass_from_dict(AdaptationSettings, _lag_inputs(root.adaptation, model.n),
                                 "adaptation", {"observer": ObserverSettings,
                                                "lwpr": LWPRSettings, "issgpr": ISSGPRSettings})
+    _check_adaptation(adapt, model, dt_s)
     sup = dataclass_from_dict(SupervisorSettings, root.supervisor, "supervisor")
     if sup.heartbeat_clock == "autopilot" and root.loop.trigger != "state":
         # The autopilot clock is the state samples' time: only a state-triggered loop has it.
@@ -420,6 +440,9 @@ def load_settings(path, overrides: dict | None = None) -> Settings:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:     # e.g. a flight log given for the settings
+        raise ConfigError(f"{path}: not a YAML settings file (not UTF-8 text: byte "
+                          f"{exc.object[exc.start]:#04x} at offset {exc.start})") from None
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:

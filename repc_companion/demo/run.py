@@ -56,7 +56,11 @@ def _overrides(items: list[str]) -> dict:
         *parents, leaf = key.split(".")
         for k in parents:
             node = node.setdefault(k, {})
-        node[leaf] = yaml.safe_load(value)
+        try:
+            node[leaf] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: the value is not valid YAML "
+                              f"({getattr(exc, 'problem', None) or exc})") from None
     return out
 
 

@@ -47,7 +47,8 @@ def _check_sets(sets: list[str], scenarios: list[str]) -> None:
             build_settings(demo_config(sc, "robust-epc", 0, 0, Path(tempfile.gettempdir()),
                                        False, "px4", extra))
     except ConfigError as exc:
-        raise UserError(f"--set: {exc}") from None
+        text = str(exc)
+        raise UserError(text if text.startswith("--set") else f"--set: {text}") from None
 
 
 def _same_campaign(out: Path, sets: list[str]) -> None:

@@ -58,10 +58,13 @@ class NoiseMapping:
     exponent: float = 2.0
 
     def __post_init__(self):
-        for best, worst in ((self.sigma_pos_best_m, self.sigma_pos_worst_m),
-                            (self.sigma_vel_best_m_s, self.sigma_vel_worst_m_s)):
+        for kind, best, worst in (
+                ("pos", self.sigma_pos_best_m, self.sigma_pos_worst_m),
+                ("vel", self.sigma_vel_best_m_s, self.sigma_vel_worst_m_s)):
             if not (0.0 < best <= worst and np.isfinite(worst)):
-                raise ValueError(f"need 0 < sigma_best <= sigma_worst, got {best}, {worst}")
+                unit = "m" if kind == "pos" else "m_s"
+                raise ValueError(f"sigma_{kind}_best_{unit}: need 0 < sigma_{kind}_best_{unit} "
+                                 f"<= sigma_{kind}_worst_{unit}, got {best} and {worst}")
         if not self.exponent > 0.0:
             raise ValueError(f"exponent must be > 0, got {self.exponent}")
 

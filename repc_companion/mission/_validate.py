@@ -33,13 +33,20 @@ class Checker:
         return SettingError(self.owner, field, reason)
 
     def finite(self, field: str, value: object) -> float:
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, int | float | np.integer | np.floating)
-            or not math.isfinite(float(value))
-        ):
-            raise self.fail(field, f"must be a finite number, got {value!r}")
-        return float(value)
+        bad = isinstance(value, bool) or not isinstance(
+            value, int | float | np.integer | np.floating)
+        if not bad:
+            try:
+                v = float(value)
+            except OverflowError:      # an integer beyond float's range
+                v = math.inf
+            bad = not math.isfinite(v)
+        if bad:
+            text = repr(value)
+            if len(text) > 40:
+                text = text[:20] + "..." + text[-8:]
+            raise self.fail(field, f"must be a finite number, got {text}")
+        return v
 
     def positive(self, field: str, value: object) -> float:
         v = self.finite(field, value)

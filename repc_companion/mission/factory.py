@@ -93,7 +93,7 @@ def mission_from_dict(d: Mapping[str, Any], *, path: str = "mission") -> Mission
         return _takeoff(path, d)
     if kind == "sequence":
         return _sequence(path, d)
-    if kind not in MISSION_TYPES:
+    if not isinstance(kind, str) or kind not in MISSION_TYPES:
         options = [*MISSION_TYPES, "takeoff"]
         raise c.fail("type", f"must be one of {options}, got {kind!r}")
     cls = MISSION_TYPES[kind]

@@ -86,7 +86,11 @@ class Sequence(Mission):
         self._require_finite(t)
         tt = np.atleast_1d(clip(t, 0.0, self.duration_s)).ravel()
         active = self._active(tt)
-        yaw = np.array([self.segments[i].heading_rad for i in range(len(self.segments))])[active]
+        yaw = np.empty(tt.shape[0])
+        for i in np.unique(active):       # the segment's own yaw (a nested Sequence has no
+            mask = active == i            # heading_rad of its own: with_takeoff of one)
+            seg = self.segments[i]
+            yaw[mask] = seg.yaw_rad(clip(tt[mask] - self._offsets_s[i], 0.0, seg.duration_s))
         return float(yaw[0]) if t.ndim == 0 else yaw.reshape(t.shape)
 
     def shifted(self, offset_ned_m) -> Sequence:

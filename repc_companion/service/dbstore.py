@@ -23,6 +23,10 @@ from repc_companion.control.persistence import (
 from .logfiles import unused_path, utc_stamp
 
 
+class DatabasePathError(Exception):
+    """The database's directory cannot hold it (the message names the setting and path)."""
+
+
 class DatabaseStore:
     def __init__(self, path, signature: dict, period_s: float = 30.0,
                  after_change_s: float = 1.0):
@@ -39,12 +43,21 @@ class DatabaseStore:
         self._lock = threading.Lock()
 
     def load_into(self, db: ExperienceDatabase) -> tuple[int, str]:
-        """Fill ``db`` from the file. Returns (entries loaded, message for the event log)."""
+        """Fill ``db`` from the file. Returns (entries loaded, message for the event log).
+
+        Raises :class:`DatabasePathError` when the file's place cannot hold it (the directory
+        is a file, no permission): nothing to move aside, and nothing could be saved."""
         try:
             n = load_database(self.path, db, self.signature)
             return n, f"loaded {n} experience entries from {self.path}"
         except FileNotFoundError:
-            return 0, f"no experience database at {self.path}: starting empty"
+            if not self.path.parent.exists() or self.path.parent.is_dir():
+                return 0, f"no experience database at {self.path}: starting empty"
+            raise DatabasePathError(f"persistence.state_dir: {self.path.parent} is not a "
+                                    "directory") from None
+        except (NotADirectoryError, IsADirectoryError, PermissionError) as exc:
+            raise DatabasePathError(f"persistence.state_dir: cannot use {self.path} "
+                                    f"({exc.strerror})") from None
         except (DatabaseFileError, OSError) as exc:
             aside = self._move_aside()
             return 0, f"{exc}; moved it to {aside} and started empty"

@@ -172,11 +172,16 @@ def _open_error(exc: OSError) -> str:
 async def observe_autopilot(settings, window_s: float, heartbeat_wait_s: float):
     """Open the link as the daemon does, watch the autopilot, close it; the link's checks."""
     from repc_companion.link.connection import MavlinkConnection
+    from repc_companion.link.signing import SigningKeyError
 
     s = settings
     lk = s.link
-    conn = MavlinkConnection(lk.url, lk.source_system, source_component=lk.source_component,
-                             signing_key_path=lk.signing_key, target_system=lk.target_system)
+    try:
+        conn = MavlinkConnection(lk.url, lk.source_system, source_component=lk.source_component,
+                                 signing_key_path=lk.signing_key,
+                                 target_system=lk.target_system)
+    except SigningKeyError as exc:
+        return [pf.check_link(lk.url, str(exc))]
     try:
         await conn.open()
     except OSError as exc:

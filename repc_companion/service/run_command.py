@@ -23,21 +23,31 @@ def run(args) -> int:
         settings = load_settings(args.config)
     except ConfigError as exc:
         raise UserError(str(exc)) from None
+    from repc_companion.link.signing import SigningKeyError
     from repc_companion.service.app import run_daemon
+    from repc_companion.service.dbstore import DatabasePathError
     from repc_companion.service.logfiles import LogPathError
 
     try:
         rc = run_daemon(settings, summary_path=args.summary)
-    except LogPathError as exc:   # e.g. /var/log/repc-companion not writable
-        raise UserError(str(exc)) from None
+    except (LogPathError, DatabasePathError, SigningKeyError) as exc:   # e.g. not writable
+        _user_error_exit(str(exc))
     except OSError as exc:   # e.g. the serial device or UDP port is not available
-        raise UserError(f"link {settings.link.url}: {exc}") from None
+        _user_error_exit(f"link {settings.link.url}: {exc}")
     except ModuleNotFoundError as exc:   # pymavlink opens serial ports with pyserial
         if exc.name != "serial":
             raise
-        raise UserError(f"link {settings.link.url}: a serial link needs pyserial "
-                        "(pip install pyserial)") from None
+        _user_error_exit(f"link {settings.link.url}: a serial link needs pyserial "
+                         "(pip install pyserial)")
     _exit_without_finalization(rc)
+
+
+def _user_error_exit(message: str) -> None:
+    """The CLI's one line for a user's mistake and exit 2, without finalization: the
+    daemon's threads (solver worker, Zenoh) are up by now, and finalizing with them can abort
+    the process (``FATAL: exception not rethrown``) instead of exiting 2."""
+    print(f"repc-companion run: {message}", file=sys.stderr)
+    _exit_without_finalization(2)
 
 
 def _exit_without_finalization(rc: int) -> None:

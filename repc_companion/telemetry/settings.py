@@ -70,6 +70,12 @@ class TelemetrySettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"telemetry.{name} must be an integer >= 1, got {v!r}")
+        for name in ("listen_endpoints", "connect_endpoints"):
+            v = getattr(self, name)
+            if not isinstance(v, (tuple, list)) or not all(isinstance(e, str) and e
+                                                           for e in v):
+                raise ValueError(f"telemetry.{name} must be a list of endpoint strings "
+                                 f"(e.g. [tcp/127.0.0.1:7447]), got {v!r}")
         if self.tube_max_hz < 0 or self.close_timeout_s <= 0:
             raise ValueError("tube_max_hz must be >= 0 and close_timeout_s > 0")
 

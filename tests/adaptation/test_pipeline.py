@@ -112,18 +112,26 @@ def test_correction_is_always_finite_and_bounded(model, kind):
     assert adapt.observe(np.zeros(5), np.zeros(3), np.zeros(6)) is SampleStatus.REJECTED_SHAPE
 
 
+def _learned(model, adapt, steps: int, d_m_s2: float):
+    """``steps`` cycles from hover with an unmodelled ``d_m_s2`` on every axis, each
+    observed and corrected as the daemon does; (x, u, the last correction)."""
+    disc = Discretizer(model, DT_S)
+    x, u = np.zeros(6), model.nominal_input(np.zeros(6))
+    corr = None
+    for _ in range(steps):
+        x_next = disc.predict(x, u + d_m_s2)
+        adapt.observe(x_next, u, x)
+        corr = adapt.correction(x_next, u)
+        x = x_next
+    return x, u, corr
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_look_ahead_is_the_next_correction_without_stepping_the_filter(model, kind):
     """look_ahead leaves the filter as it was; commit of its state is the step correction
     would have taken (bit for bit); without a learner there is nothing to commit."""
     adapt = _adapt(model, kind)
-    disc = Discretizer(model, DT_S)
-    x, u = np.zeros(6), model.nominal_input(np.zeros(6))
-    for _ in range(30):
-        x_next = disc.predict(x, u + 0.5)
-        adapt.observe(x_next, u, x)
-        adapt.correction(x_next, u)
-        x = x_next
+    x, u, _corr = _learned(model, adapt, 30, 0.5)
     before = adapt.filter.y.copy()
     ahead, y = adapt.look_ahead(x, u)
     np.testing.assert_array_equal(adapt.filter.y, before)     # not stepped
@@ -152,13 +160,7 @@ def test_kind_none_learns_nothing(model):
 @pytest.mark.parametrize("kind", KINDS)
 def test_reset_hook(model, kind):
     adapt = _adapt(model, kind)
-    disc = Discretizer(model, DT_S)
-    x, u = np.zeros(6), model.nominal_input(np.zeros(6))
-    for _ in range(100):
-        x_next = disc.predict(x, u + 1.0)
-        adapt.observe(x_next, u, x)
-        corr = adapt.correction(x_next, u)
-        x = x_next
+    x, u, corr = _learned(model, adapt, 100, 1.0)
     adapt.reset(clear=False)  # re-anchor: the learned correction survives
     assert np.allclose(adapt.correction(x, u).u_comp, corr.u_comp, atol=0.05)
     adapt.reset(clear=True)  # forget: restart from zero

@@ -18,7 +18,7 @@ from repc_companion.cli import main
     (["--jobs", "0"], "--jobs: expected an integer from 1 to 64, got '0'"),
     (["--seeds", "many"], "--seeds: expected an integer from 1 to 1000, got 'many'"),
     (["--scenarios", "moon_landing"], "--scenarios: unknown scenario 'moon_landing'"),
-    (["--set", "controller.alpha"], "--set: --set 'controller.alpha': expected SECTION.KEY="),
+    (["--set", "controller.alpha"], "--set 'controller.alpha': expected SECTION.KEY="),
     (["--set", "controller.alpha=2"], "--set: controller.alpha"),
     (["--set", "controller.no_such_key=1"], "--set: controller.no_such_key"),
 ])

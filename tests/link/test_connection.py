@@ -313,8 +313,11 @@ def test_signing_key_file_formats(tmp_path):
     (tmp_path / "bad").write_text("too short")
     assert load_signing_key(tmp_path / "raw") == KEY
     assert load_signing_key(tmp_path / "hex") == KEY
-    with pytest.raises(ValueError, match="32 raw bytes or 64 hex"):
+    with pytest.raises(ValueError, match=r"link\.signing_key: .* 32 raw bytes or 64 hex"):
         load_signing_key(tmp_path / "bad")
+    for missing in (tmp_path / "none", tmp_path):           # no file; a directory
+        with pytest.raises(ValueError, match=r"^link.signing_key: cannot read '.*' \("):
+            load_signing_key(missing)
 
 
 def test_tcp_link_loss_does_not_spin_or_block_and_reconnects():

@@ -239,6 +239,10 @@ def test_sequence_yaw_follows_active_segment():
     seq = Sequence((Hover((0, 0, -1), 1.0, heading_rad=0.3), Hover((0, 0, -1), 1.0, 1.2)))
     np.testing.assert_allclose(seq.yaw_rad(np.array([-1.0, 0.5, 1.5, 9.0])), [0.3, 0.3, 1.2, 1.2])
     assert seq.yaw_rad(0.5) == 0.3
+    # a nested sequence (with_takeoff of a configured `type: sequence`) has no heading of its
+    # own: its active segment's yaw (raised AttributeError)
+    outer = Sequence((Hover((0, 0, -1), 1.0, heading_rad=0.1), seq))
+    np.testing.assert_allclose(outer.yaw_rad(np.array([0.5, 1.5, 2.5])), [0.1, 0.3, 1.2])
 
 
 def test_missions_are_frozen_and_comparable():
