@@ -26,7 +26,7 @@ vehicle:
   id: copter1
   params: quadrotor_0_79kg
   hover_throttle: 0.6          # MOT_THST_HOVER
-  thr_mdl_fac: 0.5             # MOT_THST_EXPO
+  thr_mdl_fac: 0.5             # MOT_THST_EXPO, as set there (0 linear, 1 quadratic)
   yaw_deg: 0.0
 link:
   url: /dev/ttyTHS1,921600     # pymavlink "DEVICE,BAUD"; needs pyserial and the dialout group

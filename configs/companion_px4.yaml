@@ -9,7 +9,7 @@ vehicle:
   id: jetson1
   params: quadrotor_0_79kg
   hover_throttle: 0.6          # PX4 MPC_THR_HOVER of this airframe (measure it in a hover)
-  thr_mdl_fac: 0.5             # PX4 THR_MDL_FAC
+  thr_mdl_fac: 0.5             # PX4 THR_MDL_FAC, as set there (0 linear, 1 quadratic)
   yaw_deg: 0.0
 link:
   # Jetson Orin/Xavier 40-pin header UART. pymavlink's "DEVICE,BAUD" form; the daemon's user

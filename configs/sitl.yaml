@@ -5,7 +5,7 @@ vehicle:
   id: sitl1
   params: quadrotor_0_79kg
   hover_throttle: 0.6        # the thrust curve: T = T_max (a s + (1 - a) s^2), T(hover) = m g
-  thr_mdl_fac: 0.5           # a (PX4 THR_MDL_FAC)
+  thr_mdl_fac: 0.5           # PX4 THR_MDL_FAC (quadratic share: 0 linear, 1 quadratic)
   yaw_deg: 0.0
 link:
   url: udpin:127.0.0.1:14540 # the plant sends to this port (repc-sim default udpout:127.0.0.1:14540)

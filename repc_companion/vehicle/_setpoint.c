@@ -14,7 +14,8 @@
  * cos, sin, sqrt and atan2 are libm's, as ``math`` calls them for finite arguments.
  *
  * ``consts`` is the tuple ``attitude`` caches per (params, curve): tan(tilt_max), a_max =
- * T_max / mass, a_min = T_min / mass, mass, gravity, the curve's thr_mdl_fac and t_max_n
+ * T_max / mass, a_min = T_min / mass, mass, gravity, the curve's linear share a (1 - thr_mdl_fac)
+ * and t_max_n
  * (computed by the same Python expressions as the reference).
  *
  * Returns ``(q (4-tuple), thrust_norm, thrust_n, u_applied (3-tuple), tilt_rad, tilt_clamped,

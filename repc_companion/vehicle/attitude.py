@@ -275,7 +275,8 @@ _LAST: tuple = (None, None, ())  # the entry used last (the loop's: no dict look
 def _kernel_consts(params: VehicleParams, curve: ThrustCurve) -> tuple[float, ...]:
     """The per-(params, curve) numbers ``_setpoint.setpoint`` takes, computed by the same
     expressions as ``_thrust_vector_to_setpoint_py`` / ``_limit_thrust_vector`` /
-    ``ThrustCurve``: tan(tilt_max), a_max, a_min, mass, gravity, thr_mdl_fac, curve T_max."""
+    ``ThrustCurve``: tan(tilt_max), a_max, a_min, mass, gravity, the curve's linear share
+    a = 1 - thr_mdl_fac, curve T_max."""
     global _LAST
     hit = _LAST
     if hit[0] is params and hit[1] is curve:
@@ -287,7 +288,7 @@ def _kernel_consts(params: VehicleParams, curve: ThrustCurve) -> tuple[float, ..
     mass = params.mass_kg
     consts = (float(math.tan(params.tilt_max_rad)), float(params.t_max_n / mass),
               float(params.t_min_n / mass), float(mass), float(params.gravity_m_s2),
-              float(curve.thr_mdl_fac), float(curve.t_max_n))
+              float(curve.linear_share), float(curve.t_max_n))
     if len(_CONSTS) >= _CONSTS_MAX:
         _CONSTS.clear()
     _LAST = _CONSTS[(id(params), id(curve))] = (params, curve, consts)

@@ -1,10 +1,12 @@
 """Collective thrust (N) <-> normalized throttle (0..1): the explicit thrust model.
 
-Model (PX4 ``THR_MDL_FAC`` style)::
+Model (PX4 ``THR_MDL_FAC``, ArduPilot ``MOT_THST_EXPO``)::
 
-    T(s) = T_max * (a * s + (1 - a) * s**2),   s in [0, 1], a in [0, 1]
+    T(s) = T_max * ((1 - k) * s + k * s**2),   s in [0, 1], k = thr_mdl_fac in [0, 1]
 
-``a = 1`` is linear, ``a = 0`` purely quadratic (thrust ~ rotor speed^2, speed ~ throttle).
+``k`` is the quadratic share, as the autopilots define their parameter (PX4: "thrust =
+(1 - factor) PWM + factor PWM^2"): ``k = 0`` is linear, ``k = 1`` purely quadratic (thrust ~
+rotor speed^2, speed ~ throttle). Below, ``a = 1 - k`` is the linear share.
 
 Consistency choice: ``T_max`` is *derived* from the hover throttle and the mass, so that
 ``T(hover_throttle) == mass * g`` holds by construction::
@@ -28,7 +30,7 @@ from repc_companion.vehicle.constants import GRAVITY_M_S2
 
 @dataclass(frozen=True)
 class ThrustCurve:
-    """Thrust curve ``T(s) = T_max (a s + (1 - a) s^2)`` anchored at hover.
+    """Thrust curve ``T(s) = T_max ((1 - k) s + k s^2)`` anchored at hover.
 
     Attributes
     ----------
@@ -37,7 +39,8 @@ class ThrustCurve:
     mass_kg : float
         Vehicle mass (kg), > 0.
     thr_mdl_fac : float
-        Linear share ``a`` in [0, 1] (0 = quadratic, 1 = linear).
+        Quadratic share ``k`` in [0, 1] (0 = linear, 1 = quadratic): the autopilot's
+        ``THR_MDL_FAC`` (PX4) or ``MOT_THST_EXPO`` (ArduPilot), copied as it is.
     gravity_m_s2 : float
         Gravity used for the hover anchor (m/s^2), > 0.
     """
@@ -62,9 +65,14 @@ class ThrustCurve:
             raise ValueError(f"gravity_m_s2 must be > 0, got {self.gravity_m_s2!r}")
 
     @property
+    def linear_share(self) -> float:
+        """``a = 1 - thr_mdl_fac``: the linear term's share of the curve."""
+        return 1.0 - self.thr_mdl_fac
+
+    @property
     def t_max_n(self) -> float:
         """Thrust at full throttle (N), derived from the hover anchor."""
-        s, a = self.hover_throttle, self.thr_mdl_fac
+        s, a = self.hover_throttle, self.linear_share
         return self.mass_kg * self.gravity_m_s2 / (a * s + (1.0 - a) * s * s)
 
     @property
@@ -77,7 +85,7 @@ class ThrustCurve:
 
         Scalar in -> float out; array in -> array of the same shape.
         """
-        a = self.thr_mdl_fac
+        a = self.linear_share
         if isinstance(throttle, float | int):      # scalar fast path (the control loop)
             s = min(max(float(throttle), 0.0), 1.0) if throttle == throttle else math.nan
             return self.t_max_n * (a * s + (1.0 - a) * s * s)
@@ -91,7 +99,7 @@ class ThrustCurve:
         Inverts the quadratic with the cancellation-free root
         ``s = 2 r / (a + sqrt(a^2 + 4 (1 - a) r))``, ``r = T / T_max`` (exact for a = 0 and 1).
         """
-        a = self.thr_mdl_fac
+        a = self.linear_share
         if isinstance(thrust_n, float | int) and thrust_n == thrust_n:   # scalar fast path
             r = min(max(float(thrust_n) / self.t_max_n, 0.0), 1.0)
             if not r > 0.0:

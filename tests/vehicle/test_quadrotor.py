@@ -152,7 +152,7 @@ def test_custom_params_construct():
         mass_kg=1.5,
         t_min_n=1.0,
         tilt_max_rad=0.5,
-        thrust_curve=ThrustCurve(hover_throttle=0.45, mass_kg=1.5, thr_mdl_fac=0.0),
+        thrust_curve=ThrustCurve(hover_throttle=0.45, mass_kg=1.5, thr_mdl_fac=1.0),
     )
     assert p.t_max_n == pytest.approx(1.5 * GRAVITY_M_S2 / 0.45**2)
 

@@ -259,7 +259,7 @@ def test_constants_cache_is_bounded_and_exact():
     k = attitude._kernel_consts(QUADROTOR_0_79KG, own)
     p = QUADROTOR_0_79KG
     assert k == (math.tan(p.tilt_max_rad), p.t_max_n / p.mass_kg, p.t_min_n / p.mass_kg,
-                 p.mass_kg, p.gravity_m_s2, own.thr_mdl_fac, own.t_max_n)
+                 p.mass_kg, p.gravity_m_s2, own.linear_share, own.t_max_n)
     for i in range(50):
         c = ThrustCurve(hover_throttle=0.3 + 0.01 * i, mass_kg=0.79)
         assert attitude._kernel_consts(p, c)[6] == c.t_max_n

@@ -11,13 +11,21 @@ from repc_companion.vehicle import GRAVITY_M_S2, ThrustCurve
 
 
 def test_linear_and_quadratic_analytic():
-    lin = ThrustCurve(hover_throttle=0.5, mass_kg=1.0, thr_mdl_fac=1.0)
+    """thr_mdl_fac is the autopilots' quadratic share (PX4 THR_MDL_FAC: thrust = (1 - f) PWM
+    + f PWM^2; ArduPilot MOT_THST_EXPO): 0 linear, 1 quadratic."""
+    lin = ThrustCurve(hover_throttle=0.5, mass_kg=1.0, thr_mdl_fac=0.0)
     assert lin.t_max_n == pytest.approx(2.0 * GRAVITY_M_S2)
     assert lin.throttle(GRAVITY_M_S2 / 2) == pytest.approx(0.25)
-    quad = ThrustCurve(hover_throttle=0.5, mass_kg=1.0, thr_mdl_fac=0.0)
+    quad = ThrustCurve(hover_throttle=0.5, mass_kg=1.0, thr_mdl_fac=1.0)
     assert quad.t_max_n == pytest.approx(4.0 * GRAVITY_M_S2)
     assert quad.thrust_n(0.25) == pytest.approx(GRAVITY_M_S2 / 4)
     assert quad.throttle(GRAVITY_M_S2) == pytest.approx(0.5)
+
+
+def test_the_factor_is_the_quadratic_share_as_px4_defines_it():
+    c = ThrustCurve(hover_throttle=0.6, mass_kg=0.79, thr_mdl_fac=0.3)
+    s = np.linspace(0.0, 1.0, 11)
+    np.testing.assert_allclose(c.thrust_n(s), c.t_max_n * (0.7 * s + 0.3 * s ** 2), rtol=1e-14)
 
 
 def test_endpoints_and_clipping():
