@@ -56,6 +56,13 @@ def pin_blas_threads() -> None:
     threadpool_limits(1)
 
 
+#: States in which a stopping daemon hands the vehicle back (it was being commanded).
+_HAND_BACK_AT_SHUTDOWN = (State.PREFLIGHT, State.ARMING, State.TAKEOFF, State.MISSION,
+                          State.HOLD, State.HANDBACK, State.LANDING)
+_SHUTDOWN_HANDBACK_S = 3.0     # the hand-back's wait at shutdown (systemd allows 15 s)
+_SHUTDOWN_RETRY_S = 0.5        # its resend period (the supervisor's command_retry_s)
+
+
 class CompanionApp:
     def __init__(self, settings: Settings, *, summary_path: str | None = None):
         self.s = settings
@@ -556,18 +563,8 @@ class CompanionApp:
         if self._param_task is not None:
             self._param_task.cancel()
         conn = self.conn
-        if conn is not None and self.cycle.state in (State.TAKEOFF, State.MISSION, State.HOLD,
-                                                     State.ARMING, State.PREFLIGHT,
-                                                     State.HANDBACK):
-            airborne = self.cycle.state in (State.TAKEOFF, State.MISSION, State.HOLD,
-                                            State.HANDBACK)
-            q, thr = self.cycle.hover_setpoint() if airborne else self.cycle.neutral_setpoint()
-            for _ in range(3):
-                conn.send_attitude_target(q, thr, type_mask=7)
-            self._send_command(Command.HOLD if self.s.supervisor.handback_mode == "hold"
-                               else Command.LAND)
-            self._event(self._t_ap, "shutdown", "stopping: neutral setpoint sent, vehicle "
-                        f"handed back ({self.s.supervisor.handback_mode})", "warning")
+        if conn is not None and self.cycle.state in _HAND_BACK_AT_SHUTDOWN:
+            await self._hand_back_at_shutdown(conn)
         self.worker.close()
         failures = self.store.save_failures
         self.store.save_now(self.ctrl.db.to_dict())
@@ -591,6 +588,54 @@ class CompanionApp:
         if conn is not None:
             await conn.close()
         self.notifier.close()
+
+    async def _hand_back_at_shutdown(self, conn) -> None:
+        """Stopping while we command: the hand-back command (``handback_mode``; LAND in
+        LANDING), resent every ``_SHUTDOWN_RETRY_S`` until acknowledged, for at most
+        ``_SHUTDOWN_HANDBACK_S``, with the hover (on the ground: neutral) setpoint streamed
+        meanwhile so that the autopilot does not fall into its offboard-loss failsafe first.
+        Nothing is sent when the autopilot is no longer in our offboard mode (a pilot or the
+        autopilot has it: a mode command would override them)."""
+        state = self.cycle.state
+        hb = conn.autopilot
+        if hb is not None and not hb.in_offboard:
+            self._event(self._t_ap, "shutdown", f"stopping in {state.name}: the autopilot is "
+                        f"in {hb.mode_name}, not ours: nothing handed back", "warning")
+            return
+        airborne = state in (State.TAKEOFF, State.MISSION, State.HOLD, State.HANDBACK,
+                             State.LANDING)
+        q, thr = self.cycle.hover_setpoint() if airborne else self.cycle.neutral_setpoint()
+        mode = "land" if state is State.LANDING else self.s.supervisor.handback_mode
+        cmd = Command.LAND if mode == "land" else Command.HOLD
+        pair = codec.cmd_land() if cmd is Command.LAND else codec.cmd_hold(
+            self.s.supervisor.autopilot)
+        self._cmds_sent[cmd.value] = self._cmds_sent.get(cmd.value, 0) + 1
+        tries = max(1, round(_SHUTDOWN_HANDBACK_S / _SHUTDOWN_RETRY_S))
+        task = asyncio.ensure_future(conn.command_pair(pair, timeout_s=_SHUTDOWN_RETRY_S,
+                                                       retries=tries - 1))
+        t_end = time.monotonic() + _SHUTDOWN_HANDBACK_S + 0.1
+        taken = False
+        while not task.done() and time.monotonic() < t_end:
+            conn.send_attitude_target(q, thr, type_mask=7)
+            hb = conn.autopilot
+            if hb is not None and not hb.in_offboard:
+                taken = True          # the autopilot switched: handed back
+                break
+            await asyncio.wait([task], timeout=0.05)
+        ack = task.result() if task.done() else None
+        if not task.done():
+            task.cancel()
+        if ack is not None and ack.result in (0, 5):
+            how, sev = "acknowledged", "warning"
+        elif taken:
+            how, sev = f"the autopilot switched to {conn.autopilot.mode_name}", "warning"
+        elif ack is not None:
+            how, sev = f"REFUSED (MAV_RESULT {ack.result})", "critical"
+        else:
+            how, sev = (f"NOT acknowledged within {_SHUTDOWN_HANDBACK_S:g} s: the autopilot's "
+                        "offboard-loss failsafe applies"), "critical"
+        self._event(self._t_ap, "shutdown", f"stopping in {state.name}: vehicle handed back "
+                    f"({mode}): {how}", sev)
 
     def summary(self) -> dict:
         st = self.ctrl.stats

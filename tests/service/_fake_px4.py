@@ -69,6 +69,7 @@ class FakePX4:
         self.vel_cov = list(GOOD_VEL_COV)
         self.params = {"COM_OF_LOSS_T": 0.5}
         self.answer_params = True
+        self.ignore_commands: set[int] = set()   # MAV_CMDs neither acknowledged nor applied
         # What the test reads.
         self.lock = threading.Lock()
         self.received: list[tuple[float, object]] = []   # (t_rx monotonic, message)
@@ -169,6 +170,8 @@ class FakePX4:
 
     def _on_command(self, m) -> None:
         cmd, result = m.command, mavlink.MAV_RESULT_ACCEPTED
+        if cmd in self.ignore_commands:
+            return
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
             self.custom_mode = int(m.param2) << 16 | int(m.param3) << 24
         elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
