@@ -61,6 +61,7 @@ _HAND_BACK_AT_SHUTDOWN = (State.PREFLIGHT, State.ARMING, State.TAKEOFF, State.MI
                           State.HOLD, State.HANDBACK, State.LANDING)
 _SHUTDOWN_HANDBACK_S = 3.0     # the hand-back's wait at shutdown (systemd allows 15 s)
 _SHUTDOWN_RETRY_S = 0.5        # its resend period (the supervisor's command_retry_s)
+_RATE_RETRY_S = 2.0            # no state sample this long: the stream's rates asked again
 
 
 class CompanionApp:
@@ -98,6 +99,8 @@ class CompanionApp:
         self.late_ms = Ring()
         self.deadline_misses = 0
         self.fallback_cycles = 0          # trigger: state, cycles run without a new sample
+        self.rate_requests = 0            # SET_MESSAGE_INTERVAL rounds (re-asked if no state)
+        self._rates_asked_s = 0.0
         self._acked: set = set()
         self._rejected: set = set()
         self._cmd_ids: dict[int, set] = {}   # MAV_CMD id -> supervisor commands sent with it
@@ -530,9 +533,9 @@ class CompanionApp:
                     if s.supervisor.param_check != "off" and \
                             self.conn.autopilot.flavour == s.supervisor.autopilot:
                         self._param_task = asyncio.create_task(self._check_params())
-                    for msg_id, rate_hz in self.source.message_intervals():
-                        self.conn.send_command_long(*codec.cmd_set_message_interval(
-                            msg_id, rate_hz))
+                    self._request_rates(time.monotonic())
+                elif asked_rate:
+                    self._rerequest_rates(time.monotonic())
                 now = time.monotonic()
                 if wd_period is not None and self.healthy and now - last_wd > wd_period:
                     self.notifier.watchdog()
@@ -588,6 +591,26 @@ class CompanionApp:
         if conn is not None:
             await conn.close()
         self.notifier.close()
+
+    def _request_rates(self, now: float) -> None:
+        """SET_MESSAGE_INTERVAL for the state stream (not waited for: the loop runs on)."""
+        self._rates_asked_s = now
+        self.rate_requests += 1
+        for msg_id, rate_hz in self.source.message_intervals():
+            self.conn.send_command_long(*codec.cmd_set_message_interval(msg_id, rate_hz))
+
+    def _rerequest_rates(self, now: float) -> None:
+        """No state sample for ``_RATE_RETRY_S`` with the autopilot there (the request was
+        lost, or the autopilot rebooted and forgot the rates): ask again, every
+        ``_RATE_RETRY_S`` while the stream is missing."""
+        if now - self._rates_asked_s < _RATE_RETRY_S:
+            return
+        hb = self.conn.latest(codec.Heartbeat)
+        if hb is None or now - hb.t_rx_s > _RATE_RETRY_S:
+            return                                  # no autopilot to ask
+        slot = self.source.latest(self.conn)
+        if slot is None or now - slot.t_rx_s > _RATE_RETRY_S:
+            self._request_rates(now)
 
     async def _hand_back_at_shutdown(self, conn) -> None:
         """Stopping while we command: the hand-back command (``handback_mode``; LAND in
@@ -650,6 +673,7 @@ class CompanionApp:
                 "arrival_wake_us": self.arrival_wake_us.summary(),
                 "lateness_ms": self.late_ms.summary(), "deadline_misses": self.deadline_misses,
                 "fallback_cycles": self.fallback_cycles, "stale_skipped": self.stale_skipped,
+                "rate_requests": self.rate_requests,
                 "gc": {"paced_passes": self.gc.cycles, "collected": self.gc.collected,
                        "max_pass_ms": [round(v, 3) for v in self.gc.max_pass_ms]},
                 "quiet_window": ({"helper_waits": self.quiet.waits,
