@@ -9,7 +9,13 @@ Rules (PX4 flavour):
 - Arming is DENIED while in air, in a land mode, with an unconverged estimate
   (position sigma > 0.5 m) or, in OFFBOARD, without a live setpoint stream; param2 = 21196 forces.
   Disarming in air is DENIED unless forced. Armed on the ground without taking off for
-  ``disarm_preflight_s`` -> auto-disarm; landing in AUTO.LAND -> auto-disarm after 1 s.
+  ``disarm_preflight_s`` -> auto-disarm; landing in AUTO.LAND -> auto-disarm after 1 s, in any
+  other mode after ``disarm_land_s`` (COM_DISARM_LAND, 2 s).
+- A SET_ATTITUDE_TARGET that gives neither the attitude nor the roll and pitch rates (e.g.
+  everything ignored: the daemon's lockstep tick) is dropped, as PX4's receiver does: it does
+  not keep OFFBOARD alive (ArduPilot: one that ignores the throttle is dropped too). A lockstep
+  plant still steps on it.
+- Commands and setpoints are taken only when addressed to system 1, component 1 (or 0).
 ArduPilot flavour: GUIDED_NOGPS (20) has no stream requirement; ``thrust`` is a climb rate
 (0.5 = hold, 1 = PILOT_SPEED_UP up, 0 = PILOT_SPEED_DN down) unless GUID_OPTIONS bit 3 (8)
 is set, then it is thrust; after GUID_TIMEOUT without a setpoint the vehicle levels and holds
@@ -84,19 +90,27 @@ class Autopilot:
     def on_setpoint(self, t_s: float, type_mask: int, q_wxyz, rates, thrust: float) -> None:
         """Record a SET_ATTITUDE_TARGET (type_mask honoured; non-finite fields ignored).
 
-        Attitude given: track it. ATTITUDE_IGNORE with some body rate given: track the rates
-        (ignored rate axes = 0). Everything ignored: a keep-alive that refreshes the stream but
-        keeps the previous attitude/rate setpoint, as PX4 does. THROTTLE_IGNORE keeps the thrust.
+        Attitude given: track it. ATTITUDE_IGNORE with the roll and pitch rates given: track
+        the rates (an ignored yaw rate = 0). Neither: dropped, no keep-alive (PX4's receiver
+        publishes its offboard setpoint only for an attitude or roll + pitch rates);
+        ArduPilot also drops one with THROTTLE_IGNORE. Otherwise THROTTLE_IGNORE keeps the
+        thrust.
         """
         sp = self.setpoint
         rate_bits = (IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE)
-        if not type_mask & ATTITUDE_IGNORE:
+        attitude = not type_mask & ATTITUDE_IGNORE
+        body_rates = not type_mask & (IGNORE_ROLL_RATE | IGNORE_PITCH_RATE)
+        if not (attitude or body_rates):
+            return
+        if self.flavour.name == "ardupilot" and type_mask & THROTTLE_IGNORE:
+            return
+        if attitude:
             w, x, y, z = (float(v) for v in q_wxyz)
             n = math.sqrt(w * w + x * x + y * y + z * z)
             if not math.isfinite(n) or n < 1e-6:
                 return
             sp.q_wxyz = np.array([w / n, x / n, y / n, z / n])
-        elif any(not type_mask & bit for bit in rate_bits):
+        else:
             r = [0.0 if not math.isfinite(v) else float(v) for v in rates]
             for i, bit in enumerate(rate_bits):
                 if type_mask & bit:
@@ -268,13 +282,16 @@ class Autopilot:
         self._landed_since_s = (
             (self._landed_since_s if self._landed_since_s is not None else t_s) if landed else None
         )
-        if (
-            self.behaviour == "land"
+        landed_for = t_s - (self._landed_since_s or t_s)
+        if self.behaviour == "land" and landed and self._took_off and landed_for >= 1.0:
+            self._disarm("auto-disarm: landed")
+        elif (
+            self.cfg.disarm_land_s > 0
             and landed
             and self._took_off
-            and t_s - (self._landed_since_s or t_s) >= 1.0
+            and landed_for >= self.cfg.disarm_land_s
         ):
-            self._disarm("auto-disarm: landed")
+            self._disarm(f"auto-disarm: landed in {self.mode.name} (COM_DISARM_LAND)")
         elif (
             self.cfg.disarm_preflight_s > 0
             and landed

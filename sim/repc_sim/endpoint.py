@@ -253,7 +253,10 @@ class MavlinkEndpoint:
 
     @staticmethod
     def _for_us(msg) -> bool:
-        return getattr(msg, "target_system", 1) in (0, 1)
+        """Addressed to the autopilot (system 1, component 1) or broadcast (0), as PX4 and
+        ArduPilot take them."""
+        return (getattr(msg, "target_system", 1) in (0, 1)
+                and getattr(msg, "target_component", 1) in (0, 1))
 
     def _on_heartbeat(self, msg) -> None:
         self.counters["rx_heartbeat"] += 1

@@ -116,6 +116,7 @@ class Autopilot(_Frozen):
     offboard_loss_action: Literal["hold", "land"] = "hold"  # PX4 COM_OBL_RC_ACT
     offboard_min_stream_s: float = Field(default=1.0, ge=0)
     disarm_preflight_s: float = Field(default=10.0, ge=0)  # PX4 COM_DISARM_PRFLT (0 = off)
+    disarm_land_s: float = Field(default=2.0, ge=0)  # PX4 COM_DISARM_LAND: landed in any mode
     takeoff_alt_m: float = Field(default=2.5, gt=0)
     land_speed_m_s: float = Field(default=0.7, gt=0)
     guid_options: int = Field(default=0, ge=0)  # ArduPilot GUID_OPTIONS (bit 3 = thrust)

@@ -163,21 +163,27 @@ def test_type_mask_throttle_ignore_and_body_rates(session_factory):
     assert s.world.autopilot.setpoint.thrust == pytest.approx(0.72, abs=1e-6)
     assert s.world.body.vel_ned_m_s[2] < -1.0  # still climbing
     hover = s.world.vehicle.hover_throttle()
-    # ATTITUDE_IGNORE: track body rates; roll/pitch rates ignored (0), yaw rate 0.5 rad/s
+    # ATTITUDE_IGNORE: track body rates (roll and pitch given, 0; yaw rate 0.5 rad/s)
     for _ in range(100):
         s.comp.mav.set_attitude_target_send(
-            0, 1, 1, 128 | 1 | 2, [1, 0, 0, 0], 0.3, 0.3, 0.5, hover
+            0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.5, hover
         )
         s._next_marker()
     att = s.seen["ATTITUDE_QUATERNION"][-1]
     assert abs(att.yawspeed - 0.5) < 0.05 and abs(att.rollspeed) < 0.05
-    # everything ignored (7 | 64 | 128): a keep-alive, the previous setpoint stays
+    # everything ignored (7 | 64 | 128): dropped, as PX4 drops it (the lockstep still steps);
+    # the previous setpoint stays, and it is no keep-alive: COM_OF_LOSS_T (1 s) later the
+    # offboard-loss failsafe
     s.step(50, roll_rad=0.2, thrust=hover)
     s.step(30, thrust=0.0, type_mask=7 | 64 | 128)
     sp = s.world.autopilot.setpoint
     assert sp.q_wxyz is not None and sp.thrust == pytest.approx(hover, abs=1e-6)
     assert abs(quat_to_euler(s.world.body.q_wxyz)[0] - 0.2) < 0.02
     assert s.world.autopilot.mode.name == "OFFBOARD"
+    s.step(80, thrust=0.0, type_mask=7 | 64 | 128)
+    assert s.world.autopilot.mode.name == "AUTO.LOITER"      # 1.1 s of ticks only
+    # the ticks never refreshed the setpoint
+    assert s.world.autopilot.setpoint.t_s < s.world.t_s - 1.0
 
 
 def test_odometry_frames_covariance_and_status(session_factory):
@@ -245,3 +251,27 @@ def test_lockstep_runs_at_real_time_pace_while_setpoints_stay_away(session_facto
     assert 1.4 < wall < 4.0  # ~real time, not 150 x the 50 ms timeout (7.5 s)
     assert s.plant.lost_setpoints >= 150
     assert s.step(1, thrust=0.0) is not None  # a setpoint resumes lockstep
+
+
+def test_commands_to_another_component_are_not_the_autopilots(session_factory):
+    """PX4 takes a command for its own component (1) or all (0): one for the position
+    source's component (197) is not acknowledged by the autopilot nor applied."""
+    s = session_factory()
+    s.comp.mav.command_long_send(1, 197, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert s._collect_until("COMMAND_ACK", 0.5, lambda m: m.command == ARM) is None
+    assert not s.world.autopilot.armed
+    s.comp.mav.command_long_send(1, 0, ARM, 0, 0, 0, 0, 0, 0, 0, 0)      # to all: taken
+    ack = s._collect_until("COMMAND_ACK", 3.0, lambda m: m.command == ARM)
+    assert ack is not None and ack.result == ACCEPTED
+
+
+def test_landed_in_offboard_auto_disarms_after_com_disarm_land(session_factory):
+    """A vehicle put on the ground in OFFBOARD after a takeoff is disarmed by PX4 after
+    COM_DISARM_LAND (2 s), not only in AUTO.LAND."""
+    s = session_factory()
+    _offboard_airborne(s, climb_steps=100, thrust=0.72)
+    s.step(400, thrust=0.2)                       # down, and on the ground in OFFBOARD
+    assert s.world.body.landed and s.world.autopilot.mode.name == "OFFBOARD"
+    s.step(250, thrust=0.2)
+    assert not s.world.autopilot.armed
+    assert any("COM_DISARM_LAND" in text for _t, text in s.world.autopilot.events)
