@@ -561,8 +561,8 @@ class MavlinkConnection:
             except Exception as e:  # socket trouble: count, never propagate into the loop
                 self.counters.recv_errors += 1
                 self.last_error = f"recv: {e!r}"
-                if isinstance(f, mavutil.mavtcp):
-                    self._tcp_down()
+                if isinstance(f, mavutil.mavtcp | mavutil.mavserial):
+                    self._link_down()   # a hung-up descriptor stays readable: stop, reopen
                 return
             if msg is None:
                 exhausted = False
@@ -575,7 +575,11 @@ class MavlinkConnection:
             self._loop.call_soon(self._on_readable)
             return
         if got == 0 and isinstance(f, mavutil.mavtcp) and self._tcp_at_eof():
-            self._tcp_down()
+            self._link_down()
+            return
+        if got == 0 and isinstance(f, mavutil.mavtcpin) and f.port is not None \
+                and self._tcp_at_eof():
+            self._tcpin_client_gone()
             return
         if self._reader_fd is not None and getattr(f, "fd", None) != self._reader_fd:
             self._unregister_reader()  # tcpin accepted / tcp reconnected: new descriptor
@@ -592,16 +596,38 @@ class MavlinkConnection:
         except OSError:
             return True
 
-    def _tcp_down(self) -> None:
-        """The TCP peer went away: stop reading (an EOF socket is always readable) and
-        reconnect from a task whose connect attempts run in a worker thread."""
+    def _link_down(self) -> None:
+        """The TCP peer went away or the serial device hung up (unplugged, the autopilot
+        rebooted): stop reading (such a descriptor is always readable: the loop would spin)
+        and reconnect / reopen from a task whose attempts run in a worker thread."""
         self._unregister_reader()
         if self._reconnecting or self._closed:
             return
         self.link_up = False
         self.counters.disconnects += 1
         self._reconnecting = True
-        self._tasks.append(asyncio.ensure_future(self._tcp_reconnect_loop()))
+        self._tasks.append(asyncio.ensure_future(self._reconnect_loop()))
+
+    def _tcpin_client_gone(self) -> None:
+        """``tcpin``: the client closed (EOF; pymavlink returns no data and keeps the dead
+        socket, always readable): drop it and listen for the next one."""
+        f = self._file
+        with contextlib.suppress(Exception):
+            f.port.close()
+        f.port = None
+        f.fd = f.listen.fileno()
+        self.counters.disconnects += 1
+        self._unregister_reader()
+        self._register_reader()
+
+    def _reconnect_once(self) -> None:
+        """One attempt (in a worker thread); raises when it failed."""
+        f = self._file
+        if isinstance(f, mavutil.mavserial):
+            if not f.reset():        # reopens the device (raises while it is missing)
+                raise OSError(f"cannot reopen {f.device}")
+            return
+        self._tcp_connect_once()
 
     def _tcp_connect_once(self) -> None:
         f = self._file
@@ -613,12 +639,12 @@ class MavlinkConnection:
         f.do_connect()
         f.fd = f.port.fileno()
 
-    async def _tcp_reconnect_loop(self) -> None:
+    async def _reconnect_loop(self) -> None:
         try:
             while not self._closed:
                 await asyncio.sleep(self._reconnect_interval_s)
                 try:
-                    await asyncio.to_thread(self._tcp_connect_once)
+                    await asyncio.to_thread(self._reconnect_once)
                 except Exception as e:
                     self.last_error = f"reconnect: {e!r}"
                     continue

@@ -395,6 +395,89 @@ def test_tcp_link_loss_does_not_spin_or_block_and_reconnects():
     run(main())
 
 
+def _counting_reader(conn) -> list[int]:
+    """Count the stream reader's wake-ups from now on ([n])."""
+    calls = [0]
+    real = conn._on_readable
+
+    def counting():
+        calls[0] += 1
+        real()
+
+    conn._on_readable = counting
+    conn._unregister_reader()
+    conn._register_reader()
+    return calls
+
+
+HB = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                       1, 6 << 16, 4, 3)
+
+
+def test_tcpin_client_gone_does_not_spin_and_the_next_client_is_heard():
+    """pymavlink's tcpin keeps a closed client's socket (always readable, no data): the
+    reader goes back to the listening socket, and the next client's messages arrive."""
+    import socket as _socket
+
+    async def main():
+        conn = MavlinkConnection("tcpin:127.0.0.1:0", source_system=1, heartbeat_hz=0)
+        await conn.open()
+        port = conn._file.listen.getsockname()[1]
+        ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        loop = asyncio.get_running_loop()
+        try:
+            c1 = _socket.create_connection(("127.0.0.1", port))
+            c1.sendall(HB.pack(ap))
+            assert await conn.wait_autopilot(2.0) is not None
+            calls = _counting_reader(conn)
+            c1.close()                                   # the client goes away: EOF
+            await asyncio.sleep(0.5)
+            assert conn.counters.disconnects == 1 and calls[0] < 20, calls
+            c2 = await loop.run_in_executor(None, _socket.create_connection,
+                                            ("127.0.0.1", port))
+            n0 = conn.latest(codec.Heartbeat).count
+            for _ in range(200):
+                c2.sendall(HB.pack(ap))
+                await asyncio.sleep(0.01)
+                if conn.latest(codec.Heartbeat).count > n0:
+                    break
+            assert conn.latest(codec.Heartbeat).count > n0
+            c2.close()
+        finally:
+            await conn.close()
+    run(main())
+
+
+def test_serial_hang_up_does_not_spin_and_the_device_is_tried_again():
+    """A serial device that hangs up (USB unplugged, the autopilot rebooting on ttyACM): the
+    reader stops (the descriptor stays readable, every read fails), and reopening the device
+    is tried every reconnect interval (a pty does not come back: the attempts fail)."""
+    import os
+
+    pytest.importorskip("serial")
+
+    async def main():
+        master, slave = os.openpty()
+        path = os.ttyname(slave)
+        conn = MavlinkConnection(path, source_system=1, heartbeat_hz=0,
+                                 reconnect_interval_s=0.2)
+        ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        await conn.open()
+        try:
+            os.write(master, HB.pack(ap))
+            assert await conn.wait_autopilot(2.0) is not None
+            calls = _counting_reader(conn)
+            os.close(master)                              # hang-up
+            os.close(slave)
+            await asyncio.sleep(0.6)
+            assert conn.counters.disconnects == 1 and not conn.link_up
+            assert calls[0] < 20 and conn.counters.recv_errors < 20, (calls, conn.counters)
+            assert conn.last_error.startswith("reconnect:"), conn.last_error
+        finally:
+            await conn.close()
+    run(main())
+
+
 def test_poll_fallback_without_selectable_descriptor():
     class NoFd(MavlinkConnection):
         def _register_reader(self):  # as for a link pymavlink gives no fd for
