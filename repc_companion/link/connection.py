@@ -47,6 +47,7 @@ import socket
 import struct
 import sys
 import termios
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -620,6 +621,29 @@ class MavlinkConnection:
         self._unregister_reader()
         self._register_reader()
 
+    def _in_daemon_thread(self, fn) -> asyncio.Future:
+        """``fn()`` in a daemon thread of its own, awaited as a future. Not the loop's default
+        executor: a connect to an unreachable peer blocks there for minutes (the kernel's SYN
+        retries), and ``asyncio.run`` waits for that executor's threads before it returns, so
+        the daemon's exit would hang behind it; a daemon thread is left behind instead."""
+        loop = self._loop
+        fut = loop.create_future()
+
+        def settle(ok: bool, value) -> None:
+            if not fut.done():
+                (fut.set_result if ok else fut.set_exception)(value)
+
+        def target() -> None:
+            try:
+                result, ok = fn(), True
+            except Exception as e:
+                result, ok = e, False
+            with contextlib.suppress(RuntimeError):       # the loop closed meanwhile
+                loop.call_soon_threadsafe(settle, ok, result)
+
+        threading.Thread(target=target, name="mavlink-reconnect", daemon=True).start()
+        return fut
+
     def _reconnect_once(self) -> None:
         """One attempt (in a worker thread); raises when it failed."""
         f = self._file
@@ -644,11 +668,13 @@ class MavlinkConnection:
             while not self._closed:
                 await asyncio.sleep(self._reconnect_interval_s)
                 try:
-                    await asyncio.to_thread(self._reconnect_once)
+                    await self._in_daemon_thread(self._reconnect_once)
                 except Exception as e:
                     self.last_error = f"reconnect: {e!r}"
                     continue
-                if self._closed:
+                if self._closed:      # closed while connecting: close what was just opened
+                    with contextlib.suppress(Exception):
+                        self._file.close()
                     return
                 self.link_up = True
                 self.counters.reconnects += 1

@@ -478,6 +478,55 @@ def test_serial_hang_up_does_not_spin_and_the_device_is_tried_again():
     run(main())
 
 
+def test_close_during_a_hanging_reconnect_does_not_hold_up_the_exit():
+    """A reconnect to an unreachable peer blocks in connect() for minutes (SYN retries; here a
+    full listen queue drops the SYN). close() and asyncio.run must return at once: the attempt
+    runs in a daemon thread of its own, not in the executor asyncio.run waits for."""
+    import socket as _socket
+    import threading
+
+    srv = _socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(0)
+    port = srv.getsockname()[1]
+    fillers, done = [], threading.Event()
+
+    async def main():
+        conn = MavlinkConnection(f"tcp:127.0.0.1:{port}", 1, heartbeat_hz=0,
+                                 reconnect_interval_s=0.1)
+        await conn.open()
+        peer, _ = srv.accept()
+        for _ in range(4):                 # fill the listen queue: the next SYN is dropped
+            s = _socket.socket()
+            s.setblocking(False)
+            with contextlib.suppress(BlockingIOError):
+                s.connect(("127.0.0.1", port))
+            fillers.append(s)
+        await asyncio.sleep(0.2)
+        peer.close()                       # the autopilot goes away; a reconnect hangs
+        for _ in range(100):
+            if conn._reconnecting:
+                break
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.3)
+        assert conn.counters.disconnects == 1 and conn._reconnecting
+        await conn.close()
+
+    def runner():
+        asyncio.run(main())
+        done.set()
+
+    t0 = time.monotonic()
+    threading.Thread(target=runner, daemon=True).start()
+    try:
+        assert done.wait(10.0), "asyncio.run did not return: the exit waits for the connect"
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        for s in fillers:
+            s.close()
+        srv.close()
+
+
 def test_poll_fallback_without_selectable_descriptor():
     class NoFd(MavlinkConnection):
         def _register_reader(self):  # as for a link pymavlink gives no fd for
