@@ -141,7 +141,9 @@ class CompanionApp:
         self._events_out += 1
 
     # ------------------------------------------------------------------ commands
-    def _send_command(self, cmd: Command) -> None:
+    def _command_pair(self, cmd: Command) -> tuple | None:
+        """The (MAV_CMD, params) of a supervisor command, booked (its ACK maps back to it; the
+        summary's commands_sent); None for one this daemon does not send."""
         flavour = self.s.supervisor.autopilot
         if cmd == Command.SET_MODE_OFFBOARD:
             pair = codec.cmd_offboard(flavour)
@@ -154,11 +156,16 @@ class CompanionApp:
         elif cmd == Command.HOLD:
             pair = codec.cmd_hold(flavour)
         else:
-            return
+            return None
         self._cmd_ids.setdefault(pair[0], set()).add(cmd)
         self._cmds_sent[cmd.value] = self._cmds_sent.get(cmd.value, 0) + 1
         log.debug("command %s -> MAV_CMD %d %s", cmd.value, pair[0], pair[1])
-        self.conn.send_command_long(pair[0], pair[1])
+        return pair
+
+    def _send_command(self, cmd: Command) -> None:
+        pair = self._command_pair(cmd)
+        if pair is not None:
+            self.conn.send_command_long(pair[0], pair[1])
 
     def _on_ack(self, ack: codec.CommandAck, _t_rx: float) -> None:
         cmds = self._cmd_ids.get(ack.command, set())
@@ -629,10 +636,7 @@ class CompanionApp:
                              State.LANDING)
         q, thr = self.cycle.hover_setpoint() if airborne else self.cycle.neutral_setpoint()
         mode = "land" if state is State.LANDING else self.s.supervisor.handback_mode
-        cmd = Command.LAND if mode == "land" else Command.HOLD
-        pair = codec.cmd_land() if cmd is Command.LAND else codec.cmd_hold(
-            self.s.supervisor.autopilot)
-        self._cmds_sent[cmd.value] = self._cmds_sent.get(cmd.value, 0) + 1
+        pair = self._command_pair(Command.LAND if mode == "land" else Command.HOLD)
         tries = max(1, round(_SHUTDOWN_HANDBACK_S / _SHUTDOWN_RETRY_S))
         task = asyncio.ensure_future(conn.command_pair(pair, timeout_s=_SHUTDOWN_RETRY_S,
                                                        retries=tries - 1))

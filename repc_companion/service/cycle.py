@@ -445,6 +445,7 @@ class ControlCycle:
             ctrl_status = (ControllerStatus.NOT_OK if res.status in _BAD else
                            ControllerStatus.INTERMEDIATE if not res.hit else ControllerStatus.OK)
         gate_event = None if self._started else self._start_gate(now_s, hb, armed)
+        refusal = self._takeoff_refusal(x) if finite and self.mission is None else ""
         sin = SupervisorInputs(
             start_requested=self._started,
             heartbeat_age_s=inp.heartbeat_age_s, in_offboard_mode=in_offboard, armed=armed,
@@ -453,12 +454,11 @@ class ControlCycle:
             int(odom.reset_counter), controller_status=ctrl_status,
             takeoff_complete=takeoff_done, mission_finished=finished,
             acked=inp.acked, rejected=inp.rejected, tracking_error_m=self.tracking_error_m,
-            takeoff_refusal=self._takeoff_refusal(x) if finite and self.mission is None
-            and self.sup.state in self._PRE_TAKEOFF else "")
+            takeoff_refusal=refusal if self.sup.state in self._PRE_TAKEOFF else "")
         dec = self.sup.update(now_s, sin)
         self.state = dec.state
         if (dec.state == State.TAKEOFF and self.mission is None and finite
-                and not self._takeoff_refusal(x)):     # (refused before TAKEOFF: never here)
+                and not refusal):     # (refused before TAKEOFF: never here)
             self._start_mission(x)
         self._mission_t_hint = dec.mission_t_s
         if dec.reanchor_reference and finite and self._pos_prev is not None:

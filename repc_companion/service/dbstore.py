@@ -51,10 +51,7 @@ class DatabaseStore:
             n = load_database(self.path, db, self.signature)
             return n, f"loaded {n} experience entries from {self.path}"
         except FileNotFoundError:
-            if not self.path.parent.exists() or self.path.parent.is_dir():
-                return 0, f"no experience database at {self.path}: starting empty"
-            raise DatabasePathError(f"persistence.state_dir: {self.path.parent} is not a "
-                                    "directory") from None
+            return 0, f"no experience database at {self.path}: starting empty"
         except (NotADirectoryError, IsADirectoryError, PermissionError) as exc:
             raise DatabasePathError(f"persistence.state_dir: cannot use {self.path} "
                                     f"({exc.strerror})") from None

@@ -690,6 +690,10 @@ class Supervisor:
             lost = self._tracking_lost(now_s, inp.tracking_error_m)
             if lost is not None:
                 return lost
+        if st in (State.PREFLIGHT, State.ARMING) and state_ok and inp.takeoff_refusal:
+            # the mode was requested: hand back instead of taking off (IDLE refuses outright)
+            return self._to_handback("takeoff_refused",
+                                     f"refusing to take off: {inp.takeoff_refusal}")
         return self._from[st](now_s, inp, hb_ok, state_ok, elapsed)
 
     def _tracking_lost(self, now_s: float, error_m: float | None) -> _Transition | None:
@@ -740,9 +744,6 @@ class Supervisor:
             return _Transition(
                 State.IDLE, "state_stale", Severity.WARNING, "state stale before takeoff: waiting"
             )
-        if inp.takeoff_refusal:
-            return self._to_handback("takeoff_refused", f"refusing to take off: "
-                                     f"{inp.takeoff_refusal}")
         if inp.in_offboard_mode and elapsed > s.prestream_s:
             return _Transition(
                 State.ARMING, "offboard_engaged", Severity.INFO, f"{s.offboard_mode_name} engaged"
@@ -760,9 +761,6 @@ class Supervisor:
         s = self.settings
         if not state_ok:
             return self._to_handback("state_stale", "state stale while arming")
-        if inp.takeoff_refusal:
-            return self._to_handback("takeoff_refused", f"refusing to take off: "
-                                     f"{inp.takeoff_refusal}")
         if inp.armed:
             return _Transition(State.TAKEOFF, "armed", Severity.INFO, "armed: taking off")
         if elapsed > s.arm_timeout_s:
