@@ -25,6 +25,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "repc_companion.bench.link",
         "time the MAVLink read (datagram -> state sample) and setpoint send paths",
     ),
+    "bench-db": (
+        "repc_companion.bench.database",
+        "time what a change of the experience table costs the control loop (telemetry, save)",
+    ),
     "fit-issgpr": (
         "repc_companion.adaptation.fit_command",
         "fit the ISSGPR kernel hyperparameters to a flight log (log marginal likelihood)",

@@ -32,14 +32,12 @@ import time
 
 import numpy as np
 
-from repc_companion.bench.pacing import Pacer
+from repc_companion.bench.pacing import time_calls
 from repc_companion.link import bench_workloads as wl
 from repc_companion.link import codec, odometry_native
 from repc_companion.link.connection import MavlinkConnection
 
-PERIOD_S = 0.01
 _Q = (0.9961946980917455, 0.0, 0.0, 0.08715574274765817)
-_WARMUP = 20
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,31 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-socket", action="store_true", help="CPU cases only")
     parser.add_argument("--no-paced", action="store_true", help="tight loop only")
     parser.add_argument("--json", action="store_true", help="print a JSON list")
-
-
-def time_calls(fn, n: int, paced: bool, before=None, after=None) -> np.ndarray:
-    """Durations (us) of ``n`` calls of ``fn``; ``before``/``after`` run untimed around each
-    (``before`` ahead of the pacing sleep). When ``fn`` returns a float it is the end of the
-    timed part (a ``time.perf_counter`` taken inside)."""
-    for _ in range(_WARMUP):
-        if before is not None:
-            before()
-        fn()
-        if after is not None:
-            after()
-    pacer = Pacer(paced, PERIOD_S)
-    out = np.empty(n)
-    for i in range(n):
-        if before is not None:
-            before()
-        pacer.wait()
-        t0 = time.perf_counter()
-        end = fn()
-        t1 = time.perf_counter()
-        out[i] = (end if type(end) is float else t1) - t0
-        if after is not None:
-            after()
-    return out * 1e6
 
 
 def _row(case: str, variant: str, args, fn, before=None, after=None) -> dict:

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
+WARMUP_CALLS = 20
+
 
 class Pacer:
     """Sleeps until the next deadline of a ``period_s`` grid (monotonic clock); after an
@@ -24,3 +28,30 @@ class Pacer:
             self.next = now + self.period
         time.sleep(max(0.0, self.next - time.perf_counter()))
         self.next += self.period
+
+
+def time_calls(fn, n: int, paced: bool, before=None, after=None,
+               period_s: float = 0.01) -> np.ndarray:
+    """Durations (us) of ``n`` calls of ``fn`` after ``WARMUP_CALLS`` untimed ones;
+    ``before``/``after`` run untimed around each (``before`` ahead of the pacing sleep). When
+    ``fn`` returns a float it is the end of the timed part (a ``time.perf_counter`` taken
+    inside)."""
+    for _ in range(WARMUP_CALLS):
+        if before is not None:
+            before()
+        fn()
+        if after is not None:
+            after()
+    pacer = Pacer(paced, period_s)
+    out = np.empty(n)
+    for i in range(n):
+        if before is not None:
+            before()
+        pacer.wait()
+        t0 = time.perf_counter()
+        end = fn()
+        t1 = time.perf_counter()
+        out[i] = (end if type(end) is float else t1) - t0
+        if after is not None:
+            after()
+    return out * 1e6

@@ -42,8 +42,31 @@ class Entry:
     hits: int = 0
 
     def to_dict(self) -> dict:
-        return {"id": self.id, "active": list(self.active), "importance": self.importance,
-                "created": self.created, "hits": self.hits}
+        return _entry_dict(*self.row())
+
+    def row(self) -> tuple[int, tuple[int, ...], float, int, float]:
+        """(id, active, importance, hits, created)."""
+        return (self.id, self.active, self.importance, self.hits, self.created)
+
+
+def _entry_dict(entry_id: int, active: tuple[int, ...], importance: float, hits: int,
+                created: float) -> dict:
+    return {"id": entry_id, "active": list(active), "importance": importance,
+            "created": created, "hits": hits}
+
+
+@dataclass(frozen=True)
+class DatabaseSnapshot:
+    """The table at one moment, taken cheaply between cycles (one tuple per entry, nothing
+    converted); :meth:`to_dict` builds what ``ExperienceDatabase.to_dict`` gives, in another
+    thread. ``rows``: :meth:`Entry.row` per entry, any order."""
+
+    next_id: int
+    rows: tuple[tuple[int, tuple[int, ...], float, int, float], ...]
+
+    def to_dict(self) -> dict:
+        rows = sorted(self.rows, key=lambda r: -r[2])      # decreasing importance
+        return {"next_id": self.next_id, "entries": [_entry_dict(*r) for r in rows]}
 
 
 @dataclass
@@ -535,6 +558,16 @@ class ExperienceDatabase:
     # ----------------------------------------------------------------- state
     def to_dict(self) -> dict:
         return {"next_id": self._next_id, "entries": [e.to_dict() for e in self.entries()]}
+
+    def rows(self) -> list[tuple[int, tuple[int, ...], float, int, float]]:
+        """(id, active, importance, hits, created) per entry, in decreasing importance: the
+        telemetry's ``db`` entries (``telemetry.schema.db_entries``)."""
+        return [e.row() for e in self.entries()]
+
+    def snapshot(self) -> DatabaseSnapshot:
+        """The table now, for a save in another thread: a tuple per entry (about 25 us for
+        300 entries, against 140 us for :meth:`to_dict`), converted there."""
+        return DatabaseSnapshot(self._next_id, tuple(e.row() for e in self._entries.values()))
 
     def load_dict(self, data: dict) -> None:
         """Replace the table by ``data`` (from ``to_dict``). The table is validated first:

@@ -45,12 +45,36 @@ def problem_signature(settings: EPCSettings) -> dict:
     }
 
 
-def save_database(path, db: ExperienceDatabase, signature: dict) -> None:
-    """Write ``db`` to ``path`` atomically."""
+ENCODE_CHUNK = 32    # entries per json.dumps call in encode_database
+
+
+def encode_database(data: dict, signature: dict, gate=None) -> bytes:
+    """The file's bytes for ``data`` (``ExperienceDatabase.to_dict()``, "entries" last): exactly
+    ``json.dumps(payload, separators=(",", ":"))``, encoded ``ENCODE_CHUNK`` entries per call.
+
+    A saver thread holds the interpreter for all of one ``json.dumps`` call (1.7 ms for 300
+    entries, 56 ms for 10000), which delays the control loop's thread; in chunks it holds it
+    for about 0.2 ms at a time, and ``gate.wait()`` (any object with ``wait()``, e.g. the
+    daemon's quiet window) runs before each chunk."""
+    head = {"format": FORMAT, "version": VERSION, "signature": signature,
+            "database": {k: v for k, v in data.items() if k != "entries"}}
+    entries = data["entries"]
+    parts = [json.dumps(head, separators=(",", ":"))[:-2]]   # drop the closing "}}"
+    parts.append(',"entries":[' if len(head["database"]) else '"entries":[')
+    for k in range(0, len(entries), ENCODE_CHUNK):
+        if gate is not None:
+            gate.wait()
+        chunk = json.dumps(entries[k:k + ENCODE_CHUNK], separators=(",", ":"))[1:-1]
+        parts.append(chunk if k == 0 else "," + chunk)
+    parts.append("]}}")
+    return "".join(parts).encode()
+
+
+def save_database(path, db, signature: dict, gate=None) -> None:
+    """Write ``db`` (anything with ``to_dict()``: an ``ExperienceDatabase`` or its
+    ``DatabaseSnapshot``) to ``path`` atomically; ``gate`` as in :func:`encode_database`."""
     path = Path(path)
-    payload = {"format": FORMAT, "version": VERSION, "signature": signature,
-               "database": db.to_dict()}
-    data = json.dumps(payload, separators=(",", ":")).encode()
+    data = encode_database(db.to_dict(), signature, gate)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

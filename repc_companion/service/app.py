@@ -393,11 +393,8 @@ class CompanionApp:
     def _db_messages(self, now: float) -> tuple[dict, dict]:
         """The ``db`` message and the ``db/snapshot`` reply, from one pass over the table."""
         db = self.ctrl.db
-        entries = [schema.db_entry(e.id, e.active, e.importance, e.hits, e.created)
-                   for e in db.entries()]
-        return tuple(schema.db_message(now, revision=db.changes, capacity=db.capacity,
-                                       entries=entries, layout=self.store.signature, kind=k)
-                     for k in ("db", "db_snapshot"))
+        return schema.db_messages(now, revision=db.changes, capacity=db.capacity,
+                                  layout=self.store.signature, rows=db.rows())
 
     # ------------------------------------------------------------------ state trigger
     def _on_state(self, *_):
@@ -484,6 +481,7 @@ class CompanionApp:
         log_note = self._open_flight_log() if s.log.path else ""
         self.pub = TelemetryPublisher(s.telemetry)
         self.pub.gate = self.quiet
+        self.store.gate = self.quiet
         self._event(0.0, "startup", msg)
         if log_note:
             self._event(0.0, "log_rotated", log_note)
@@ -577,7 +575,7 @@ class CompanionApp:
             await self._hand_back_at_shutdown(conn)
         self.worker.close()
         failures = self.store.save_failures
-        self.store.save_now(self.ctrl.db.to_dict())
+        self.store.save_now(self.ctrl.db.snapshot())
         if self.store.save_failures > failures:
             self._event(self._t_ap, "database_save_failed", f"could not save the "
                         f"{len(self.ctrl.db)} experience entries: {self.store.last_error}",

@@ -3,9 +3,11 @@
 Loaded at start; a corrupt or mismatched file is moved aside (``<name>.rejected-<UTC time>``)
 with a clear message and the flight starts with an empty table: it is never silently lost or
 overwritten. Saves are atomic (``control.persistence``) and run in a background thread from a
-snapshot taken between cycles: ``after_change_s`` after the table changed (an entry added or
-evicted: a crash loses at most that much of what was learned), every ``period_s`` otherwise
-(importances and hit counts), and at shutdown.
+snapshot taken between cycles (``ExperienceDatabase.snapshot``: tuples, converted and encoded
+in the thread, a chunk of entries at a time behind ``gate``, the loop's quiet window):
+``after_change_s`` after the table changed (an entry added or evicted: a crash loses at most
+that much of what was learned), every ``period_s`` otherwise (importances and hit counts),
+and at shutdown.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from repc_companion.control.database import ExperienceDatabase
+from repc_companion.control.database import DatabaseSnapshot, ExperienceDatabase
 from repc_companion.control.persistence import (
     DatabaseFileError,
     load_database,
@@ -41,6 +43,7 @@ class DatabaseStore:
         self.last_error = ""
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self.gate = None            # an object with wait(), called before each encoded chunk
 
     def load_into(self, db: ExperienceDatabase) -> tuple[int, str]:
         """Fill ``db`` from the file. Returns (entries loaded, message for the event log).
@@ -82,7 +85,7 @@ class DatabaseStore:
         if not self.due(db.changes, now_s) or self.saving():
             return False
         self.mark_saved(db.changes, now_s)
-        self._thread = threading.Thread(target=self._save, args=(db.to_dict(),),
+        self._thread = threading.Thread(target=self._save, args=(db.snapshot(),),
                                         name="repc-dbsave", daemon=True)
         self._thread.start()
         return True
@@ -90,7 +93,8 @@ class DatabaseStore:
     def saving(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def save_now(self, snapshot: dict) -> None:
+    def save_now(self, snapshot: DatabaseSnapshot) -> None:
+        """Save in this thread (at shutdown), after any running background save."""
         self.wait()
         self._save(snapshot)
 
@@ -98,22 +102,13 @@ class DatabaseStore:
         if self._thread is not None:
             self._thread.join(timeout_s)
 
-    def _save(self, snapshot: dict) -> None:
+    def _save(self, snapshot: DatabaseSnapshot) -> None:
         with self._lock:
             try:
-                save_database(self.path, _Snapshot(snapshot), self.signature)
+                save_database(self.path, snapshot, self.signature, self.gate)
                 self.saves += 1
             except OSError as exc:
                 self.last_error = f"saving {self.path}: {exc.strerror or exc}"
                 self.save_failures += 1
                 self._saved_rev = None     # the file is behind the table: due again
 
-
-class _Snapshot:
-    """Adapter: ``save_database`` takes an object with ``to_dict``."""
-
-    def __init__(self, data: dict):
-        self._data = data
-
-    def to_dict(self) -> dict:
-        return self._data

@@ -1,11 +1,11 @@
 """The control loop's quiet window: helper threads stay off the GIL while a cycle may run.
 
-The telemetry publisher and the flight log run Python in their own threads (JSON encoding,
-MCAP writing): a few milliseconds per control period. CPython runs one thread at a time, and
-a thread that wants the interpreter back after a system call (the cycle's ``recvfrom`` and
-``sendto``) waits for the one holding it for up to the switch interval, whatever its
-scheduling priority. So the helpers' work is kept inside the window between a setpoint
-going out and shortly before the next state sample is due:
+The telemetry publisher, the flight log and the experience-database saver run Python in
+their own threads (JSON encoding, MCAP writing): a few milliseconds per control period.
+CPython runs one thread at a time, and a thread that wants the interpreter back after a
+system call (the cycle's ``recvfrom`` and ``sendto``) waits for the one holding it for up to
+the switch interval, whatever its scheduling priority. So the helpers' work is kept inside
+the window between a setpoint going out and shortly before the next state sample is due:
 
 * the loop calls :meth:`QuietWindow.open_until` right after the send, with the time the
   helpers must stop starting new items (the next sample's expected arrival minus a guard);

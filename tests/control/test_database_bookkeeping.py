@@ -232,6 +232,52 @@ def test_file_round_trip(tmp_path, flown):
         assert db2.find(e.active) == e.id
 
 
+class _CountingGate:
+    def __init__(self):
+        self.waits = 0
+
+    def wait(self):
+        self.waits += 1
+
+
+@pytest.mark.parametrize("n", [0, 1, 31, 32, 33, 100])
+def test_encoded_in_chunks_is_the_single_json_dumps(n):
+    """The saver encodes ENCODE_CHUNK entries per call (the loop's thread gets the interpreter
+    between them): the bytes are exactly one json.dumps of the payload, a gate wait per chunk."""
+    rng = np.random.default_rng(n)
+    db = ExperienceDatabase(capacity=200)
+    for k in range(n):
+        extra = rng.choice(np.arange(100, 300), size=int(rng.integers(0, 12)), replace=False)
+        eid, _ = db.add((k, *extra.tolist()), now=float(k))     # distinct sets: n entries
+        db.get(eid).importance = float(rng.integers(0, 5))     # ties: order must match too
+        db.get(eid).hits = int(rng.integers(0, 9))
+    assert len(db) == n
+    sig = {"n": 6, "horizon": 25, "constraint_rows_sha256": "ab" * 32}
+    ref = json.dumps({"format": persistence.FORMAT, "version": persistence.VERSION,
+                      "signature": sig, "database": db.to_dict()}, separators=(",", ":"))
+    gate = _CountingGate()
+    snap = db.snapshot()
+    assert snap.to_dict() == db.to_dict()
+    assert persistence.encode_database(snap.to_dict(), sig, gate) == ref.encode()
+    assert gate.waits == -(-n // persistence.ENCODE_CHUNK)
+
+
+def test_a_snapshot_does_not_follow_the_table(tmp_path):
+    db = ExperienceDatabase(capacity=2)
+    db.add((1, 2), now=0.0)
+    snap, kept = db.snapshot(), db.to_dict()
+    db.get(0).hits = 5
+    db.add((3,), now=1.0)
+    db.add((4,), now=2.0)                                  # evicts (1, 2)
+    assert snap.to_dict() == kept
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        snap.next_id = 9
+    path, sig = tmp_path / "db.json", {"horizon": 1, "state_rows": 4, "input_rows": 2}
+    save_database(path, snap, sig)
+    back = ExperienceDatabase(capacity=2)
+    assert load_database(path, back, sig) == 1 and back.to_dict() == kept
+
+
 @pytest.mark.parametrize("change,key", [
     (dict(horizon=20, intermediate_horizon=10), "horizon"),
     (dict(vmax=1.5), None),                           # limits only: same rows, same meaning

@@ -70,3 +70,23 @@ def test_a_failed_save_is_due_again_and_counted(tmp_path):
     assert store.save_if_due(db, 2.0)
     store.wait()
     assert _entries(store.path) == [[1]] and store.saves == 1
+
+
+def test_the_background_save_waits_at_the_gate_per_chunk(tmp_path):
+    """The saver's encoding runs behind the loop's quiet window, a chunk of entries at a time;
+    the save at shutdown takes a snapshot too."""
+    class Gate:
+        waits = 0
+
+        def wait(self):
+            Gate.waits += 1
+
+    store, db = _store(tmp_path, period_s=30.0, after_change_s=1.0)
+    store.gate = Gate()
+    db.add((1,), now=1.0)
+    assert store.save_if_due(db, 1.0)
+    store.wait()
+    assert Gate.waits == 1 and _entries(store.path) == [[1]]
+    db.add((2,), now=2.0)
+    store.save_now(db.snapshot())
+    assert Gate.waits == 2 and sorted(_entries(store.path)) == [[1], [2]]

@@ -3,6 +3,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from repc_companion.telemetry import schema
 from repc_companion.telemetry.keys import vehicle_keys
@@ -71,6 +73,28 @@ def test_control_tube_db_event_payloads():
     assert json.loads(schema.to_json_bytes(ev))["data"] == {"age_s": 0.3, "x": None}
     for p in (c, t, db, ev):
         assert schema.parse(schema.to_json_bytes(p))["t_s"] == p["t_s"]
+
+
+_ROW = st.tuples(st.integers(0, 2**40), st.lists(st.integers(0, 10**4), max_size=40),
+                st.floats(allow_nan=True, allow_infinity=True), st.integers(0, 2**40),
+                st.floats(allow_nan=True, allow_infinity=True))
+
+
+@given(st.lists(_ROW, max_size=20))
+def test_db_entries_equals_db_entry_per_row(rows):
+    """The loop's bulk builder gives exactly db_entry's dicts, non-finite numbers as None."""
+    fast = schema.db_entries(rows)
+    assert fast == [schema.db_entry(*r) for r in rows]
+    assert json.loads(schema.to_json_bytes({"e": fast}))["e"] == fast
+
+
+def test_db_message_takes_the_entries_as_built():
+    entries = schema.db_entries([(3, (1, 2), 5.0, 2, 0.25), (4, (7,), math.inf, 0, 1.0)])
+    db = schema.db_message(1.0, revision=2, capacity=10, entries=entries)
+    snap = schema.db_message(1.0, revision=2, capacity=10, entries=entries, kind="db_snapshot")
+    assert db["entries"] == snap["entries"] == entries and db["size"] == 2
+    assert db["entries"] is not entries                    # the caller's list stays its own
+    assert db["entries"][1]["importance"] is None
 
 
 def test_settings_fragments_and_validation():
