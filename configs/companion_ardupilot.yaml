@@ -33,7 +33,6 @@ link:
   source_system: 1
   source_component: 191
   odometry_rate_hz: 100        # LOCAL_POSITION_NED rate (the state message of this source)
-  max_state_age_s: 0.05
   # V (the measurement noise of the belief propagation) from the VIO's own report when the
   # daemon sees it on this link (component 197, the autopilot's system; e.g. the VIO runs on
   # this computer and a MAVLink router copies its stream here): its ODOMETRY, or its

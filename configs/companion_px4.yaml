@@ -18,7 +18,6 @@ link:
   source_system: 1             # the autopilot's system id (PX4 accepts our setpoints)
   source_component: 191        # MAV_COMP_ID_ONBOARD_COMPUTER
   odometry_rate_hz: 100
-  max_state_age_s: 0.05
   # V (the measurement noise of the belief propagation) from the VIO's own report when the
   # daemon sees it on this link (component 197, the autopilot's system; e.g. the VIO runs on
   # this computer and a MAVLink router copies its stream here): its ODOMETRY, or its

@@ -10,7 +10,6 @@ vehicle:
 link:
   url: udpin:127.0.0.1:14540 # the plant sends to this port (repc-sim default udpout:127.0.0.1:14540)
   source_system: 1
-  max_state_age_s: 0.05
   # V's floors at the bundled plant's position sources' accuracy (mocap 2 mm; VO from 1 cm and
   # 2 cm/s); on a vehicle, set them to your VIO's (configs/companion_px4.yaml keeps 2 cm, 5 cm/s)
   noise: {sigma_pos_best_m: 0.002, sigma_vel_best_m_s: 0.02}
@@ -53,4 +52,4 @@ log:
 loop:
   rate_hz: 100
   trigger: state
-  state_timeout_s: 0.015
+  state_timeout_s: 0.25       # lockstep (the header's repc-sim): each setpoint steps the plant; 0.015 against a real-time plant

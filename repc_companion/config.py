@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -50,7 +52,8 @@ VEHICLES = {"quadrotor_0_79kg": QUADROTOR_0_79KG, "hexarotor_3_46kg": HEXAROTOR_
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and inf are no value of any of these settings (NaN passes every bound test)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class VehicleSection(_Section):
@@ -60,7 +63,7 @@ class VehicleSection(_Section):
     hover_throttle: float | None = Field(None, gt=0, lt=1)
     thr_mdl_fac: float | None = Field(None, ge=0, le=1)
     tilt_max_deg: float | None = Field(None, gt=0, lt=80)
-    yaw_deg: float = 0.0
+    yaw_deg: float = Field(0.0, ge=-360, le=360)
     # Time constant of the autopilot's thrust-vector response (attitude loop + motors). With a
     # value the controller's model carries it as three more states (n = 9,
     # QuadrotorTranslationalLag); null gives DESIGN.md's n = 6 model.
@@ -73,9 +76,9 @@ class LinkSection(_Section):
     source_component: int = Field(191, ge=1, le=255)
     target_system: int | None = Field(None, ge=1, le=255)
     signing_key: str | None = None
-    # Requested rate of the state message (ODOMETRY or LOCAL_POSITION_NED, per state_source).
+    # Requested rate of the state message (ODOMETRY or LOCAL_POSITION_NED, per state_source);
+    # with loop.trigger "state" (a cycle per sample) it must be loop.rate_hz.
     odometry_rate_hz: float = Field(100.0, gt=0, le=1000)
-    max_state_age_s: float = Field(0.05, gt=0)
     noise: dict[str, Any] = Field(default_factory=dict)
     # The position source's own report (a VIO or motion-capture bridge on the vehicle's
     # MAVLink network; MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197): its ODOMETRY, or its
@@ -166,10 +169,19 @@ class TakeoffSection(_Section):
 
 class PersistenceSection(_Section):
     state_dir: str = "./state"
+    # a file name in state_dir (no directory part: the file is moved aside when unreadable)
     database_file: str = "experience_db.json"
     save_period_s: float = Field(30.0, gt=0)        # importances and hit counts
     save_after_change_s: float = Field(1.0, gt=0)   # an entry added or evicted: saved this soon
     load: bool = True
+
+    @field_validator("database_file")
+    @classmethod
+    def _file_name(cls, v):
+        if v in ("", ".", "..") or "/" in v or "\\" in v:
+            raise ValueError("must be a file name (no directory: the file lives in "
+                             "persistence.state_dir)")
+        return v
 
 
 class LogSection(_Section):
@@ -248,6 +260,7 @@ class Settings:
     log: LogSection
     loop: LoopSection
     local_position: Any = None  # link.state_source.LocalPositionMapping (link.local_position)
+    constraints: ConstraintsSection = dataclasses.field(default_factory=ConstraintsSection)
 
     @property
     def database_path(self) -> Path:
@@ -257,19 +270,50 @@ class Settings:
     def yaw_rad(self) -> float:
         return math.radians(self.vehicle.yaw_deg)
 
+    def flight_config(self) -> dict:
+        """The settings file's mapping with the constraints in effect filled in (the
+        defaults included): what a flight log records of the flight's settings."""
+        return {**self.raw, "constraints": self.constraints.model_dump()}
+
+
+#: Settings that are gone, and what to use instead.
+REMOVED = {"link.max_state_age_s": "it was never applied; supervisor.state_timeout_s bounds "
+                                   "the state's age"}
+
 
 def _pydantic_message(exc: ValidationError) -> str:
     err = exc.errors()[0]
     loc = ".".join(str(p) for p in err["loc"])
-    msg = err["msg"]
+    msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
+        if loc in REMOVED:
+            return f"{loc}: no longer a setting ({REMOVED[loc]}), got {err.get('input')!r}"
         return f"{loc}: unknown setting (got {err.get('input')!r})"
     return f"{loc}: {msg}, got {err.get('input')!r}"
 
 
+def _scalar_error(hint, value) -> str | None:
+    """Why ``value`` does not fit a field annotated ``bool``, ``int``, ``float`` or ``str``
+    (None when it does, or for any other annotation: the dataclass checks those). Strict: a
+    quoted "false" is not a bool (Python's ``bool("false")`` is True), 5.0 not an int."""
+    if hint is bool:
+        return None if isinstance(value, bool) else "must be true or false"
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else \
+            "must be an integer"
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return "must be a number"
+        return "must be a number, not NaN" if math.isnan(value) else None
+    if hint is str:
+        return None if isinstance(value, str) else "must be a string"
+    return None
+
+
 def dataclass_from_dict(cls, data: Any, path: str, nested: dict | None = None):
-    """Build the frozen dataclass ``cls`` from a mapping, refusing unknown keys; errors name
-    ``path.field``. ``nested`` maps a field name to its own dataclass type."""
+    """Build the frozen dataclass ``cls`` from a mapping, refusing unknown keys and values of
+    the wrong scalar type; errors name ``path.field``. ``nested`` maps a field name to its
+    own dataclass type."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -278,8 +322,12 @@ def dataclass_from_dict(cls, data: Any, path: str, nested: dict | None = None):
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"{path}.{unknown[0]}: unknown setting (got {data[unknown[0]]!r})")
+    hints = typing.get_type_hints(cls)
     kwargs = {}
     for k, v in data.items():
+        why = _scalar_error(hints.get(k), v)
+        if why is not None:
+            raise ConfigError(f"{path}.{k}: {why}, got {v!r}")
         if nested and k in nested:
             kwargs[k] = dataclass_from_dict(nested[k], v, f"{path}.{k}")
         elif isinstance(v, list):
@@ -314,6 +362,36 @@ def _vehicle_params(v: VehicleSection) -> VehicleParams:
             tilt_max_rad=math.radians(v.tilt_max_deg) if v.tilt_max_deg else base.tilt_max_rad)
     except ValueError as exc:
         raise ConfigError(f"vehicle: {exc}") from None
+
+
+def _check_climb_authority(params: VehicleParams, v: VehicleSection,
+                           takeoff: TakeoffSection) -> None:
+    """Full thrust must lift the vehicle faster than the take-off's acceleration (a hover
+    throttle near 1 leaves nothing to climb or to hold a gust with)."""
+    climb = params.t_max_n / params.mass_kg - params.gravity_m_s2
+    if climb < takeoff.accel_m_s2:
+        raise ConfigError(
+            f"vehicle.hover_throttle: {params.thrust_curve.hover_throttle:g} at "
+            f"{params.mass_kg:g} kg leaves {climb:.3g} m/s^2 of climb (full thrust / mass - "
+            f"g), less than takeoff.accel_m_s2 {takeoff.accel_m_s2:g}: the vehicle is too "
+            f"heavy for its motors")
+
+
+def _check_state_rate(link: LinkSection, loop: LoopSection) -> None:
+    """With a cycle per state sample, the samples come at the controller's rate, and the
+    fallback cycle waits longer than one sample period."""
+    if loop.trigger != "state":
+        return
+    if not math.isclose(link.odometry_rate_hz, loop.rate_hz, rel_tol=1e-9):
+        raise ConfigError(
+            f"link.odometry_rate_hz: must be loop.rate_hz ({loop.rate_hz:g}) with loop.trigger "
+            f"'state' (a cycle per sample; the controller's model steps 1/loop.rate_hz), got "
+            f"{link.odometry_rate_hz:g}")
+    if loop.state_timeout_s <= 1.0 / loop.rate_hz:
+        raise ConfigError(
+            f"loop.state_timeout_s: must be more than one sample period "
+            f"({1.0 / loop.rate_hz:g} s) with loop.trigger 'state' (else the fallback cycle "
+            f"runs before every sample), got {loop.state_timeout_s:g}")
 
 
 def _pad_translational(values, n: int):
@@ -367,10 +445,15 @@ def _lag_inputs(adaptation: dict, n: int) -> dict:
         return adaptation
     out = dict(adaptation)
     for kind, cls in (("lwpr", LWPRSettings), ("issgpr", ISSGPRSettings)):
-        sub = dict(out.get(kind) or {})
-        ls = list(sub.get("length_scales", cls().length_scales))
-        if len(ls) == 9:
-            sub["length_scales"] = ls[:6] + [math.inf] * (n - 6) + ls[6:]
+        sub = out.get(kind) or {}
+        if not isinstance(sub, dict):
+            raise ConfigError(f"adaptation.{kind}: must be a mapping, got {sub!r}")
+        sub = dict(sub)
+        ls = sub.get("length_scales", cls().length_scales)
+        if not isinstance(ls, (list, tuple)) or len(ls) != 9:
+            raise ConfigError(f"adaptation.{kind}.length_scales: must be 9 numbers (position, "
+                              f"velocity and input, 3 each), got {ls!r}")
+        sub["length_scales"] = list(ls[:6]) + [math.inf] * (n - 6) + list(ls[6:])
         out[kind] = sub
     return out
 
@@ -403,6 +486,8 @@ def build_settings(raw: dict) -> Settings:
     except ValidationError as exc:
         raise ConfigError(_pydantic_message(exc)) from None
     params = _vehicle_params(root.vehicle)
+    _check_climb_authority(params, root.vehicle, root.takeoff)
+    _check_state_rate(root.link, root.loop)
     dt_s = 1.0 / root.loop.rate_hz
     lag = root.vehicle.attitude_lag_s
     model = QuadrotorTranslational(params) if lag is None else \
@@ -430,7 +515,7 @@ def build_settings(raw: dict) -> Settings:
     return Settings(raw, root.vehicle, params, model, root.link, noise,
                     root.controller.mode, ctrl, adapt, mission, root.takeoff, sup, tel,
                     root.persistence,
-                    root.log, root.loop, local_position)
+                    root.log, root.loop, local_position, root.constraints)
 
 
 def load_settings(path, overrides: dict | None = None) -> Settings:
@@ -444,15 +529,45 @@ def load_settings(path, overrides: dict | None = None) -> Settings:
         raise ConfigError(f"{path}: not a YAML settings file (not UTF-8 text: byte "
                           f"{exc.object[exc.start]:#04x} at offset {exc.start})") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{path}:{where} not valid YAML ({getattr(exc, 'problem', exc)})") \
             from None
+    if raw is None:     # an empty or comment-only file: a truncated one would fly defaults
+        raise ConfigError(f"{path}: the settings file is empty (no setting in it)")
     if overrides:
         raw = merge(raw or {}, overrides)
     return build_settings(raw)
+
+
+class _SettingsLoader(yaml.SafeLoader):
+    """YAML for settings: a key given twice in a mapping is an error (the later one would
+    silently win: a second ``supervisor:`` section replaced the first), and ``1e-3`` is a
+    number (YAML 1.1 reads a float without a dot as a string)."""
+
+
+def _mapping_unique(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"{key!r} is given twice in one mapping", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_SettingsLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_unique)
+_SettingsLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+
+
+def load_yaml(text: str):
+    """Parse settings YAML (:class:`_SettingsLoader`); raises ``yaml.YAMLError``."""
+    return yaml.load(text, Loader=_SettingsLoader)
 
 
 def merge(base: dict, extra: dict) -> dict:

@@ -11,10 +11,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from repc_companion.telemetry.keys import split_topic
+from repc_companion.telemetry.mcap_log import FLIGHT_METADATA
 from repc_companion.telemetry.schema import SCHEMA
 
-#: MCAP metadata record written by ``repc-companion demo --log`` (the daemon's settings).
-FLIGHT_METADATA = "repc.flight"
 _DAEMON = ("state", "control", "tube", "db", "events")
 
 

@@ -38,7 +38,7 @@ from repc_companion.service.storage_events import FailureReports
 from repc_companion.service.supervisor import Command, State
 from repc_companion.service.worker import SolveWorker
 from repc_companion.telemetry import schema
-from repc_companion.telemetry.mcap_log import FlightLog
+from repc_companion.telemetry.mcap_log import FLIGHT_METADATA, FlightLog
 from repc_companion.telemetry.publisher import TelemetryPublisher
 
 log = logging.getLogger("repc_companion")
@@ -112,6 +112,7 @@ class CompanionApp:
         self._db_failures = FailureReports("database_save_failed",
                                            f"experience database {self.store.path}")
         self._log_failures: FailureReports | None = None     # with the flight log
+        self._log_drops: FailureReports | None = None        # ... and its queue overflowing
         self._flavour_reported = False
         self._db_rev = -1
         self._t_offset = None
@@ -352,9 +353,7 @@ class CompanionApp:
                         "warning", {"mode": self.s.telemetry.mode})
         self._emit(now, self._db_failures.update(now, self.store.save_failures,
                                                  self.store.last_error))
-        if self._log_failures is not None:
-            self._emit(now, self._log_failures.update(now, self.flog.errors,
-                                                      self.flog.last_error))
+        self._report_log(now)
         if out.state is not None:
             st = schema.state_message(now, cov_source=self.source.cov_source, **out.state)
             self.pub.publish_state(st)
@@ -384,6 +383,16 @@ class CompanionApp:
             if self.flog is not None:
                 self.flog.write("db", db_msg)
         self.store.save_if_due(db, time.monotonic())
+
+    def _report_log(self, now: float) -> None:
+        """Flight-log write errors and records dropped (the writer behind a slow or stalled
+        disk, its queue full) as events, rate-limited like the database's save failures."""
+        if self._log_failures is None:
+            return
+        self._emit(now, self._log_failures.update(now, self.flog.errors, self.flog.last_error))
+        self._emit(now, self._log_drops.update(
+            now, self.flog.dropped, "records dropped: the writer is behind the disk (its "
+            f"queue of {self.flog.queue_size} full), the oldest queued go first"))
 
     def _emit(self, t_s: float, ev: EventArgs | None) -> None:
         """Publish what a pure reporter returned (nothing for None)."""
@@ -461,12 +470,18 @@ class CompanionApp:
         lg = self.s.log
         moved, deleted = prepare_log_path(lg.path, lg.keep)
         try:
-            self.flog = FlightLog(lg.path, self.s.vehicle.id, flush_period_s=lg.flush_period_s,
+            # the MCAP topics are the telemetry's keys (telemetry.vehicle_id, vehicle.id unless
+            # set apart)
+            self.flog = FlightLog(lg.path, self.s.telemetry.vehicle_id,
+                                  metadata={FLIGHT_METADATA: {"config": json.dumps(
+                                      self.s.flight_config())}},
+                                  flush_period_s=lg.flush_period_s,
                                   fsync_period_s=lg.fsync_period_s)
         except OSError as exc:
             raise LogPathError(f"log.path {lg.path!r}: {exc.strerror or exc}") from None
         self.flog.gate = self.quiet
         self._log_failures = FailureReports("log_error", f"flight log {lg.path}")
+        self._log_drops = FailureReports("log_dropped", f"flight log {lg.path}")
         if moved is None:
             return ""
         gone = (f"; deleted the {len(deleted)} oldest (log.keep {lg.keep})" if deleted
@@ -690,6 +705,7 @@ class CompanionApp:
                                                             "dropped": self.worker.dropped},
                 "link": self.conn.counters.as_dict() if self.conn is not None else {},
                 "telemetry": self.pub.status() if self.pub is not None else {},
+                "flight_log": self.flog.status() if self.flog is not None else None,
                 "cpu_s": time.process_time()}
 
 

@@ -16,6 +16,20 @@ def run(args) -> int:
         s = load_settings(args.path)
     except ConfigError as exc:
         raise UserError(str(exc)) from None
+    if s.link.signing_key:        # read at start: a missing key file stops the daemon there
+        from repc_companion.link.signing import SigningKeyError, load_signing_key
+
+        try:
+            load_signing_key(s.link.signing_key)
+        except SigningKeyError as exc:
+            raise UserError(str(exc)) from None
+    if s.telemetry.enabled:
+        from repc_companion.telemetry.publisher import build_zenoh_config
+
+        try:       # what the daemon inserts into Zenoh's config (json5_overrides included)
+            build_zenoh_config(s.telemetry)
+        except ValueError as exc:
+            raise UserError(f"telemetry: {exc}") from None
     c = s.controller
     print(f"{args.path}: OK")
     print(f"  vehicle {s.vehicle.id}: {s.vehicle_params.name}, {s.vehicle_params.mass_kg} kg, "
@@ -32,6 +46,10 @@ def run(args) -> int:
     print(f"  telemetry {s.telemetry.mode} {list(s.telemetry.listen_endpoints)}; database "
           f"{s.database_path} (saved {per.save_after_change_s:g} s after an entry is added or "
           f"evicted, every {per.save_period_s:g} s otherwise)")
+    lp = s.loop
+    start = ("on_arm: nothing is commanded until the pilot arms" if lp.start == "on_arm" else
+             "auto: arms and flies as soon as the autopilot and a state are there")
+    print(f"  loop {lp.rate_hz:g} Hz, trigger {lp.trigger}; start {start}")
     sup, lg = s.supervisor, s.log
     track = ("off" if sup.tracking_error_max_m == float("inf") else
              f"{sup.tracking_error_max_m:g} m for {sup.tracking_lost_s:g} s")

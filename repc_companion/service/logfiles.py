@@ -5,8 +5,10 @@ start a non-empty file there, the previous run's (or the one a crash or power lo
 behind, which systemd's restart would otherwise truncate), is renamed to
 ``<stem>-<UTC time of its last write>.mcap`` beside it (``-1``, ``-2``, ... if taken). Then
 only the newest ``log.keep`` of those earlier logs stay (0: all), so a boot loop cannot fill
-the disk. The file names sort by time; the current log keeps the configured name, so
-``repc-companion report <log.path>`` is always the latest flight.
+the disk; "newest" is by last write, and the one just moved aside always stays (with a
+clock stepped back it would otherwise look oldest). The file names sort by time; the current
+log keeps the configured name, so ``repc-companion report <log.path>`` is always the latest
+flight.
 """
 
 from __future__ import annotations
@@ -58,8 +60,10 @@ def prepare_log_path(path, keep: int) -> tuple[Path | None, list[Path]]:
             raise LogPathError(f"log.path {str(path)!r}: exists and is not a file")
         deleted = []
         if keep > 0:
-            earlier = _earlier_logs(path)
-            for old in earlier[: max(0, len(earlier) - keep)]:
+            # the log just moved aside is the latest flight whatever its time says (a clock
+            # that stepped back, no RTC battery and no time source yet): never deleted
+            earlier = [p for p in _earlier_logs(path) if p != moved]
+            for old in earlier[: max(0, len(earlier) + (moved is not None) - keep)]:
                 old.unlink()
                 deleted.append(old)
         return moved, deleted

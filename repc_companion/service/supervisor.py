@@ -226,6 +226,7 @@ def judge_params(autopilot: str, values: dict) -> ParamVerdict:
     return ParamVerdict(ParamCheck.PASSED, "no parameters to check", parameter="")
 #: PX4 needs setpoints for more than 1 s before it accepts OFFBOARD.
 PX4_MIN_PRESTREAM_S = 1.0
+HEARTBEAT_PERIOD_S = 1.0      # MAVLink's nominal heartbeat rate is 1 Hz
 
 
 _INF_ALLOWED = frozenset({"stopped_terminal_s", "tracking_error_max_m"})
@@ -297,6 +298,12 @@ class SupervisorSettings:
                     f"SupervisorSettings.{name}: must be one of {list(options)}, "
                     f"got {getattr(self, name)!r}"
                 )
+        if self.heartbeat_timeout_s <= HEARTBEAT_PERIOD_S:
+            raise ValueError(
+                f"SupervisorSettings.heartbeat_timeout_s: must be more than the "
+                f"{HEARTBEAT_PERIOD_S:g} s between an autopilot's heartbeats, got "
+                f"{self.heartbeat_timeout_s!r}"
+            )
         if self.autopilot == "px4" and self.prestream_s <= PX4_MIN_PRESTREAM_S:
             raise ValueError(
                 f"SupervisorSettings.prestream_s: PX4 needs > {PX4_MIN_PRESTREAM_S} s of "

@@ -3,7 +3,8 @@
 ``repc/<vehicle_id>/{state,control,tube,db,events}`` (publications), ``repc/<vehicle_id>/db/
 snapshot`` and ``repc/<vehicle_id>/events/recent`` (queryables), ``repc/<vehicle_id>/alive``
 (liveliness token). The same strings are
-the MCAP topics of the flight log (plus ``repc/<vehicle_id>/truth`` from the plant).
+the MCAP topics of the flight log (plus ``repc/<plant>/truth`` and ``plant_events`` from
+the plant, under the plant's vehicle name).
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ class VehicleKeys:
 
 def split_topic(topic: str) -> tuple[str, str] | None:
     """(vehicle id, channel) of a ``repc/<vehicle_id>/<channel>`` key or MCAP topic (any
-    channel name: also the plant's ``truth``, ``sim_events``); None for anything else."""
+    channel name: also the plant's ``truth``, ``plant_events``); None for anything else."""
     parts = topic.split("/")
     if len(parts) != 3 or parts[0] != PREFIX:
         return None

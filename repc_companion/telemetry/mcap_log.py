@@ -36,6 +36,9 @@ from .keys import CHANNELS, vehicle_keys
 from .schema import SCHEMA, to_json_bytes
 
 LIBRARY = "repc-companion"
+#: MCAP metadata record of the flight's settings, ``{"config": <settings as JSON>}``: the
+#: daemon writes it into its own log, ``demo --log`` into the merged one.
+FLIGHT_METADATA = "repc.flight"
 _JSON_SCHEMA = json.dumps({"type": "object", "properties": {"schema": {"const": SCHEMA}}})
 
 
@@ -44,6 +47,11 @@ def _log_time_ns(payload: Mapping) -> int:
     if isinstance(t, (int, float)) and math.isfinite(t) and t >= 0:
         return round(t * 1e9)
     return time.time_ns()
+
+
+def _add_metadata(writer: Writer, metadata: Mapping[str, Mapping[str, str]] | None) -> None:
+    for name, data in (metadata or {}).items():
+        writer.add_metadata(str(name), {str(k): str(v) for k, v in data.items()})
 
 
 class FlightLog:
@@ -65,11 +73,15 @@ class FlightLog:
         can lose. Both happen on the writer thread.
     start : bool
         Start the writer thread now (default); otherwise :meth:`start` (tests).
+    metadata : mapping, optional
+        MCAP metadata records ``{name: {key: str}}`` written first (e.g. the flight's
+        settings, :data:`FLIGHT_METADATA`), so a log cut short still has them.
     """
 
     def __init__(self, path, vehicle_id: str = "vehicle1", *, queue_size: int = 8192,
                  compression: str = "zstd", flush_period_s: float = 1.0,
-                 fsync_period_s: float = 5.0, start: bool = True):
+                 fsync_period_s: float = 5.0, start: bool = True,
+                 metadata: Mapping[str, Mapping[str, str]] | None = None):
         for name, v in (("flush_period_s", flush_period_s), ("fsync_period_s", fsync_period_s)):
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"FlightLog {name}: must be a finite number >= 0, got {v!r}")
@@ -87,12 +99,13 @@ class FlightLog:
         self._writer.start(profile="", library=LIBRARY)
         self._schema_id = self._writer.register_schema(
             name=SCHEMA, encoding="jsonschema", data=_JSON_SCHEMA.encode())
+        _add_metadata(self._writer, metadata)
         self._channels: dict[str, int] = {}
         for ch in CHANNELS:
             self._channel_id(self.keys.channel(ch))
         self._seq: dict[int, int] = collections.defaultdict(int)
         self._queue: collections.deque = collections.deque()
-        self._qmax = int(queue_size)
+        self.queue_size = int(queue_size)
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = False
@@ -140,7 +153,7 @@ class FlightLog:
             self.dropped += 1
             return False
         with self._lock:
-            if len(self._queue) >= self._qmax:
+            if len(self._queue) >= self.queue_size:
                 self._queue.popleft()
                 self.dropped += 1
             self._queue.append((topic, payload))
@@ -426,7 +439,6 @@ def merge_logs(out_path, in_paths: Iterable, topics: Iterable[str] | None = None
                           sequence=seq[cid])
             seq[cid] += 1
             counts[topic] = counts.get(topic, 0) + 1
-        for name, data in (metadata or {}).items():
-            w.add_metadata(str(name), {str(k): str(v) for k, v in data.items()})
+        _add_metadata(w, metadata)
         w.finish()
     return counts

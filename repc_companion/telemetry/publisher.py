@@ -38,8 +38,16 @@ def build_zenoh_config(settings: TelemetrySettings) -> zenoh.Config:
         try:
             conf.insert_json5(path, value)
         except Exception as e:
-            raise ValueError(f"zenoh config {path!r} = {value!r}: {e}") from e
+            raise ValueError(f"zenoh config {path!r} = {value!r}: {_zenoh_reason(e)}") from e
     return conf
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    """The reason in zenoh's error text (its ``= ...`` line; the text holds the lines as
+    ``\\n`` escapes), else its first line."""
+    lines = str(exc).replace("\\n", "\n").splitlines() or [type(exc).__name__]
+    said = next((ln.strip()[1:].strip() for ln in lines if ln.strip().startswith("= ")), None)
+    return said.split('", location')[0] if said else lines[0]
 
 
 class TelemetryPublisher:

@@ -10,11 +10,13 @@ common knobs (TLS, access control, timeouts...) is passed through verbatim as
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 
 from .keys import vehicle_keys
 
 MODES = ("peer", "client", "router")
+CLOSE_TIMEOUT_MAX_S = 10.0   # close() runs at shutdown, within the unit's TimeoutStopSec (15 s)
 CONNECT_RETRY = "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
 
 
@@ -35,7 +37,8 @@ class TelemetrySettings:
     multicast_scouting : bool
         Zenoh multicast discovery (off by default: explicit endpoints only).
     json5_overrides : tuple of (str, str)
-        Raw json5 fragments inserted last (TLS, ACL, ...).
+        Raw json5 fragments inserted last (TLS, ACL, ...); see :func:`json5_pairs` for what
+        is accepted (normalized to pairs of strings).
     queue_size : int
         Bound of the publish queue (oldest dropped first).
     events_history : int
@@ -46,7 +49,7 @@ class TelemetrySettings:
     express : bool
         Zenoh express (no batching: lower latency).
     close_timeout_s : float
-        Bound on ``close()``.
+        Bound on ``close()``, at most ``CLOSE_TIMEOUT_MAX_S``.
     """
 
     vehicle_id: str = "vehicle1"
@@ -76,8 +79,44 @@ class TelemetrySettings:
                                                            for e in v):
                 raise ValueError(f"telemetry.{name} must be a list of endpoint strings "
                                  f"(e.g. [tcp/127.0.0.1:7447]), got {v!r}")
-        if self.tube_max_hz < 0 or self.close_timeout_s <= 0:
-            raise ValueError("tube_max_hz must be >= 0 and close_timeout_s > 0")
+        for name in ("enabled", "multicast_scouting", "express"):
+            v = getattr(self, name)
+            if not isinstance(v, bool):
+                raise ValueError(f"telemetry.{name} must be true or false, got {v!r}")
+        for name, lo, hi, what in (("tube_max_hz", 0.0, math.inf, ">= 0 (0: no limit)"),
+                                   ("close_timeout_s", 0.0, CLOSE_TIMEOUT_MAX_S,
+                                    f"in (0, {CLOSE_TIMEOUT_MAX_S:g}]")):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or not (lo <= v <= hi) or (name == "close_timeout_s" and v == 0):
+                raise ValueError(f"telemetry.{name} must be a number {what}, got {v!r}")
+        object.__setattr__(self, "json5_overrides", json5_pairs(self.json5_overrides))
+
+
+def json5_pairs(overrides) -> tuple[tuple[str, str], ...]:
+    """``json5_overrides`` as (config path, json5 text) pairs: a list of pairs or a mapping
+    path -> value; a value that is a string is raw json5 (``'"/etc/repc/ca.pem"'``), any other
+    (true, 3, a list, a mapping, as YAML writes them) is encoded as JSON. ValueError names the
+    bad entry."""
+    items = overrides.items() if isinstance(overrides, dict) else overrides
+    if isinstance(items, (str, bytes)):
+        raise ValueError(f"telemetry.json5_overrides must be a list of [path, json5] pairs or "
+                         f"a mapping, got {overrides!r}")
+    out = []
+    for item in items:
+        if not isinstance(item, (tuple, list)) or len(item) != 2 or \
+                not isinstance(item[0], str) or not item[0]:
+            raise ValueError(f"telemetry.json5_overrides: each entry must be a [config path, "
+                             f"json5] pair, got {item!r}")
+        path, value = item
+        if not isinstance(value, str):
+            try:
+                value = json.dumps(value, allow_nan=False)
+            except (TypeError, ValueError):
+                raise ValueError(f"telemetry.json5_overrides: {path}: cannot be written as "
+                                 f"json5, got {value!r}") from None
+        out.append((path, value))
+    return tuple(out)
 
 
 def zenoh_config_fragments(s: TelemetrySettings) -> list[tuple[str, str]]:
@@ -92,5 +131,5 @@ def zenoh_config_fragments(s: TelemetrySettings) -> list[tuple[str, str]]:
         # connect endpoint every 0.1 s, backing off to 1 s (a json5 override still wins).
         ("connect/retry", CONNECT_RETRY),
     ]
-    frags.extend((str(k), str(v)) for k, v in s.json5_overrides)
+    frags.extend(s.json5_overrides)
     return frags

@@ -159,6 +159,19 @@ def test_a_log_without_truth_gets_the_estimate_based_report(flight, tmp_path):
     assert "Not measured:" in (out2 / "summary.md").read_text()
 
 
+def test_the_daemons_own_log_carries_its_settings(flight, tmp_path):
+    """A real flight's log (the daemon's own, no truth) gives the violation metrics too: the
+    daemon writes its settings, limits in effect included, as the repc.flight metadata."""
+    daemon_log = sorted(flight["root"].glob("work*/daemon.mcap"))[-1]
+    cfg = json.loads(read_metadata(daemon_log)["repc.flight"]["config"])
+    assert cfg["constraints"]["vel_max_m_s"] == [2.0, 2.0, 1.0]         # linear_noise
+    out = tmp_path / "rep"
+    assert cli_main(["report", str(daemon_log), "--out", str(out)]) == 0
+    got = json.loads((out / "metrics.json").read_text())
+    assert got["metrics_source"] == "estimate" and got["vel_max_m_s"] == [2.0, 2.0, 1.0]
+    assert got["metrics"]["violations"] is not None
+
+
 def test_lap_table_rows_and_unknowns():
     laps = [{"lap": 0, "steps": 521, "tracking_rms_m": 0.1234, "cross_track_rms_m": 0.052,
              "cross_track_mean_m": [-0.017, 0.005, -0.008], "intermediate_steps": 3,

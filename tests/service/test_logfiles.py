@@ -61,6 +61,19 @@ def test_keep_deletes_only_the_oldest_earlier_logs(tmp_path):
     assert len(list(tmp_path.glob("flight-2*.mcap"))) == 4
 
 
+def test_the_flight_just_moved_aside_survives_a_clock_stepped_back(tmp_path):
+    """No RTC battery, no time source yet: the latest flight's last write looks years old."""
+    path = tmp_path / "flight.mcap"
+    for k in range(3):
+        _log(path, f"flight {k}", mtime=1_797_000_000.0 + 3600 * k)       # 2026
+        prepare_log_path(path, keep=2)
+    _log(path, "flight 3", mtime=1_700_000_000.0)                           # 2023
+    moved, deleted = prepare_log_path(path, keep=2)
+    assert moved.read_text() == "flight 3" and len(deleted) == 1
+    kept = sorted(p.read_text() for p in tmp_path.glob("flight-*.mcap"))
+    assert kept == ["flight 2", "flight 3"]
+
+
 def test_unusable_paths_are_one_message_naming_the_path(tmp_path):
     (tmp_path / "dir.mcap").mkdir()
     with pytest.raises(LogPathError, match=r"log.path '.*dir.mcap': exists and is not a file"):

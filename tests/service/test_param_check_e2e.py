@@ -59,7 +59,7 @@ def test_ardupilot_guid_options_0_refused_without_a_mode_change_or_arm(tmp_path)
 
 
 def test_heartbeat_loss_stops_commanding_and_the_daemon_exits_with_the_reason(tmp_path):
-    cfg = {"supervisor": {"heartbeat_timeout_s": 0.5, "stopped_terminal_s": 0.5}}
+    cfg = {"supervisor": {"heartbeat_timeout_s": 1.5, "stopped_terminal_s": 0.5}}
     d = Daemon(tmp_path, cfg)
     ap = FakePX4(d.port).start()
     try:
@@ -70,7 +70,7 @@ def test_heartbeat_loss_stops_commanding_and_the_daemon_exits_with_the_reason(tm
         t_stop = time.monotonic()
         rc = d.wait(15.0)
         assert rc == 0, d.output()[-2000:]
-        late = ap.setpoints(since=t_stop + 0.5 + 0.3)
+        late = ap.setpoints(since=t_stop + 1.5 + 0.3)
         assert late == [], f"{len(late)} setpoints after the heartbeat was lost"
     finally:
         d.stop()
