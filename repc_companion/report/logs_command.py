@@ -3,9 +3,11 @@ flight that crashed or failed among the kept ones (``log.keep``).
 
 A directory stands for its ``*.mcap`` files, oldest first. Per log: the vehicle, the span of
 its messages (the daemon's clock), whether its writer finished it ("cut short": the daemon
-was killed, crashed or lost power, or it is still flying), how the flight ended (the closing
-``summary`` event's state and stop reason) and its events of severity warning and above. A
-finished log is read through its index: only its events channel is read.
+was killed, crashed or lost power, or it is still flying), whether a chunk of it is damaged,
+how the flight ended (the closing ``summary`` event's state and stop reason) and its events
+of severity warning and above. A finished log is read through its index: only its events
+channel is read (and checked: a damaged chunk without events goes unnoticed here; `report`
+reads them all).
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ def describe(path) -> dict:
         t_first_s=None if span is None else round(span[0], 2),
         t_last_s=None if span is None else round(span[1], 2),
         finished=not log.truncated,
+        damaged=log.damaged or None,
         state=summary.get("state") if summary else None,
         stop_reason=summary.get("stop_reason") if summary else None,
         severe=severe)
@@ -82,6 +85,8 @@ def _line(r: dict) -> str:
     how = (f"{r['state']}" + (f" ({r['stop_reason']})" if r["stop_reason"] else "")
            if r["state"] else "no closing summary")
     end = "finished" if r["finished"] else "CUT SHORT (killed, crashed or still flying)"
+    if r.get("damaged"):
+        end += f", DAMAGED ({r['damaged']})"
     worst = [f"{sev} {len(k)}: {', '.join(dict.fromkeys(k))}"
              for sev, k in r["severe"].items() if k]
     return (f"{name}  {size}  {r['vehicle'] or '-'}  {span}  {end}  {how}"

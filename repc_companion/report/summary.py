@@ -132,8 +132,8 @@ def write_summary(fl, metrics: dict, plots: list[str], path, laps: list[dict] = 
     cfg = fl.config or {}
     lines = [f"# Flight report: {fl.path}", ""]
     if fl.unfinished:
-        lines += [f"**The log was cut short:** {_esc(fl.unfinished)}. The report covers what "
-                  "was written before; the daemon's closing summary may be missing.", ""]
+        lines += [f"**The log is incomplete:** {_esc(fl.unfinished)}. The report covers what "
+                  "could be read; the daemon's closing summary may be missing.", ""]
     lines.append(f"- vehicle: {fl.vehicle_id}" + (f" (truth channel `{fl.truth_topic}`)"
                                                   if fl.truth_topic else ""))
     if cfg:

@@ -26,9 +26,11 @@ import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
 
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from .drain import drain
@@ -255,8 +257,11 @@ class LogFile:
     writer never finished (a crash, a power loss: no summary, a torn last record) is read
     record by record, with chunk CRCs checked, up to the first incomplete or corrupt record;
     what was read is kept (in log-time order) and :attr:`truncated` is True, :attr:`stop`
-    says what ended the read. Opening raises what ``open`` raises (a missing file) and
-    ``ValueError`` for a file without a single MCAP record (not an MCAP file at all).
+    says what ended the read. A finished file whose messages do not all read through the
+    index (a damaged chunk: bit rot, a bad SD card) is read chunk by chunk instead, CRCs
+    checked, the unreadable chunks skipped and counted in :attr:`damaged`. Opening raises
+    what ``open`` raises (a missing file) and ``ValueError`` for a file without a single MCAP
+    record (not an MCAP file at all).
 
     Attributes
     ----------
@@ -264,6 +269,9 @@ class LogFile:
         The file has no footer: its writer did not finish it.
     stop : str
         Why the record-by-record read ended ("" when it reached the end of a finished file).
+    damaged : str
+        For a finished file read chunk by chunk: how many chunks could not be read and why
+        ("" otherwise; set by the first :meth:`messages` that needed it).
     metadata : dict
         The metadata records, ``{name: {key: value}}`` (later names win).
     """
@@ -272,6 +280,7 @@ class LogFile:
         self.path = os.fspath(path)
         self.truncated = False
         self.stop = ""
+        self.damaged = ""
         self._recovered: list[tuple] | None = None
         self._summary = None
         with open(self.path, "rb") as f:
@@ -343,16 +352,50 @@ class LogFile:
     def messages(self, topics: Iterable[str] | None = None):
         """(schema, channel, message) of ``topics`` (all when None) in log-time order."""
         sel = list(topics) if topics is not None else None
-        if self._recovered is not None:
-            return iter([m for m in self._recovered if sel is None or m[1].topic in sel])
-        return self._stream(sel)
+        if self._recovered is None:
+            try:
+                return iter(list(self._stream(sel)))
+            except Exception as e:   # a CRC, decompression or record error in a chunk
+                self._salvage(e)
+        return iter([m for m in self._recovered if sel is None or m[1].topic in sel])
 
     def _stream(self, sel):
         with open(self.path, "rb") as f:
-            yield from make_reader(f).iter_messages(topics=sel, log_time_order=True)
+            yield from make_reader(f, validate_crcs=True).iter_messages(topics=sel,
+                                                                         log_time_order=True)
+
+    def _salvage(self, why: Exception) -> None:
+        """Every chunk of the summary's index on its own, CRC checked; those that do not
+        read are skipped and counted (:attr:`damaged`)."""
+        summary, messages, bad = self._summary, [], 0
+        with open(self.path, "rb") as f:
+            for index in summary.chunk_indexes:
+                try:
+                    f.seek(index.chunk_start_offset)
+                    stream = ReadDataStream(f)
+                    if stream.read1() != Opcode.CHUNK:
+                        raise ValueError("no chunk at its index offset")
+                    stream.read8()
+                    records = breakup_chunk(Chunk.read(stream), validate_crc=True)
+                except Exception:
+                    bad += 1
+                    continue
+                for rec in records:
+                    ch = summary.channels.get(rec.channel_id) if isinstance(rec, Message) \
+                        else None
+                    if ch is not None:
+                        messages.append((summary.schemas.get(ch.schema_id), ch, rec))
+        messages.sort(key=lambda m: m[2].log_time)   # stable: file order among equal times
+        self._recovered = messages
+        reason = f"{type(why).__name__}: {why}".splitlines()[0]
+        self.damaged = (f"{bad} of {len(summary.chunk_indexes)} chunks unreadable ({reason})"
+                        if bad else f"its index does not read ({reason}); read chunk by chunk")
 
     def describe(self) -> str:
-        """One line for an unfinished file ("" for a finished one)."""
+        """One line for an unfinished or damaged file ("" for a finished, sound one)."""
+        if self.damaged:
+            return (f"{self.path}: damaged: {self.damaged}; {len(self._recovered)} messages "
+                    f"read")
         if not self.truncated:
             return ""
         n = self.recovered_messages or 0

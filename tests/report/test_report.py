@@ -236,7 +236,7 @@ def test_a_log_cut_short_by_a_crash_gets_a_report_of_what_was_written(flight, tm
     err = capsys.readouterr().err
     assert "not finished by its writer" in err and str(cut) in err
     md = (out / "summary.md").read_text()
-    assert md.splitlines()[2].startswith("**The log was cut short:**")
+    assert md.splitlines()[2].startswith("**The log is incomplete:**")
     got = json.loads((out / "metrics.json").read_text())
     assert "messages read" in got["unfinished"]
     part = read_channels(cut)

@@ -22,13 +22,16 @@ def _state(t):
                                 cov_diag=[1e-4] * 6, vo_quality_pct=50)
 
 
-def _finished_log(path, n=600, **kw) -> list[float]:
-    """A finished log of ``n`` state messages in small chunks; their times."""
+def _finished_log(path, n=600, events_every=0, **kw) -> list[float]:
+    """A finished log of ``n`` state messages in small chunks (and an event every
+    ``events_every`` of them); their times."""
     log = FlightLog(path, VID, flush_period_s=0.0, start=False, **kw)
     times = []
     for i in range(n):
         log.write("state", _state(i * 0.01))
         times.append(i * 0.01)
+        if events_every and i % events_every == 0:
+            log.write("events", schema.event_message(i * 0.01, kind="note", message=str(i)))
         if i % 50 == 49:          # one chunk per 50 messages: the writer runs in between
             log._flush()
             log._checkpoint(sync=False)
@@ -171,3 +174,31 @@ def test_the_live_log_of_a_running_writer_reads_as_a_growing_prefix(tmp_path):
         assert log.close()
     assert len(counts) >= 3 and counts == sorted(counts) and counts[-1] > counts[0]
     assert LogFile(path).recovered_messages is None           # finished now: the index
+
+
+def test_a_damaged_chunk_of_a_finished_log_loses_that_chunk_only(tmp_path):
+    """Bit rot in one chunk (a worn SD card): the chunks around it still read, CRC checked,
+    and the log says it is damaged and how much; the index read alone failed on it."""
+    from mcap.reader import make_reader
+
+    from repc_companion.report.logs_command import describe
+
+    path = tmp_path / "rot.mcap"
+    times = _finished_log(path, events_every=10)
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 10
+    bad = chunks[4]
+    data = bytearray(path.read_bytes())
+    mid = bad.chunk_start_offset + bad.chunk_length // 2
+    data[mid:mid + 64] = bytes(b ^ 0xA5 for b in data[mid:mid + 64])
+    path.write_bytes(bytes(data))
+    log = LogFile(path)
+    got = [m["t_s"] for m in read_channels(path)[f"repc/{VID}/state"]]
+    lost = [t for t in times if t not in got]
+    assert len(lost) == 50 and set(got) <= set(times)          # one chunk of 50 messages
+    assert got == sorted(got)
+    assert list(log.messages()) and "damaged: 1 of" in log.describe()
+    row = describe(path)
+    assert row["damaged"].startswith("1 of ") and row["finished"]
