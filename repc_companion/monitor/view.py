@@ -4,8 +4,11 @@ Items are the tuples of ``repc_companion.telemetry.subscriber`` (``("sample", ch
 payload_bytes, t_rx)``, ``("alive", bool, t_rx)``, ``("snapshot", payload | None,
 error | None, t_rx)``, ``("recent_events", payload | None, error | None, t_rx)``); ``t_rx``
 is the consumer's monotonic clock. The ``recent_events`` answer (the daemon's last events)
-is merged into the live ones without duplicates, so a monitor that joined late shows what
-it missed. A payload that is not
+is merged into the live ones without duplicates, in arrival order, so a monitor that joined
+late shows what it missed. What belongs to one daemon run (its clock, messages, database,
+cycles, events) is forgotten when the daemon's token comes back after it was lost, or its
+clock goes back (a new daemon: its clock starts at 0); ``restarts`` counts that, so the
+command asks the new run's ``db/snapshot`` and ``events/recent``. A payload that is not
 repc.v1 JSON of the channel's type, or whose fields have the wrong shape, is counted in
 ``malformed`` and otherwise ignored: :func:`fold` never raises on input.
 """
@@ -23,6 +26,10 @@ from repc_companion.telemetry.schema import parse
 CHANNEL_TYPES = {"state": "state", "control": "control", "tube": "tube", "db": "db",
                  "events": "event"}
 WINDOW = 500   # control cycles kept for hit rate and p50/p99
+#: A message this much (s) older than the daemon's clock so far comes from a new daemon run.
+#: One daemon's telemetry clock never goes back (it is the autopilot's, kept non-decreasing);
+#: a new daemon's starts at 0.0 until it sees the autopilot.
+CLOCK_BACKSTEP_S = 1.0
 
 
 def _vec(v, n: int) -> list[float] | None:
@@ -81,6 +88,7 @@ class MonitorState:
     cycles: collections.deque = field(default_factory=lambda: collections.deque(maxlen=WINDOW))
     hits_total: int = 0
     misses_total: int = 0
+    restarts: int = 0          # daemon runs after the first one seen (see new_daemon_run)
 
     @property
     def found(self) -> bool:
@@ -164,16 +172,36 @@ def _note_noise_report(st: MonitorState, e: dict) -> None:
 
 
 def _merge_events(st: MonitorState, history: list[dict]) -> None:
-    """The live events plus ``history``, once each, in daemon-time order (last maxlen)."""
-    seen, merged = set(), []
-    for e in [*history, *st.events]:
+    """``history`` (the daemon's answer, oldest first) followed by the live events it does not
+    hold (published after it answered), each once: arrival order, never the daemon's t_s (a
+    daemon's start-up events carry t_s 0.0, sorted they would land before older ones)."""
+    pending = collections.Counter((e["t_s"], e["kind"], e["message"]) for e in history)
+    later = []
+    for e in st.events:
         key = (e["t_s"], e["kind"], e["message"])
-        if key not in seen:
-            seen.add(key)
-            merged.append(e)
-    merged.sort(key=lambda e: -math.inf if e["t_s"] is None else e["t_s"])
+        if pending[key]:
+            pending[key] -= 1
+        else:
+            later.append(e)
     st.events.clear()
-    st.events.extend(merged)          # the deque keeps the newest maxlen
+    st.events.extend([*history, *later])          # the deque keeps the newest maxlen
+
+
+#: What belongs to one daemon run; kept across runs: the vehicle, the endpoint, liveliness,
+#: message and malformed counts, arrival times.
+_PER_RUN = ("daemon_t_s", "state", "control", "tube", "db", "snapshot", "snapshot_error",
+            "snapshot_rx_s", "recent_rx_s", "noise_report", "hits_total", "misses_total")
+
+
+def new_daemon_run(st: MonitorState) -> None:
+    """Forget the previous daemon run (its clock, messages, database, cycles and events) and
+    count a restart, so that the consumer asks the new run's snapshot and events."""
+    fresh = MonitorState(st.vehicle_id)
+    for name in _PER_RUN:
+        setattr(st, name, getattr(fresh, name))
+    st.events.clear()
+    st.cycles.clear()
+    st.restarts += 1
 
 
 def _bad(st: MonitorState, what: str) -> None:
@@ -187,6 +215,8 @@ def fold(st: MonitorState, item) -> MonitorState:
         kind = item[0]
         if kind == "alive":
             _, up, t = item
+            if st.alive is False and up:      # back after it was lost: maybe another daemon
+                new_daemon_run(st)
             if st.alive is not bool(up):
                 st.alive, st.alive_changed_s = bool(up), float(t)
             st.ever_alive = st.ever_alive or bool(up)
@@ -241,10 +271,13 @@ def _fold_sample(st: MonitorState, item) -> None:
     except (ValueError, TypeError, KeyError, OverflowError):
         _bad(st, channel)
         return
+    t_s = parsed.get("t_s")
+    if t_s is not None and st.daemon_t_s is not None and t_s < st.daemon_t_s - CLOCK_BACKSTEP_S:
+        new_daemon_run(st)
     st.counts[channel] += 1
     st.last_rx_s[channel] = float(t)
-    if parsed.get("t_s") is not None:
-        st.daemon_t_s = max(st.daemon_t_s or -math.inf, parsed["t_s"])
+    if t_s is not None:
+        st.daemon_t_s = max(st.daemon_t_s or -math.inf, t_s)
     if channel == "control":
         st.control = parsed
         st.cycles.append((parsed["query_us"], parsed["cycle_us"], parsed["hit"]))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from repc_companion.monitor.render import render
@@ -78,7 +80,7 @@ def test_render_shows_mode_estimate_bounds_db_times_events():
     assert "mode      mission" in text and "lap 2" in text
     assert "pos NED +1.000 -2.000 -1.500 m" in text
     assert "1.0e-04 1.0e-04 1.0e-04 m^2" in text and "VO quality 73 %" in text
-    assert "noise V   sigma pos 0.030 0.030 0.030 m   vel 1.000 1.000 1.000 m/s   from vo" in text
+    assert "noise V   from vo   sigma pos 0.030 0.030 0.030 m   vel 1.000 1.000 1.000 m/s" in text
     assert "tube k=0  pos 0.010 0.010 0.020 m   vel 0.100 0.100 0.200 m/s" in text
     assert "alpha 0.05" in text and "N 25" in text
     assert "database  size 12 / 300  rev 40" in text
@@ -102,7 +104,7 @@ def test_intermediate_controller_and_miss_are_shown():
     st = MonitorState(VID)
     fold(st, ("sample", "control", b(control(1.0, 0, hit=False)), 1.0))
     text = "\n".join(render(st, 1.0))
-    assert "index intermediate (-1)   MISS" in text and "status intermediate" in text
+    assert "MISS   index intermediate (-1)" in text and "status intermediate" in text
 
 
 def test_malformed_payloads_are_counted_never_raised():
@@ -183,62 +185,188 @@ def _noise_event(t, source, message=None):
                                 severity="info" if source == "vo" else "warning", data=data)
 
 
-def _noise_line(st, now_s=3.0):
-    return next(x for x in render(st, now_s, width=120) if x.startswith("noise V")).rstrip()
+def _noise_from(st, now_s=3.0):
+    """Where the noise V line says V comes from (the field after "from", up to the next)."""
+    line = next(x for x in render(st, now_s, width=120) if x.startswith("noise V"))
+    return re.search(r"   from (.+?)   sigma", line).group(1)
 
 
 def test_noise_line_names_the_source_message_from_the_newest_noise_event():
     st = flown()
-    assert _noise_line(st).endswith("from vo")          # no noise_source event seen yet
+    assert _noise_from(st) == "vo"          # no noise_source event seen yet
     fold(st, ("sample", "events", b(_noise_event(2.0, "vo", "VISION_POSITION_ESTIMATE")), 2.0))
-    assert _noise_line(st).endswith("from vo (VISION_POSITION_ESTIMATE)")
+    assert _noise_from(st) == "vo (VISION_POSITION_ESTIMATE)"
     # an older event answered by events/recent does not replace the newer live one
     fold(st, ("recent_events", b(schema.events_recent_message(
         [_noise_event(1.2, "vo", "ODOMETRY")])), None, 2.1))
-    assert _noise_line(st).endswith("from vo (VISION_POSITION_ESTIMATE)")
+    assert _noise_from(st) == "vo (VISION_POSITION_ESTIMATE)"
     # pushed out of the six events shown by later ones, it still names the message
     for k in range(8):
         fold(st, ("sample", "events", b(schema.event_message(
             2.2 + 0.01 * k, kind="warning", message=f"w{k}")), 2.2))
     assert all(e["kind"] != "noise_source" for e in st.events)
-    assert _noise_line(st).endswith("from vo (VISION_POSITION_ESTIMATE)")
+    assert _noise_from(st) == "vo (VISION_POSITION_ESTIMATE)"
     # V left the source: the cycle's own source rules, with no stale message beside it
     fold(st, ("sample", "events", b(_noise_event(2.5, "autopilot")), 2.5))
     fold(st, ("sample", "state", b(schema.state_message(
         2.6, pos_ned_m=[0, 0, -1], vel_ned_m_s=[0, 0, 0], cov_diag=[1e-4] * 6, vo_quality_pct=0,
         meas_noise_diag=[1e-4] * 6, meas_noise_source="autopilot")), 2.6))
-    assert _noise_line(st).endswith("from autopilot")
+    assert _noise_from(st) == "autopilot"
     # back on the source, named by a late monitor's events/recent answer
     late = MonitorState(VID)
     fold(late, ("recent_events", b(schema.events_recent_message(
         [_noise_event(1.2, "autopilot"), _noise_event(4.0, "vo", "ODOMETRY")])), None, 5.0))
     fold(late, ("sample", "state", b(state(5.0)), 5.0))
-    assert _noise_line(late, 5.0).endswith("from vo (ODOMETRY)")
+    assert _noise_from(late, 5.0) == "vo (ODOMETRY)"
     assert late.malformed == 0 and st.malformed == 0
+
+
+def _tracking(t, mode="mission", ref=(1.3, -2.4, -1.5), **kw):
+    m = schema.control_message(t, u_ned_m_s2=[0, 0, -9.8], controller_index=3, hit=True,
+                               query_us=40.0, cycle_us=900.0, mode=mode,
+                               setpoint_pos_ned_m=list(ref),
+                               setpoint_vel_ned_m_s=[0.0, 2.0, 0.0], **kw)
+    return ("sample", "control", b(m), t)
+
+
+def _line(st, now_s, start, width=120):
+    return next(x for x in render(st, now_s, width) if x.startswith(start)).rstrip()
 
 
 def test_reference_line_shows_the_tracking_error_the_failsafe_judges():
     st = flown(5)
-    text = "\n".join(render(st, 2.0, width=120))
-    assert "reference pos NED - - - m   vel - - - m/s   error - m" in text   # none sent here
-    m = schema.control_message(2.0, u_ned_m_s2=[0, 0, -9.8], controller_index=3, hit=True,
-                               query_us=40.0, cycle_us=900.0, mode="mission",
-                               setpoint_pos_ned_m=[1.3, -2.4, -1.5],
-                               setpoint_vel_ned_m_s=[0.0, 2.0, 0.0])
+    text = "\n".join(render(st, 1.1, width=120))
+    assert "reference error - m   pos NED - - - m   vel - - - m/s" in text   # none sent here
+    fold(st, ("sample", "state", b(state(2.0)), 2.0))
+    fold(st, _tracking(2.0))
+    assert _line(st, 2.0, "reference") == (
+        "reference error 0.500 m   pos NED +1.300 -2.400 -1.500 m   "
+        "vel +0.00 +2.00 +0.00 m/s")                 # the state is at (1.0, -2.0, -1.5)
+
+
+def test_an_old_control_message_is_stale_and_gives_no_tracking_error():
+    st = flown(5)
+    fold(st, ("sample", "state", b(state(2.0)), 2.0))
+    fold(st, _tracking(2.0))
+    assert "STALE" not in "\n".join(render(st, 2.4, width=120))
+    # Landed: the daemon stops sending control, keeps sending state (the estimate moves on)
+    for k in range(300):
+        t = 2.01 + 0.01 * k
+        fold(st, ("sample", "state", b(schema.state_message(
+            t, pos_ned_m=[0.0, 0.0, 0.0], vel_ned_m_s=[0, 0, 0], cov_diag=[1e-4] * 6,
+            vo_quality_pct=0)), t))
+    for start in ("mode", "control", "reference"):
+        assert _line(st, 5.0, start).startswith(f"{start:9s} STALE 3.0 s   "), start
+    assert "error - m" in _line(st, 5.0, "reference")       # not old reference vs new estimate
+    # Fresh, but in a mode no failsafe judges the error in (landing, hold, ...): none shown
+    fold(st, _tracking(5.0, mode="landing"))
+    assert "STALE" not in _line(st, 5.0, "mode") and "error - m" in _line(st, 5.0, "reference")
+    fold(st, _tracking(5.0, mode="takeoff"))
+    assert "error 3.114 m" in _line(st, 5.0, "reference")   # |(1.3, -2.4, -1.5)|
+    assert "error - m" in _line(st, 5.6, "reference")          # both stale again
+
+
+def _crowded() -> MonitorState:
+    """The reviewer's screen: long status, W too small, far reference, a long event."""
+    st = flown()
+    m = control(2.0, 3)
+    m.update(status="tightened_empty", lap=2, model_error_ratio=[0.4, 1.9, 0.3],
+             setpoint_pos_ned_m=[10.5, -13.0, -10.0], setpoint_vel_ned_m_s=[0.0, 0.0, 0.0])
     fold(st, ("sample", "control", b(m), 2.0))
-    line = next(x for x in render(st, 2.0, width=120) if x.startswith("reference")).rstrip()
-    assert line == ("reference pos NED +1.300 -2.400 -1.500 m   vel +0.00 +2.00 +0.00 m/s   "
-                    "error 0.500 m")                 # the state is at (1.0, -2.0, -1.5)
+    fold(st, ("sample", "events", b(schema.event_message(
+        2.0, kind="process_noise_exceeded", severity="warning", message="model error 1.90 "
+        "times what W expects on east: raise it (repc-companion fit-process-noise 12.5)")), 2.0))
+    return st
+
+
+def test_no_value_is_cut_at_80_columns_or_less_the_key_ones_come_first():
+    st = _crowded()
+    whole = render(st, 2.1, width=400)
+    assert max(len(x.rstrip()) for x in whole) > 80           # it does not fit in 80
+    for width in (80, 60, 40):
+        lines = render(st, 2.1, width)
+        assert all(len(x) == width for x in lines)
+        # every word and number of the unbounded screen is there, whole (wrapped, not cut)
+        assert sorted(" ".join(lines).split()) == sorted(" ".join(whole).split()), width
+    lines = render(st, 2.1, 80)
+    assert "W TOO SMALL" in _line(st, 2.1, "mode", 80)        # first lines: the key values
+    assert "error 16.837 m" in _line(st, 2.1, "reference", 80)
+    assert _line(st, 2.1, "noise V", 80).startswith("noise V   from vo   ")
+    i = next(k for k, x in enumerate(lines) if x.startswith("mode"))
+    assert lines[i + 1].strip() == "model err/W 0.40 1.90 0.30"   # continued, label column
+
+
+def test_a_short_terminal_gets_a_screen_no_taller_keeping_the_newest_events():
+    st = _crowded()
+    for k in range(4):
+        fold(st, ("sample", "events", b(schema.event_message(
+            2.0 + k, kind="tick", message=f"newest {k}")), 2.0))
+    full = render(st, 2.1, 80)
+    assert len(full) > 24 and full[-1].strip().endswith("newest 3")
+    for width, height in ((80, 24), (60, 20), (40, 12)):
+        lines = render(st, 2.1, width, height)
+        assert len(lines) <= height and all(len(x) == width for x in lines), (width, height)
+    lines = render(st, 2.1, 80, 24)
+    assert len(lines) == 24 and lines[-1].strip().endswith("newest 3")
+    assert re.match(r"events \(last 6: [1-5] off screen\)$",
+                    next(x for x in lines if x.startswith("events")).rstrip())
+    assert render(st, 2.1, 80, 5)[1].startswith("daemon    ALIVE")   # the top is what stays
 
 
 def test_mode_line_shows_the_model_error_against_w_within_80_columns():
     st = flown(5)
-    line = next(x for x in render(st, 2.0) if x.startswith("mode")).rstrip()
-    assert line.endswith("lap 2   model err/W - - -")          # warming up: not sent
-    for ratio, tail in (([0.41, 0.62, 0.3], "model err/W 0.41 0.62 0.30"),
-                        ([1.9, 0.62, 0.3], "model err/W 1.90 0.62 0.30  W TOO SMALL")):
+    assert _line(st, 1.1, "mode", 80).endswith("lap 2   model err/W - - -")   # warming up
+    for ratio, want in (([0.41, 0.62, 0.3], "lap 2   model err/W 0.41 0.62 0.30"),
+                        ([1.9, 0.62, 0.3], "lap 2   W TOO SMALL   model err/W 1.90 0.62 0.30"),
+                        ([np.nan, 1.3, 0.3], "lap 2   W TOO SMALL   model err/W - 1.30 0.30")):
         m = control(2.0, 3)
         m["model_error_ratio"] = ratio
         fold(st, ("sample", "control", b(m), 2.0))
-        line = next(x for x in render(st, 2.0) if x.startswith("mode"))
-        assert len(line) == 80 and line.rstrip().endswith(tail)
+        assert _line(st, 2.0, "mode", 80).endswith(want)
+
+
+def _event(t, kind):
+    return schema.event_message(t, kind=kind, message=kind)
+
+
+def test_a_restarted_daemon_replaces_the_old_ones_clock_database_totals_and_events():
+    st = flown()                                   # the old daemon: clock at 2 s, db 12 rev 40
+    for k in range(6):
+        fold(st, ("sample", "events", b(_event(1.9 + 0.01 * k, f"old{k}")), 1.9))
+    assert st.hits_total == 90 and st.db["size"] == 12
+    fold(st, ("alive", False, 3.0))                                       # it stops
+    assert "LOST" in render(st, 3.1)[1] and st.db is not None   # the last picture is kept
+    fold(st, ("alive", True, 4.0))                                        # a new one
+    new = [_event(0.0, "startup"), _event(0.0, "log_rotated")]    # before it saw the autopilot
+    for e in new:
+        fold(st, ("sample", "events", b(e), 4.1))
+    fold(st, ("recent_events", b(schema.events_recent_message(new)), None, 4.2))
+    assert [e["kind"] for e in st.events] == ["startup", "log_rotated"]
+    assert st.daemon_t_s == 0.0 and st.db is None and st.snapshot is None
+    assert st.hits_total == st.misses_total == 0 and not st.cycles and st.control is None
+    text = "\n".join(render(st, 4.3))
+    assert "t 0.00 s" in text and "database  size - (no db message yet)" in text
+    assert "hits 0  misses 0" in text and "old" not in text
+    assert st.counts["state"] == 100 and st.malformed == 0       # the monitor's own counts
+    assert st.restarts == 1                  # the command asks its snapshot and events again
+
+
+def test_a_daemon_clock_that_goes_back_is_a_new_daemon_even_without_a_token_change():
+    st = flown()
+    fold(st, ("sample", "events", b(_event(0.0, "startup")), 3.0))      # its token never went
+    assert [e["kind"] for e in st.events] == ["startup"]
+    assert st.db is None and st.daemon_t_s == 0.0 and not st.cycles and st.restarts == 1
+    fold(st, ("sample", "state", b(state(120.0)), 3.1))           # then the autopilot's clock
+    fold(st, ("alive", True, 3.2))
+    assert st.restarts == 1 and st.daemon_t_s == 120.0
+
+
+def test_events_history_then_the_live_ones_it_lacks_in_arrival_order():
+    st = MonitorState(VID)
+    a, s0, s1, late = (_event(7.0, "armed"), _event(0.0, "startup"), _event(0.0, "log_rotated"),
+                       _event(9.0, "takeoff"))
+    fold(st, ("sample", "events", b(a), 1.0))              # live before the answer
+    fold(st, ("sample", "events", b(late), 1.1))           # published after it answered
+    fold(st, ("recent_events", b(schema.events_recent_message([s0, s1, a])), None, 1.2))
+    assert [e["kind"] for e in st.events] == ["startup", "log_rotated", "armed", "takeoff"]
+    assert st.restarts == 0
