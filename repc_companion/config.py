@@ -221,6 +221,11 @@ class LoopSection(_Section):
     # setpoint is out, so that the cycle never waits for them to hand back the interpreter.
     # 0: no window.
     quiet_guard_ms: float = Field(1.5, ge=0, le=20)
+    # Lockstep SITL only (the demo and evaluate set 1): a new controller's solve is merged
+    # exactly this many cycles after the cycle that asked for it, waited for if need be, so a
+    # seeded flight does not depend on the machine's load (service/worker.py). 0: merged as
+    # soon as it is solved, never waited for (a vehicle: the loop must not wait on a solver).
+    solve_latency_cycles: int = Field(0, ge=0, le=100)
 
 
 class _Root(_Section):

@@ -7,7 +7,9 @@ paced (each step waits for the next 10 ms deadline, as the 100 Hz loop does). Th
 (H, h, Gamma, gamma) are then replayed on a hot-started ``daqp.Model`` and a warm-started OSQP,
 tight and paced. Figures: p50/p99 of the database decision (all, hits; a miss costs the scan
 plus the intermediate controller), daqp, OSQP and the whole step (bounds + QP build +
-decision), hit rate after lap 2, and max |u_database - u_daqp| over hits. ``tube_kernel``
+decision), the hit rate from lap :data:`LATE_LAP` on (0-based; None, "-" in the table, when
+the run has fewer laps: ``--quick`` flies 2, ``ground_robot`` 1) and over the whole run, and
+max |u_database - u_daqp| over hits. ``tube_kernel``
 says which implementation of the box bounds ran ("c": the compiled kernel, or "numpy").
 ``--varying-v`` gives every step a new measurement noise V (the configured one scaled by
 1-1.2, as a real autopilot's reported covariance changes every sample; the SITL plant's stays
@@ -28,6 +30,9 @@ from repc_companion.control import kernels
 from repc_companion.control.qp import DaqpBackend, OsqpBackend
 from repc_companion.control.robust_epc import Estimate, RobustEPC
 
+#: The hit rate once the database has seen the track: from this (0-based) lap on.
+LATE_LAP = 2
+
 
 def add_arguments(p) -> None:
     p.add_argument("--case", action="append", choices=sorted(CASES),
@@ -37,7 +42,8 @@ def add_arguments(p) -> None:
     p.add_argument("--quick", action="store_true",
                    help="fewer laps and paced samples (a smoke run, not the reported figures)")
     p.add_argument("--no-paced", action="store_true", help="tight loop only")
-    p.add_argument("--capacity", type=int, default=None, help="database capacity override")
+    p.add_argument("--capacity", type=int, default=None,
+                   help="database capacity override (>= 1)")
     p.add_argument("--varying-v", action="store_true",
                    help="a new measurement noise V every step (as from a real autopilot)")
 
@@ -98,10 +104,19 @@ def replay(qps, backend, paced: bool):
     return times, sols
 
 
+def hit_rates(rows: list[dict]) -> dict:
+    """``hit_rate`` from lap :data:`LATE_LAP` on (None when no step reached it),
+    ``hit_rate_all`` over every step, ``laps`` flown."""
+    late = [r["hit"] for r in rows if r["lap"] >= LATE_LAP]
+    return {"hit_rate": round(sum(late) / len(late), 4) if late else None,
+            "hit_rate_all": round(sum(r["hit"] for r in rows) / len(rows), 4) if rows else None,
+            "laps": max((r["lap"] for r in rows), default=-1) + 1}
+
+
 def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None,
              varying_v: bool = False) -> list[dict]:
     case = CASES[name](**({"laps": 2} if quick and name != "ground_robot" else {}))
-    if capacity:
+    if capacity is not None:
         import dataclasses
         case.settings = dataclasses.replace(case.settings, capacity=capacity)
     out = []
@@ -120,12 +135,9 @@ def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None,
         sample = qps if not (paced and quick) else qps[:: max(1, len(qps) // 300)]
         daqp_us, _ = replay(sample, DaqpBackend(), paced)
         osqp_us, _ = replay(sample, OsqpBackend(eps=1e-5), paced)
-        late = [r for r in rows_p if r["lap"] >= 2] or rows_p
         out.append({
             "case": name, "capacity": case.settings.capacity, "db_size": len(ctrl_p.db),
-            "paced": paced, "steps": len(rows_p),
-            "hit_rate": round(sum(r["hit"] for r in late) / len(late), 4),
-            "hit_rate_all": round(sum(r["hit"] for r in rows_p) / len(rows_p), 4),
+            "paced": paced, "steps": len(rows_p), **hit_rates(rows_p),
             "epc_query_us": _pct([r["query_us"] for r in rows_p]),
             "epc_hit_us": _pct([r["query_us"] for r in rows_p if r["hit"]]),
             "epc_miss_us": _pct([r["query_us"] for r in rows_p if not r["hit"]]),
@@ -139,7 +151,15 @@ def run_case(name: str, seed: int, quick: bool, paced_too: bool, capacity=None,
     return out
 
 
+def _validate(args) -> None:
+    from repc_companion.cli import UserError
+
+    if args.capacity is not None and args.capacity < 1:
+        raise UserError(f"--capacity must be >= 1, got {args.capacity}")
+
+
 def run(args) -> int:
+    _validate(args)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     names = args.case or list(CASES)
     results = []
@@ -149,16 +169,21 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(results, indent=1))
         return 0
-    head = (f"{'case':18s} {'paced':5s} {'db':>4s} {'hit>2':>6s} {'query p50/p99':>15s} "
+    late = f"hit>={LATE_LAP}"
+    head = (f"{'case':18s} {'paced':5s} {'db':>4s} {late:>6s} {'hit all':>7s} "
+            f"{'query p50/p99':>15s} "
             f"{'hit p50/p99':>15s} {'daqp p50/p99':>15s} {'osqp p50/p99':>15s} "
             f"{'step p50/p99':>15s} {'max|du|':>8s}")
     print(head)
     for r in results:
         def f(d):
             return f"{d['p50']:.0f}/{d['p99']:.0f}" if d["p50"] is not None else "-"
-        print(f"{r['case']:18s} {r['paced']!s:5s} {r['db_size']:4d} {r['hit_rate']:6.3f} "
+        rate = "-" if r["hit_rate"] is None else f"{r['hit_rate']:.3f}"
+        print(f"{r['case']:18s} {r['paced']!s:5s} {r['db_size']:4d} {rate:>6s} "
+              f"{r['hit_rate_all']:7.3f} "
               f"{f(r['epc_query_us']):>15s} {f(r['epc_hit_us']):>15s} {f(r['daqp_us']):>15s} "
               f"{f(r['osqp_us']):>15s} {f(r['step_us']):>15s} {r['max_abs_diff']:8.1e}")
-    print("times in microseconds; hit>2: hit rate from lap 2 on (0-based laps 2..)")
+    print(f"times in microseconds; {late}: hit rate from lap {LATE_LAP} on (0-based; - when "
+          f"the run has fewer than {LATE_LAP + 1} laps); hit all: over the whole run")
     print(f"tube box bounds + covariance check: {kernels.describe()}")
     return 0

@@ -41,8 +41,10 @@ _Q = (0.9961946980917455, 0.0, 0.0, 0.08715574274765817)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--samples", type=int, default=300, help="paced samples per case")
-    parser.add_argument("--tight-samples", type=int, default=2000)
+    parser.add_argument("--samples", type=int, default=300,
+                        help="paced samples per case (>= 1)")
+    parser.add_argument("--tight-samples", type=int, default=2000,
+                        help="tight-loop samples per case (>= 1)")
     parser.add_argument("--style", choices=(*wl.ODOMETRY_STYLES, "both"), default="both")
     parser.add_argument("--no-socket", action="store_true", help="CPU cases only")
     parser.add_argument("--no-paced", action="store_true", help="tight loop only")
@@ -183,7 +185,16 @@ def _print(rows: list[dict]) -> None:
               f"{r['tight']['p50']:10.1f} {r['tight']['p99']:8.1f}")
 
 
+def _validate(args) -> None:
+    from repc_companion.cli import UserError
+
+    for flag, value in (("--samples", args.samples), ("--tight-samples", args.tight_samples)):
+        if value < 1:
+            raise UserError(f"{flag} must be >= 1, got {value}")
+
+
 def run(args) -> int:
+    _validate(args)
     styles = wl.ODOMETRY_STYLES if args.style == "both" else (args.style,)
     rows = []
     for style in styles:
@@ -203,7 +214,13 @@ def main(argv: list[str] | None = None) -> int:
                                      description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    from repc_companion.cli import UserError
+
+    try:
+        return run(parser.parse_args(argv))
+    except UserError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

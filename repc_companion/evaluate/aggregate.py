@@ -10,6 +10,8 @@ import numpy as np
 from scipy import stats
 
 CONFIDENCE = 0.95
+#: Controllers with a chance constraint (alpha): their per-row frequencies are judged.
+CHANCE_CONSTRAINED = ("robust-epc", "rmpc", "fixed-bound")
 
 
 def clopper_pearson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
@@ -34,13 +36,29 @@ def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float
     return (0.0 if k == 0 else max(0.0, c - h)), (1.0 if k == n else min(1.0, c + h))
 
 
+#: Record statuses other than "ok": never pooled, listed as missing.
+NOT_POOLED = ("failed", "incomplete")
+
+
 def group(records: list[dict]) -> dict[tuple[str, str], dict]:
-    """{(scenario, variant): {"ok": [records], "failed": [records]}}, in record order."""
-    out: dict = defaultdict(lambda: {"ok": [], "failed": []})
+    """{(scenario, variant): {"ok": [...], "failed": [...], "incomplete": [...]}}, in record
+    order (an unknown status counts as failed)."""
+    from repc_companion.evaluate.runner import record_status
+
+    out: dict = defaultdict(lambda: {"ok": [], "failed": [], "incomplete": []})
     for r in records:
-        out[(r["scenario"], r["variant"]["name"])]["ok" if r["status"] == "ok" else
-                                                   "failed"].append(r)
+        out[(r["scenario"], r["variant"]["name"])][record_status(r)].append(r)
     return dict(out)
+
+
+def missing(entry: dict) -> list[dict]:
+    """The group's flights left out of every pooled number: seed, status and why."""
+    from repc_companion.evaluate.runner import not_completed
+
+    return sorted(({"seed": r["seed"], "status": status,
+                    "why": r.get("error") or not_completed(r.get("summary") or {})}
+                   for status in NOT_POOLED for r in entry.get(status, [])),
+                  key=lambda m: m["seed"])
 
 
 def _mean(xs):
@@ -104,19 +122,25 @@ def alpha_of(rec: dict) -> float | None:
 
 
 def summarize(entry: dict) -> dict:
-    """The pooled numbers of one (scenario, variant) group."""
+    """The pooled numbers of one (scenario, variant) group: its "ok" flights only (the
+    others are counted, and listed in "missing")."""
+    from repc_companion.evaluate.runner import mission_completed
+
     recs, failed = entry["ok"], entry["failed"]
+    incomplete = entry.get("incomplete", [])
     s = [r["summary"] for r in recs]
+    anyone = (recs or failed or incomplete)[0]
+    head = {"runs": len(recs), "failed": len(failed), "incomplete": len(incomplete),
+            "seeds": [r["seed"] for r in recs], "failed_seeds": [r["seed"] for r in failed],
+            "incomplete_seeds": [r["seed"] for r in incomplete], "missing": missing(entry),
+            "controller": anyone["variant"].get("controller")}
     if not recs:
-        return {"runs": 0, "failed": len(failed), "seeds": [], "failed_seeds":
-                [r["seed"] for r in failed]}
-    alpha = alpha_of(recs[0]) if recs[0]["variant"]["controller"] in (
-        "robust-epc", "rmpc", "fixed-bound") else None
+        return head
+    alpha = alpha_of(recs[0]) if head["controller"] in CHANCE_CONSTRAINED else None
     n_laps = max(len(r["details"]["laps"]) for r in recs)
     return {
-        "runs": len(recs), "failed": len(failed), "seeds": [r["seed"] for r in recs],
-        "failed_seeds": [r["seed"] for r in failed],
-        "completed": sum(x["final_state"] == "done" for x in s),
+        **head,
+        "completed": sum(mission_completed(x) for x in s),
         "violating_steps": [x["violating_steps"] for x in s],
         "violations": [x["violations"] for x in s],
         "max_violation": [x["max_violation"] for x in s],

@@ -1,11 +1,17 @@
 """The issue's acceptance points and the paper's claims R1-R6, checked against the pooled
 records. Each check returns {"id", "title", "paper", "measured", "outcome", "criterion"};
 outcome is "reproduces", "does not reproduce" or "not run". The criteria are fixed here,
-before the numbers (never tuned to make a claim pass)."""
+before the numbers (never tuned to make a claim pass).
+
+Only "ok" flights (the mission flown to its end) are pooled. The failed and incomplete flights
+of the groups a claim rests on are named in its "measured" text (and its "missing" list): a
+verdict from fewer flights than planned says so."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from repc_companion.evaluate.aggregate import CHANCE_CONSTRAINED
 
 YES, NO, NOT_RUN = "reproduces", "does not reproduce", "not run"
 #: The issue's bounds: Robust EPC's largest true violation, and "5x fewer violating steps".
@@ -34,22 +40,37 @@ def _g(groups, scenario, variant):
     return g if g and g["runs"] else None
 
 
-def _claim(id_, title, paper, measured, ok, criterion):
+def _claim(id_, title, paper, measured, ok, criterion, missing=()):
+    """``missing``: the flights left out (failed, incomplete), appended to ``measured``."""
     outcome = NOT_RUN if ok is None else (YES if ok else NO)
+    if missing:
+        measured += f"; not pooled (failed or incomplete): {', '.join(missing)}"
     return {"id": id_, "title": title, "paper": paper, "measured": measured,
-            "outcome": outcome, "criterion": criterion}
+            "outcome": outcome, "criterion": criterion, "missing": list(missing)}
+
+
+def _missing(groups, scenario, variants) -> list[str]:
+    """The failed and incomplete flights of these groups ("robust-epc seed 1 incomplete")."""
+    return [f"{v} seed {m['seed']} {m['status']}" for v in variants
+            for m in (groups.get((scenario, v)) or {}).get("missing", [])]
+
+
+def _fmt(x, spec=".3f", scale=1.0) -> str:
+    """A number, or "n/a" when there is none (a flight without laps, hits, ...)."""
+    return "n/a" if x is None else format(x * scale, spec)
 
 
 def ordering(groups, scenario="linear_noise", min_seeds=10) -> dict:
     """Robust EPC max violation <= 0.1 m/s; violating steps >= 5x fewer than EPC's and R-MPC's
     (pooled over seeds, both baselines must violate)."""
     r, e, m = (_g(groups, scenario, v) for v in ("robust-epc", "epc", "rmpc"))
+    lost = _missing(groups, scenario, ("robust-epc", "epc", "rmpc"))
     crit = (f"Robust EPC max true violation <= {MAX_VIOLATION_M_S} m/s and {FEWER_FACTOR} x "
             "its violating steps (all seeds) <= EPC's and <= R-MPC's, both > 0; "
             f">= {min_seeds} seeds each")
     if not (r and e and m):
         return _claim("A1", f"{scenario}: Robust EPC vs EPC vs R-MPC (N = 10)", "Fig. 12",
-                      "missing flights", None, crit)
+                      "missing flights", None, crit, lost)
     rs, es, ms = (sum(x["violating_steps"]) for x in (r, e, m))
     rmax = max(r["max_violation"])
     n = min(r["runs"], e["runs"], m["runs"])
@@ -62,7 +83,7 @@ def ordering(groups, scenario="linear_noise", min_seeds=10) -> dict:
                 f" / {sum(v > 0 for v in m['violations'])} of {n}")
     return _claim("A1", f"{scenario}: Robust EPC vs EPC vs R-MPC (N = 10)",
                   "only Robust EPC satisfies the velocity constraints over 5 trials (Fig. 12)",
-                  measured, ok and n >= min_seeds, crit) | {
+                  measured, ok and n >= min_seeds, crit, lost) | {
         "seeds": n, "enough_seeds": n >= min_seeds, "robust_steps": rs, "epc_steps": es,
         "rmpc_steps": ms, "robust_max_violation": rmax}
 
@@ -78,8 +99,9 @@ def _tube_samples(rec: dict) -> dict | None:
     """The logged tube of one flight joined with the truth at its samples: per tube sample the
     largest velocity bound over the horizon (T,) and the stage-1 bound (T, 3) in m/s, the true
     position (T, 3) and velocity (T, 3); None without a tube. Only samples inside the truth."""
-    tube, ser = rec["series"]["tube"], rec["series"]
-    if not tube.get("t_s"):
+    ser = rec.get("series") or {}
+    tube = ser.get("tube") or {}
+    if not tube.get("t_s") or not ser.get("t_s"):
         return None
     tt = np.asarray(ser["t_s"], dtype=float)
     tq = np.asarray(tube["t_s"], dtype=float)
@@ -116,12 +138,15 @@ def fixed_bound(groups, scenario="vertical_circle_noise_low", records=()) -> dic
             "largest bound Robust EPC applied) does not track or is infeasible (a step with "
             "an empty tightened set)")
     r = _g(groups, scenario, "robust-epc")
-    fixed = sorted(((k[1], g) for k, g in groups.items()
-                    if k[0] == scenario and k[1].startswith("fixed-bound-x") and g["runs"]),
-                   key=lambda kv: -float(kv[0].rsplit("x", 1)[1]))
+    names = sorted((k[1] for k in groups if k[0] == scenario
+                    and k[1].startswith("fixed-bound-x")),
+                   key=lambda name: -float(name.rsplit("x", 1)[1]))
+    fixed = [(name, groups[(scenario, name)]) for name in names
+             if groups[(scenario, name)]["runs"]]
+    lost = _missing(groups, scenario, ("robust-epc", *names))
     if not r or not fixed:
         return _claim("A2", f"{scenario}: belief propagation vs fixed bounds", "Fig. 14",
-                      "missing flights", None, crit)
+                      "missing flights", None, crit, lost)
     ry = _mean_axis(r["tracking_abs_mean_m"], 1)
     parts = [f"Robust EPC mean/max |y| error {ry:.3f} / "
              f"{_max_axis(r['tracking_abs_max_m'], 1):.3f} m"]
@@ -150,7 +175,7 @@ def fixed_bound(groups, scenario="vertical_circle_noise_low", records=()) -> dic
     return _claim("A2", f"{scenario}: belief propagation vs fixed bounds",
                   "true upper bound (0.53 m/s) fails to track; Robust EPC mean/max y error "
                   "0.22 / 0.41 m vs 0.24 / 0.51 m for the fixed 0.40 m/s bound (Fig. 14)",
-                  "; ".join(parts), bool(top_fails and beats), crit) | {
+                  "; ".join(parts), bool(top_fails and beats), crit, lost) | {
         "best_tracking_fixed": best[0] if best else None, "top_fails": top_fails,
         "bound_by_region": reg}
 
@@ -174,7 +199,7 @@ def _last_lap(g: dict, axis: int) -> list[tuple[float, float]]:
     """(mean, std) of the signed cross-track error on ``axis`` in each flight's last lap."""
     out = []
     for means, stds in zip(g["cross_track_mean_by_flight"], g["cross_track_std_by_flight"]):
-        if means and means[-1][axis] is not None and stds[-1][axis] is not None:
+        if means and stds and means[-1][axis] is not None and stds[-1][axis] is not None:
             out.append((means[-1][axis], stds[-1][axis]))
     return out
 
@@ -189,13 +214,16 @@ def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
     none = _g(groups, scenario, "epc-none")
     offset_m = (float(np.mean([abs(mu) for mu, _ in _last_lap(none, axis)]))
               if none and _last_lap(none, axis) else None)
-    for v in ("epc-none", "epc-observer", "epc-lwpr", "epc-issgpr", "reactive"):
+    variants = ("epc-none", "epc-observer", "epc-lwpr", "epc-issgpr", "reactive")
+    for v in variants:
         g = _g(groups, scenario, v)
         if not g:
             continue
         m, s = g["cross_track_mean_per_lap"][axis], g["cross_track_std_per_lap"][axis]
-        parts.append(f"{v}: mean per lap " + ", ".join(f"{x * 100:+.1f}" for x in m)
-                     + " cm (std last lap " + f"{s[-1] * 100:.1f} cm)")
+        parts.append(f"{v}: mean per lap " + (", ".join(_fmt(x, "+.1f", 100) for x in m)
+                                              + " cm (std last lap "
+                                              + f"{_fmt(s[-1], '.1f', 100)} cm)"
+                                              if m else "none (no laps)"))
         if v in ("epc-lwpr", "epc-issgpr"):
             last = _last_lap(g, axis)
             oks.append(bool(last) and all(near_zero_mean(mu, sd) for mu, sd in last)
@@ -206,33 +234,39 @@ def zero_mean(groups, scenario="crosswind_linear", axis=0) -> dict:
         parts.append(f"unadapted last-lap |mean| {offset_m * 100:.1f} cm")
     return _claim("A3", f"{scenario}: cross-track error per adaptation strategy",
                   "all three low; LWPR and ISSGPR zero-mean as they accumulate experience "
-                  "(Fig. 8)", "; ".join(parts) or "missing flights", ok, crit)
+                  "(Fig. 8)", "; ".join(parts) or "missing flights", ok, crit,
+                  _missing(groups, scenario, variants))
 
 
 def fan(groups, scenario="fan_wind_circle") -> dict:
     crit = ("Robust EPC (ISSGPR): lap-3 cross-track RMS < lap 1 (mean over seeds); every flight "
             f"<= 1 violation event, max <= {MAX_VIOLATION_M_S} m/s")
     g = _g(groups, scenario, "robust-epc")
+    lost = _missing(groups, scenario, ("robust-epc", "robust-epc-lwpr", "robust-epc-none"))
     if not g:
         return _claim("A4", f"{scenario}: tracking over laps, violations", "Table 2, Fig. 19",
-                      "missing flights", None, crit)
+                      "missing flights", None, crit, lost)
     xr = g["cross_track_rms_per_lap"]
     means = g["cross_track_mean_per_lap"]
     stds = g["cross_track_std_per_lap"]
-    laps = "; ".join(f"lap {k + 1}: RMS {xr[k]:.3f} m, mean/std x {means[0][k]:+.3f}/"
-                     f"{stds[0][k]:.3f}, y {means[1][k]:+.3f}/{stds[1][k]:.3f}, z "
-                     f"{means[2][k]:+.3f}/{stds[2][k]:.3f}" for k in range(len(xr)))
+
+    def lap(k):
+        axes = ", ".join(f"{a} {_fmt(means[i][k], '+.3f')}/{_fmt(stds[i][k])}"
+                         for i, a in enumerate("xyz"))
+        return f"lap {k + 1}: RMS {_fmt(xr[k])} m, mean/std {axes}"
+
+    laps = "; ".join(lap(k) for k in range(len(xr))) or "no laps"
     ok_v = max(g["violations"]) <= 1 and max(g["max_violation"]) <= MAX_VIOLATION_M_S
-    ok = len(xr) >= 3 and xr[2] < xr[0] and ok_v
+    ok = (len(xr) >= 3 and None not in (xr[0], xr[2]) and xr[2] < xr[0]) and ok_v
     others = [f"{v} cross-track RMS per lap " + " / ".join(
-        f"{x:.3f}" for x in o["cross_track_rms_per_lap"]) + f" m ({o['runs']} seeds)"
+        _fmt(x) for x in o["cross_track_rms_per_lap"]) + f" m ({o['runs']} seeds)"
         for v in ("robust-epc-lwpr", "robust-epc-none") if (o := _g(groups, scenario, v))]
     return _claim("A4", f"{scenario}: tracking over laps, violations",
                   "cross-track error improves by lap 3 on all axes (Table 2: x mean/std 0.029/"
                   "0.089 -> 0.011/0.079 m); one violation of 0.09 m/s (Fig. 19)",
                   f"{g['runs']} seeds; {laps}; violation events per flight {g['violations']}, "
                   f"max {max(g['max_violation']):.3f} m/s"
-                  + "".join(f"; {x}" for x in others), ok, crit)
+                  + "".join(f"; {x}" for x in others), ok, crit, lost)
 
 
 def bound_vs_speed_altitude(records, scenario="hexarotor_vo") -> dict:
@@ -268,10 +302,11 @@ def hexarotor(groups, records, scenario="hexarotor_vo") -> dict:
             f"> 0; Robust EPC max violation <= {MAX_VIOLATION_M_S} m/s and {FEWER_FACTOR} x its "
             "violating steps <= EPC's (> 0)")
     r, e = _g(groups, scenario, "robust-epc"), _g(groups, scenario, "epc")
+    lost = _missing(groups, scenario, ("robust-epc", "epc"))
     fit = bound_vs_speed_altitude(records, scenario)
     if not (r and e) or fit["n"] < 10:
         return _claim("A5", f"{scenario}: VO-dependent bounds", "Figs. 28-30",
-                      "missing flights", None, crit)
+                      "missing flights", None, crit, lost)
     rs, es = sum(r["violating_steps"]), sum(e["violating_steps"])
     ok = (fit["slope_per_speed_s"] > 0 and fit["slope_per_altitude_1_s"] > 0
           and max(r["max_violation"]) <= MAX_VIOLATION_M_S and es > 0
@@ -285,7 +320,7 @@ def hexarotor(groups, records, scenario="hexarotor_vo") -> dict:
                   f"of altitude (Spearman {fit['spearman_altitude']:+.2f}); violating steps "
                   f"Robust EPC {rs}, EPC {es} ({r['runs']} / {e['runs']} seeds); max violation "
                   f"{max(r['max_violation']):.3f} / {max(e['max_violation']):.3f} m/s",
-                  ok, crit) | {"fit": fit}
+                  ok, crit, lost) | {"fit": fit}
 
 
 def frequency(groups) -> dict:
@@ -293,9 +328,11 @@ def frequency(groups) -> dict:
             "interval of the per-step true violation frequency has its lower end <= alpha")
     rows = [(k, row) for k, g in sorted(groups.items()) if g["runs"] for row in g["rows"]
             if row["alpha"] is not None]
+    lost = [f"{sc}/{x}" for (sc, v), g in sorted(groups.items())
+            if g.get("controller") in CHANCE_CONSTRAINED for x in _missing(groups, sc, (v,))]
     if not rows:
         return _claim("A6", "per-constraint violation frequency vs alpha", "alpha = 0.001",
-                      "no chance-constrained flights", None, crit)
+                      "no chance-constrained flights", None, crit, lost)
     bad = [f"{k[0]}/{k[1]} {row['row']}" for k, row in rows if not row["consistent"]]
     robust = [(k, row) for k, row in rows if k[1] == "robust-epc"]
     bad_robust = [f"{k[0]} {row['row']}" for k, row in robust if not row["consistent"]]
@@ -304,7 +341,7 @@ def frequency(groups) -> dict:
                   f"Robust EPC: {len(robust)} rows, above alpha with 95% confidence: "
                   + (", ".join(bad_robust) or "none") + "; every chance-constrained variant: "
                   + (", ".join(bad) or "none"), not bad_robust if robust else None,
-                  crit + " (decided on Robust EPC's rows; the others are reported)")
+                  crit + " (decided on Robust EPC's rows; the others are reported)", lost)
 
 
 def all_claims(groups, records, min_seeds: int = 10) -> list[dict]:
@@ -328,6 +365,10 @@ def _r2(ln, epc):
         return "missing flights", None
     q, c = ln["query_us"]["hit"], ln["cycle_us"]["all"]
     qe = epc["query_us"]["hit"] if epc else {}
+    if not q.get("n") or not c.get("n"):
+        return "; ".join(text for n, text in (
+            (q.get("n"), "linear_noise query (hits): n/a (no database hit)"),
+            (c.get("n"), "whole cycle: n/a (no cycle timed)")) if not n), None
     meas = (f"linear_noise query (hits) mean {q['mean']:.0f} ± {q['std']:.0f} us, p99 "
             f"{q['p99']:.0f} us" + (f" (EPC {qe['mean']:.0f} ± {qe['std']:.0f} us)"
                                      if qe.get("n") else "")
@@ -344,7 +385,7 @@ def _r3(ln, epc):
             f"used, db {np.mean(ln['db_size']):.0f} entries (EPC "
             + (f"{np.mean(epc['db_size']):.0f}" if epc else "-") + f"), hit rate "
             f"{hit_rate:.3f}, intermediate steps per lap "
-            + ", ".join(f"{x:.1f}" for x in ln["intermediate_per_lap"]))
+            + (", ".join(_fmt(x, ".1f") for x in ln["intermediate_per_lap"]) or "none (no laps)"))
     ok = (hit_rate >= 0.95 and np.mean(ln["controllers_used"]) >= 2
           and (epc is None or np.mean(ln["db_size"]) > np.mean(epc["db_size"])))
     return meas, bool(ok)
@@ -354,17 +395,25 @@ def paper_claims(groups, acceptance: list[dict]) -> list[dict]:
     """R1-R6 of the paper, each from the flights that bear on it."""
     acc = {c["id"]: c for c in acceptance}
     robust = {k[0]: g for k, g in groups.items() if k[1] == "robust-epc" and g["runs"]}
+    tried = {k[0]: g for k, g in groups.items() if k[1] == "robust-epc"}
     out = []
-    done = sum(g["completed"] for g in robust.values())
-    runs = sum(g["runs"] for g in robust.values())
+    # every Robust EPC flight counts: a failed or incomplete one is one that did not complete
+    done = sum(g.get("completed", 0) for g in tried.values())
+    flights = sum(g["runs"] + g.get("failed", 0) + g.get("incomplete", 0)
+                  for g in tried.values())
+    rms = [(sc, [x for x in g["tracking_rms_m"] if x is not None]) for sc, g in robust.items()]
     out.append(_claim("R1", "stable control", "every trajectory tracked (Figs. 10, 14, 18, 26)",
-                      f"{done} of {runs} Robust EPC flights completed; tracking RMS "
-                      + ", ".join(f"{sc} {np.mean(g['tracking_rms_m']):.2f} m"
-                                  for sc, g in robust.items()),
-                      None if not runs else done == runs,
-                      "every Robust EPC flight completes its mission (daemon ends 'done')"))
+                      f"{done} of {flights} Robust EPC flights completed; tracking RMS "
+                      + (", ".join(f"{sc} {_fmt(np.mean(x) if x else None, '.2f')} m"
+                                   for sc, x in rms) or "n/a"),
+                      None if not flights else done == flights,
+                      "every Robust EPC flight completes its mission (daemon ends 'done', stop "
+                      "reason mission_complete); failed and incomplete flights count as not "
+                      "completed", [f"{sc}/{x}" for sc in tried
+                                    for x in _missing(groups, sc, ("robust-epc",))]))
     ln = robust.get("linear_noise")
     epc = _g(groups, "linear_noise", "epc")
+    ln_lost = _missing(groups, "linear_noise", ("robust-epc", "epc"))
     rows = [
         ("R2", "real-time computation", "query 1.089 ± 1.463 ms on the ODROID (Table 1); EPC "
          "0.13 vs Robust EPC 0.18 ms (ground robot sim)", _r2(ln, epc),
@@ -374,7 +423,7 @@ def paper_claims(groups, acceptance: list[dict]) -> list[dict]:
          "unused past lap 3 (Fig. 11); Robust EPC 17 entries vs EPC 4 (Fig. 4)", _r3(ln, epc),
          "hit rate >= 0.95, >= 2 controllers reused, Robust EPC's database larger than EPC's"),
     ]
-    out += [_claim(i, t, p, meas, ok, c) for i, t, p, (meas, ok), c in rows]
+    out += [_claim(i, t, p, meas, ok, c, ln_lost) for i, t, p, (meas, ok), c in rows]
     for id_, title, paper, parts in (
             ("R4", "robust constraint satisfaction (time-varying uncertainty)",
              "Figs. 12, 29-30", ("A1", "A5", "A6")),
@@ -398,5 +447,7 @@ def paper_claims(groups, acceptance: list[dict]) -> list[dict]:
                       "(Fig. 19)", "; ".join(parts) or "missing flights",
                       all(oks) if oks else None,
                       f"Robust EPC: <= 1 violation event per flight, max <= "
-                      f"{MAX_VIOLATION_M_S} m/s, in both scenarios"))
+                      f"{MAX_VIOLATION_M_S} m/s, in both scenarios",
+                      [f"{sc}/{x}" for sc in ("aggressive_linear", "fan_wind_circle")
+                       for x in _missing(groups, sc, ("robust-epc",))]))
     return out

@@ -1,5 +1,7 @@
 """`repc-companion evaluate`: fly the campaign (or ``--quick``), write DIR/RESULTS.md and
-figures. Resumable: flights with a finished record under DIR/runs are not flown again."""
+figures. Resumable: flights with a finished record under DIR/runs are not flown again (see
+runner.py for what "finished" takes). Ctrl-C stops every flight and exits 130, with the
+invocation's time and finished flights kept (DIR/invocations.json)."""
 
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ def add_arguments(p) -> None:
     p.add_argument("--seeds", default=None,
                    help="seeds per comparison (default 10; --quick: 2); scenarios other than "
                         "linear_noise cap theirs (see RESULTS.md)")
-    p.add_argument("--jobs", default="2", help="flights in parallel (default 2)")
+    p.add_argument("--jobs", default="2",
+                   help="flights in parallel (default 2; at most one per usable core)")
     p.add_argument("--quick", action="store_true",
                    help="linear_noise only, Robust EPC vs EPC vs R-MPC; exit 1 unless the "
                         "acceptance ordering holds")
@@ -28,6 +31,10 @@ def add_arguments(p) -> None:
                    help="a daemon setting for every flight, after the variant's own (e.g. "
                         "--set controller.process_noise_accel_m_s2=1.0); a campaign directory "
                         "keeps the settings it was started with")
+    p.add_argument("--code-changed", choices=("refuse", "refly", "reuse"), default="refuse",
+                   help="when DIR holds finished flights flown with other code (the daemon's, "
+                        "the demo's or the plant's sources): stop and say so (default), fly "
+                        "them again, or keep them (RESULTS.md then names each version)")
 
 
 CAMPAIGN_FILE = "campaign.json"
@@ -64,28 +71,119 @@ def _same_campaign(out: Path, sets: list[str]) -> None:
     except (OSError, ValueError, AttributeError) as exc:
         raise UserError(f"{path}: unreadable ({exc}); remove it or use another --out") from None
     if before is None:
-        path.write_text(json.dumps({"sets": sets}, indent=1))
+        from repc_companion.evaluate.files import write_json
+
+        write_json(path, {"sets": sets}, indent=1)
     elif before != sets:
         raise UserError(f"--out {out} holds flights flown with --set {before or 'nothing'}, "
                         f"not {sets or 'nothing'}: use another --out")
 
 
-def _positive_int(option: str, value, cap: int):
+def _positive_int(option: str, value, cap: int | None):
     from repc_companion.cli import UserError
 
     try:
         v = int(value)
     except (TypeError, ValueError):
         v = None
-    if v is None or not 1 <= v <= cap:
-        raise UserError(f"{option}: expected an integer from 1 to {cap}, got {value!r}")
+    if v is None or v < 1 or (cap is not None and v > cap):
+        raise UserError(f"{option}: expected " + (f"an integer from 1 to {cap}" if cap
+                                                  else "a positive integer") + f", got {value!r}")
     return v
 
 
-def run(args) -> int:
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _jobs(value) -> int:
+    """--jobs, at most one flight per usable core (a note on stderr when it is cut)."""
+    jobs = _positive_int("--jobs", value, None)
+    cores = usable_cores()
+    if jobs > cores:
+        print(f"repc-companion evaluate: --jobs {jobs} is more than the {cores} core(s) this "
+              f"process may use: flying {cores} at a time (more change the flights' outcomes)",
+              file=sys.stderr)
+        return cores
+    return jobs
+
+
+def _describe(code: dict | None) -> str:
+    if not code or not code.get("source"):
+        return "code not recorded (flown before records kept it)"
+    return f"source {code['source']}" + (f", git {code['git']}" if code.get("git") else "")
+
+
+def _refly_other_code(specs, out: Path, code: dict, choice: str) -> bool:
+    """--code-changed: whether finished flights flown with other code are flown again
+    (refly) or kept (reuse); refuse (the default) stops here, naming both options, when
+    there are any."""
+    from repc_companion.cli import UserError
+    from repc_companion.evaluate.runner import read_record, record_source, record_status
+
+    if choice != "refuse":
+        return choice == "refly"
+    other = {}
+    for s in specs:
+        rec = read_record(s.record_path(out))
+        if rec and record_status(rec) == "ok" and record_source(rec) != code["source"]:
+            other.setdefault(_describe(rec.get("code")), []).append(s.key)
+    if other:
+        n = sum(len(v) for v in other.values())
+        raise UserError(f"--out {out} holds {n} finished flight(s) flown with other code "
+                        f"({'; '.join(other)}) than this ({_describe(code)}): "
+                        "--code-changed refly flies them again, --code-changed reuse keeps "
+                        "them")
+    return True
+
+
+def _read_history(path: Path) -> list[dict]:
+    """The invocations so far (DIR/invocations.json). An unreadable file (torn, edited) is
+    moved aside with a note: it only feeds the campaign time, no flight is lost."""
     from repc_companion.cli import UserError
 
-    jobs = _positive_int("--jobs", args.jobs, 64)
+    try:
+        history = json.loads(path.read_text())
+        if isinstance(history, list) and all(isinstance(h, dict) for h in history):
+            return history
+        why = "not a list of invocations"
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError) as exc:
+        why = str(exc)
+    aside = path.with_name(f"{path.name}.unreadable-{time.strftime('%Y%m%d-%H%M%S')}")
+    try:
+        os.replace(path, aside)
+    except OSError as exc:
+        raise UserError(f"{path}: unreadable ({why}) and cannot be moved aside "
+                        f"({exc.strerror or exc}): remove it") from None
+    print(f"repc-companion evaluate: {path} was unreadable ({why}): moved to {aside.name}; "
+          "the campaign time in RESULTS.md counts the invocations from this one on",
+          file=sys.stderr)
+    return []
+
+
+def run(args) -> int:
+    stats: dict = {}
+    try:
+        return _run(args, stats)
+    except KeyboardInterrupt:
+        stopped = stats.get("stopped", 0)
+        print(f"repc-companion evaluate: interrupted: {stats.get('flown', 0)} flight(s) "
+              "finished this time are kept"
+              + (f", {stopped} stopped unfinished" if stopped else "")
+              + "; the same command resumes the campaign", file=sys.stderr)
+        return 130
+
+
+def _run(args, stats: dict) -> int:
+    from repc_companion.cli import UserError
+
+    jobs = _jobs(args.jobs)
     campaign = plan.QUICK if args.quick else plan.CAMPAIGN
     seeds = _positive_int("--seeds", args.seeds, 1000) if args.seeds is not None else (
         plan.QUICK_SEEDS if args.quick else 10)
@@ -107,21 +205,32 @@ def run(args) -> int:
 
         require_matplotlib()
     specs = plan.build(seeds, args.scenarios, campaign, tuple(args.set))
-    load0 = os.getloadavg()
-    t0 = time.monotonic()
-    from repc_companion.evaluate.runner import load_records, run_plan
+    from repc_companion.evaluate.files import write_json
+    from repc_companion.evaluate.provenance import code_identity
+    from repc_companion.evaluate.runner import Job, failed_record, load_records, run_plan
 
-    res = run_plan(specs, out, jobs)
-    res.update(jobs=jobs, seeds=seeds, quick=args.quick, planned=len(specs), sets=args.set,
-               load_avg_start=[round(x, 2) for x in load0],
-               load_avg_end=[round(x, 2) for x in os.getloadavg()],
-               started_unix_s=round(time.time() - (time.monotonic() - t0), 1))
+    code = code_identity()
+    refly = _refly_other_code(specs, out, code, args.code_changed)
     log = out / "invocations.json"
-    history = json.loads(log.read_text()) if log.exists() else []
-    history.append(res)
-    log.write_text(json.dumps(history, indent=1))
-    keys = {s.key for s in specs}
-    records = [r for r in load_records(out) if r["key"] in keys]
+    history = _read_history(log)
+    entry = {"jobs": jobs, "seeds": seeds, "quick": args.quick, "planned": len(specs),
+             "sets": args.set, "code": code, "load_avg_start": _load(),
+             "started_unix_s": round(time.time(), 1)}
+    finished = False
+    try:
+        run_plan(specs, out, jobs, code=code, refly_other_code=refly, stats=stats)
+        finished = True
+    finally:            # an interrupted invocation's time and flights count too
+        entry.update({k: stats.get(k, 0) for k in ("flown", "failed", "incomplete")},
+                     wall_s=stats.get("wall_s", 0.0), load_avg_end=_load(),
+                     interrupted=not finished)
+        history.append(entry)
+        write_json(log, history, indent=1)
+    found = {r["key"]: r for r in load_records(out)}
+    # a planned flight without a record (none should be left) is reported, not skipped
+    records = sorted((found.get(s.key) or failed_record(Job.of(s, out), "no record")
+                      for s in specs),
+                     key=lambda r: (r["scenario"], r["variant"]["name"], r["seed"]))
     from repc_companion.evaluate.aggregate import summarize_all
     from repc_companion.evaluate.claims import all_claims, paper_claims
     from repc_companion.evaluate.results_md import write_results
@@ -135,16 +244,16 @@ def run(args) -> int:
         figures = write_figures(records, groups, out)
     paper = paper_claims(groups, claims)
     write_results(out / "RESULTS.md", groups, claims, history, figures, quick=args.quick,
-                  specs=specs, paper=paper)
-    failed = [r["key"] for r in records if r["status"] != "ok"]
-    print(f"repc-companion evaluate: {len(records) - len(failed)} of {len(specs)} flights "
-          f"finished ({res['flown']} flown now in {res['wall_s']:.0f} s, jobs {jobs}); "
+                  specs=specs, paper=paper, code=_code_note(records))
+    lost = [f"{r['key']} ({r['status']})" for r in records if r["status"] != "ok"]
+    print(f"repc-companion evaluate: {len(records) - len(lost)} of {len(specs)} flights "
+          f"finished ({entry['flown']} flown now in {entry['wall_s']:.0f} s, jobs {jobs}); "
           f"{out / 'RESULTS.md'}")
     for c in [*paper, *claims]:
         print(f"  {c['id']} {c['title']}: {c['outcome']}")
-    if failed:
-        print(f"  failed (retried by the next invocation): {', '.join(failed)}",
-              file=sys.stderr)
+    if lost:
+        print(f"  not finished, left out of the results (flown again by the next invocation): "
+              f"{', '.join(lost)}", file=sys.stderr)
     if args.quick:
         c = claims[0]
         if c["outcome"] != "reproduces":
@@ -152,4 +261,19 @@ def run(args) -> int:
                   f"{c['measured']} (criterion: {c['criterion']})", file=sys.stderr)
             return 1
         print(f"  quick acceptance ordering holds: {c['measured']}")
-    return 1 if failed else 0
+    return 1 if lost else 0
+
+
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def _code_note(records: list[dict]) -> str:
+    """RESULTS.md's line on the code the pooled flights were flown with."""
+    from collections import Counter
+
+    codes = Counter(_describe(r.get("code")) for r in records if r["status"] == "ok")
+    if len(codes) <= 1:
+        return f"Flights flown with {next(iter(codes))}." if codes else ""
+    return (f"Flights flown with {len(codes)} versions of the code (--code-changed reuse): "
+            + "; ".join(f"{n} with {c}" for c, n in codes.most_common()) + ".")

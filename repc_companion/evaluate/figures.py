@@ -31,8 +31,10 @@ def _plt():
 
 
 def _find(records, scenario, variant, limit=None):
+    """The "ok" flights of a group that have samples to draw (not one without control)."""
     out = [r for r in records if r["scenario"] == scenario and r["variant"]["name"] == variant
-           and r["status"] == "ok"]
+           and r["status"] == "ok" and (r.get("series") or {}).get("t_s")
+           and r["series"].get("control_t_s")]
     return out[:limit] if limit else out
 
 

@@ -81,7 +81,8 @@ class CompanionApp:
         self.store = DatabaseStore(settings.database_path, problem_signature(settings.controller),
                                    per.save_period_s, per.save_after_change_s)
         self.summary_path = summary_path
-        self.worker = SolveWorker(self.ctrl.make_solver())
+        self.worker = SolveWorker(self.ctrl.make_solver(),
+                                  latency_cycles=settings.loop.solve_latency_cycles)
         self.notifier = Notifier()
         self.gc = GcPacer()               # garbage collection after the send, not in a cycle
         # the telemetry and flight-log threads keep off the interpreter near the next sample
@@ -305,7 +306,8 @@ class CompanionApp:
                         sev if sev in schema.SEVERITIES else "error",
                         {"from": ev.from_state.value if ev.from_state else None,
                          "to": ev.to_state.value if ev.to_state else None})
-        # New controllers: hand misses to the worker, merge finished solves (never wait).
+        # New controllers: hand misses to the worker, merge finished solves (never wait; in
+        # lockstep SITL with loop.solve_latency_cycles, the ones due now).
         for req in self.ctrl.take_requests():
             self.worker.submit(req)
         for res in self.worker.results():
@@ -701,8 +703,10 @@ class CompanionApp:
                                           self.cycle.model_error.max_ratio.tolist()],
                 "state": self.cycle.state.value, "stop_reason": self.cycle.sup.stop_reason,
                 "param_check": self.cycle.sup.param_check.value,
-                "commands_sent": dict(self._cmds_sent), "worker": {"solved": self.worker.solved,
-                                                            "dropped": self.worker.dropped},
+                "commands_sent": dict(self._cmds_sent),
+                "worker": {"solved": self.worker.solved, "dropped": self.worker.dropped,
+                           "failed": self.worker.failed, "waits": self.worker.waits,
+                           "timeouts": self.worker.timeouts},
                 "link": self.conn.counters.as_dict() if self.conn is not None else {},
                 "telemetry": self.pub.status() if self.pub is not None else {},
                 "flight_log": self.flog.status() if self.flog is not None else None,

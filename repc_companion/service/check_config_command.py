@@ -50,6 +50,9 @@ def run(args) -> int:
     start = ("on_arm: nothing is commanded until the pilot arms" if lp.start == "on_arm" else
              "auto: arms and flies as soon as the autopilot and a state are there")
     print(f"  loop {lp.rate_hz:g} Hz, trigger {lp.trigger}; start {start}")
+    if lp.solve_latency_cycles:
+        print(f"  WARNING loop.solve_latency_cycles {lp.solve_latency_cycles}: the loop waits "
+              "for new controllers' solves (lockstep SITL only, never on a vehicle)")
     sup, lg = s.supervisor, s.log
     track = ("off" if sup.tracking_error_max_m == float("inf") else
              f"{sup.tracking_error_max_m:g} m for {sup.tracking_lost_s:g} s")

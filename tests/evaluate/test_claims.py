@@ -133,3 +133,27 @@ def test_bound_by_region_splits_at_the_noise_altitude():
     reg = claims.bound_by_region(recs)
     assert reg == {"noisy": 0.30, "quiet": 0.12, "noisy_stage1": 0.2, "quiet_stage1": 0.05}
     assert claims.bound_by_region([]) == {k: None for k in reg}
+
+
+def test_fan_lap_without_samples_is_n_a():
+    g = _fan((0.10, None, None))
+    out = claims.fan({("fan_wind_circle", "robust-epc"): g})
+    assert out["outcome"] == claims.NO and "lap 2: RMS n/a m" in out["measured"]
+
+
+def test_r1_counts_failed_and_incomplete_robust_flights():
+    """A scenario whose Robust EPC flights all failed is not dropped from R1's count."""
+    from repc_companion.evaluate.aggregate import summarize
+
+    def rec(seed, status):
+        return {"scenario": "fan_wind_circle", "seed": seed, "status": status,
+                "error": "boom", "variant": {"name": "robust-epc", "controller": "robust-epc"}}
+
+    groups = {("fan_wind_circle", "robust-epc"): summarize(
+        {"ok": [], "failed": [rec(0, "failed")], "incomplete": [rec(1, "incomplete")]})}
+    acc = [{"id": f"A{i}", "outcome": claims.NOT_RUN} for i in range(1, 7)]
+    r1 = claims.paper_claims(groups, acc)[0]
+    assert r1["outcome"] == claims.NO
+    assert r1["measured"].startswith("0 of 2 Robust EPC flights completed")
+    assert r1["missing"] == ["fan_wind_circle/robust-epc seed 0 failed",
+                             "fan_wind_circle/robust-epc seed 1 incomplete"]
