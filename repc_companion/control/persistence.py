@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from repc_companion.atomicfile import write_bytes_atomic
 from repc_companion.control.database import ExperienceDatabase
 from repc_companion.control.settings import EPCSettings
 
@@ -75,25 +74,7 @@ def save_database(path, db, signature: dict, gate=None) -> None:
     ``DatabaseSnapshot``) to ``path`` atomically; ``gate`` as in :func:`encode_database`."""
     path = Path(path)
     data = encode_database(db.to_dict(), signature, gate)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    write_bytes_atomic(path, data)
 
 
 def load_database(path, db: ExperienceDatabase, signature: dict) -> int:

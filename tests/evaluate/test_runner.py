@@ -240,15 +240,13 @@ def test_progress_line():
 
 
 def test_records_are_written_atomically(tmp_path, monkeypatch):
-    from repc_companion.evaluate import files
-
     path = tmp_path / "a" / "r.json"
     write_record(path, {"x": 1})
 
     def torn(*_a):
         raise OSError("disk full")
 
-    monkeypatch.setattr(files.os, "replace", torn)
+    monkeypatch.setattr(os, "replace", torn)
     with pytest.raises(OSError):
         write_record(path, {"x": 2})
     assert json.loads(path.read_text()) == {"x": 1}

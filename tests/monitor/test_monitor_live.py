@@ -116,6 +116,13 @@ def _env():
     return {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
 
 
+def _live_monitor(ep: str, **popen) -> subprocess.Popen:
+    """The live monitor (up to 60 s) connected to ``ep`` in peer mode."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "repc_companion", "monitor", "--vehicle", VID, "--connect", ep,
+         "--mode", "peer", "--timeout", "20", "--duration", "60"], env=_env(), **popen)
+
+
 def monitor(*args, timeout_s=60.0):
     return subprocess.run([sys.executable, "-m", "repc_companion", "monitor", "--vehicle", VID,
                            *args], capture_output=True, text=True, timeout=timeout_s, env=_env())
@@ -164,10 +171,7 @@ def _read_pty(fd, proc, until, timeout_s):
 def test_tty_redraws_and_shows_the_daemon_lost():
     master, slave = pty.openpty()
     with live_daemon() as (ep, pub):
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "repc_companion", "monitor", "--vehicle", VID,
-             "--connect", ep, "--mode", "peer", "--timeout", "20", "--duration", "60"],
-            stdin=slave, stdout=slave, stderr=slave, close_fds=True, env=_env())
+        proc = _live_monitor(ep, stdin=slave, stdout=slave, stderr=slave, close_fds=True)
         os.close(slave)
         try:
             seen = _read_pty(master, proc, lambda b: b.count(b"\x1b[H\x1b[2J") >= 8
@@ -177,12 +181,7 @@ def test_tty_redraws_and_shows_the_daemon_lost():
             lost = _read_pty(master, proc, lambda b: b"LOST" in b, 20.0)
             assert b"LOST" in lost and b"daemon LOST" in lost, lost[-3000:]
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+            _stop(proc)
             os.close(master)
     last = seen.split(b"\x1b[H\x1b[2J")[-2].decode(errors="replace")    # a whole screen
     assert re.search(r"malformed [1-9]", last), last          # garbage counted, no traceback
@@ -239,10 +238,7 @@ def test_tty_screen_fits_a_small_terminal_and_follows_a_resize():
     master, slave = pty.openpty()
     _set_size(slave, 60, 20)
     with live_daemon() as (ep, _pub):
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "repc_companion", "monitor", "--vehicle", VID,
-             "--connect", ep, "--mode", "peer", "--timeout", "20", "--duration", "60"],
-            stdin=slave, stdout=slave, stderr=slave, close_fds=True, env=_env())
+        proc = _live_monitor(ep, stdin=slave, stdout=slave, stderr=slave, close_fds=True)
         os.close(slave)
         try:
             small = _read_pty(master, proc, lambda b: len(_frames(b)) >= 5
@@ -276,10 +272,7 @@ def test_a_restarted_daemon_is_shown_not_the_old_one():
     try:
         with live_daemon(port, t0=100.0, db_size=50, db_every=None,
                          first_events=old_events) as (ep, _pub):
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "repc_companion", "monitor", "--vehicle", VID,
-                 "--connect", ep, "--mode", "peer", "--timeout", "20", "--duration", "60"],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+            proc = _live_monitor(ep, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             before = _last_block(_read_pty(proc.stdout.fileno(), proc, lambda b: all(
                 x in _last_block(b) for x in ("size 50 / 300", "old daemon 5")), 30.0))
         # The daemon restarts: its start-up event is stamped 0.0, its table is not changing
