@@ -116,6 +116,7 @@ class CompanionApp:
         self._log_drops: FailureReports | None = None        # ... and its queue overflowing
         self._flavour_reported = False
         self._db_rev = -1
+        self._tube_logged_k = None    # the sample index of the tube last logged
         self._t_offset = None
         self._t_ap = 0.0     # autopilot clock (its time_usec + time since the sample arrived)
         self._state_new = False   # a state sample arrived since the last cycle
@@ -374,7 +375,7 @@ class CompanionApp:
         if out.tube is not None:
             tm = schema.tube_message(now, alpha=self.ctrl.s.alpha, **out.tube)
             self.pub.publish_tube(tm)
-            if self.flog is not None and self.cycle.cycles % 10 == 0:
+            if self.flog is not None and self._tube_log_due(now):
                 self.flog.write("tube", tm)
         db = self.ctrl.db
         if db.changes != self._db_rev:
@@ -385,6 +386,18 @@ class CompanionApp:
             if self.flog is not None:
                 self.flog.write("db", db_msg)
         self.store.save_if_due(db, time.monotonic())
+
+    def _tube_log_due(self, now: float) -> bool:
+        """One tube per 0.1 s into the flight log: the cycle of the sample whose time is a
+        multiple of 10 periods (the autopilot's clock, ``now`` its time plus the moments
+        since it arrived). Not every 10th cycle: how many cycles ran before the flight
+        depends on the machine, and with it which samples a lockstep flight logged (and the
+        bound a campaign's fixed-bound flight takes from that log)."""
+        k = round(now * self.s.loop.rate_hz)
+        if k % 10 or k == self._tube_logged_k:
+            return False
+        self._tube_logged_k = k
+        return True
 
     def _report_log(self, now: float) -> None:
         """Flight-log write errors and records dropped (the writer behind a slow or stalled

@@ -34,3 +34,16 @@ def test_dropped_flight_log_records_are_reported(tmp_path, monkeypatch):
         stall.set()
         app.flog.close()
         app.worker.close()
+
+
+def test_the_tube_is_logged_on_the_autopilot_clock_grid():
+    """One tube per 0.1 s of sample time, whatever ran before (a fallback cycle, a late
+    sample): the same samples in every lockstep flight of a seed."""
+    app = CompanionApp(build_settings({}))
+    try:
+        times = [k / 100 + 0.0004 for k in range(0, 95)]          # + moments since arrival
+        times[30:30] = [0.30 + 0.003]                               # a second cycle at 0.30
+        logged = [t for t in times if app._tube_log_due(t)]
+        assert [round(t, 2) for t in logged] == [k / 10 for k in range(10)]
+    finally:
+        app.worker.close()
