@@ -43,6 +43,7 @@ from repc_companion.demo.run import flight_completed as mission_completed
 from repc_companion.evaluate.files import read_json, write_json
 from repc_companion.evaluate.plan import RunSpec
 
+WAKE_S = 0.25                      # the main thread's longest sleep (signals run then)
 FLIGHT_TIMEOUT_S = 200.0           # wall s; a flight takes 20-90 s here
 #: Wall seconds a stopped worker's flight gets to exit on SIGTERM before SIGKILL.
 STOP_GRACE_S = 5.0
@@ -629,7 +630,11 @@ def run_plan(specs: list[RunSpec], out: Path, jobs: int, progress: bool = True,
                     break
                 moved |= what != "wait"
             if running and not broken:
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                # Never an unbounded wait: a Ctrl-C the kernel hands to another thread (the
+                # main one already had a signal pending) leaves this one asleep, and Python
+                # runs its handler only when the main thread wakes (a campaign hung there
+                # once, a CI run under load, its hung flights never finishing).
+                done, _ = wait(running, timeout=WAKE_S, return_when=FIRST_COMPLETED)
                 moved = True
                 for fut in done:
                     s, job = running.pop(fut)

@@ -398,7 +398,7 @@ def test_save_is_atomic_when_the_rename_fails(tmp_path, flown, monkeypatch):
     def boom(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(persistence.os, "replace", boom)
+    monkeypatch.setattr(os, "replace", boom)
     with pytest.raises(OSError, match="disk full"):
         save_database(path, ctrl.db, sig)
     assert path.read_bytes() == old
@@ -419,7 +419,7 @@ def test_save_is_atomic_when_the_write_fails(tmp_path, flown, monkeypatch):
     def boom(fd):
         raise OSError("fsync failed")
 
-    monkeypatch.setattr(persistence.os, "fsync", boom)
+    monkeypatch.setattr(os, "fsync", boom)
     with pytest.raises(OSError):
         save_database(path, ExperienceDatabase(), sig)
     assert path.read_bytes() == old
