@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
 import sys
 
 # subcommand -> (module, help). Each module exposes `add_arguments(parser)` and `run(args) -> int`.
@@ -65,14 +67,33 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command not in modules:
         parser.error(f"subcommand {args.command!r} is not available in this build")
+    mod = modules[args.command]
     try:
-        return int(modules[args.command].run(args) or 0)
+        rc = int(mod.run(args) or 0)
     except UserError as exc:
         print(f"repc-companion {args.command}: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:          # output piped into `head` and the like
         sys.stderr.close()
         return 0
+    if argv is None and getattr(mod, "native_threads_left", lambda: False)():
+        exit_without_finalization(rc)     # the process's own command line: not in-process
+    return rc
+
+
+def exit_without_finalization(rc: int) -> None:
+    """Leave once everything is saved, closed and reported. Interpreter finalization is
+    skipped: a native thread still running then (zenoh's runtime, a solver in the worker, a
+    zenoh open or close the monitor stopped waiting for) can abort the process ("FATAL:
+    exception not rethrown", exit -6, seen in 2 of 54 campaign flights and in the monitor)
+    and turn a clean stop into a failure."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(int(rc))
 
 
 if __name__ == "__main__":

@@ -630,10 +630,9 @@ def run_plan(specs: list[RunSpec], out: Path, jobs: int, progress: bool = True,
                     break
                 moved |= what != "wait"
             if running and not broken:
-                # Never an unbounded wait: a Ctrl-C the kernel hands to another thread (the
-                # main one already had a signal pending) leaves this one asleep, and Python
-                # runs its handler only when the main thread wakes (a campaign hung there
-                # once, a CI run under load, its hung flights never finishing).
+                # Never an unbounded wait: Python runs a signal's handler only when the main
+                # thread wakes, and a Ctrl-C the kernel hands to another thread (the pool's)
+                # does not wake it while the flights run on.
                 done, _ = wait(running, timeout=WAKE_S, return_when=FIRST_COMPLETED)
                 moved = True
                 for fut in done:

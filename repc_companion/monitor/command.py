@@ -227,6 +227,13 @@ def _watch(sub, st: MonitorState, o: dict, stop: threading.Event, t0: float,
     return None
 
 
+def native_threads_left() -> bool:
+    """A session's open or close the monitor stopped waiting for is still inside zenoh: the
+    CLI then leaves without interpreter finalization (which aborts the process with it)."""
+    return any(t.is_alive() and t.name in ("repc-monitor-open", "repc-monitor-close")
+               for t in threading.enumerate())
+
+
 def run(args) -> int:
     from repc_companion.telemetry.subscriber import TelemetrySubscriber
 

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import logging
-import os
 import sys
+
+from repc_companion.cli import exit_without_finalization
 
 
 def add_arguments(p) -> None:
@@ -39,7 +40,7 @@ def run(args) -> int:
             raise
         _user_error_exit(f"link {settings.link.url}: a serial link needs pyserial "
                          "(pip install pyserial)")
-    _exit_without_finalization(rc)
+    exit_without_finalization(rc)
 
 
 def _user_error_exit(message: str) -> None:
@@ -47,18 +48,4 @@ def _user_error_exit(message: str) -> None:
     daemon's threads (solver worker, Zenoh) are up by now, and finalizing with them can abort
     the process (``FATAL: exception not rethrown``) instead of exiting 2."""
     print(f"repc-companion run: {message}", file=sys.stderr)
-    _exit_without_finalization(2)
-
-
-def _exit_without_finalization(rc: int) -> None:
-    """Leave once the daemon has saved, closed and reported everything. Interpreter
-    finalization is skipped: a native thread still running then (zenoh's runtime, a solver in
-    the worker) can abort the process ("FATAL: exception not rethrown", exit -6, seen in 2 of
-    54 campaign flights) and turn a clean stop into a systemd failure and restart."""
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(int(rc))
+    exit_without_finalization(2)

@@ -176,7 +176,10 @@ def test_other_code_is_refused_unless_told(tmp_path, capsys, monkeypatch, fake):
 
 def test_ctrl_c_stops_every_flight_in_one_line_and_keeps_the_time(tmp_path, capsys, fake):
     arrange(tmp_path, "hang", "linear_noise/robust-epc/0", "linear_noise/epc/0")
-    script = ("import sys; from repc_companion.evaluate import runner; "
+    # Python's own Ctrl-C handler: a test run started in the background of a non-interactive
+    # shell (CI) inherits SIGINT ignored, and so would the campaign
+    script = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+              "from repc_companion.evaluate import runner; "
               f"from {fake_execute.__module__} import fake_execute; "
               "runner.execute = fake_execute; from repc_companion.cli import main; "
               "sys.exit(main(sys.argv[1:]))")
