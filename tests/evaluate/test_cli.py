@@ -19,7 +19,7 @@ from repc_companion.cli import main
 from repc_companion.evaluate import command, provenance, runner
 
 from ._fake import arrange, fake_execute
-from .test_runner import _alive, _pids, _wait_dead
+from .test_runner import _alive, _pids, _wait_dead, spawn_flying
 
 QUICK = ["evaluate", "--quick", "--no-figures"]
 
@@ -183,14 +183,9 @@ def test_ctrl_c_stops_every_flight_in_one_line_and_keeps_the_time(tmp_path, caps
               f"from {fake_execute.__module__} import fake_execute; "
               "runner.execute = fake_execute; from repc_companion.cli import main; "
               "sys.exit(main(sys.argv[1:]))")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    p = subprocess.Popen([sys.executable, "-c", script, *QUICK, "--out", str(tmp_path)],
-                         env=env, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    p, pids = spawn_flying(script, tmp_path, *QUICK, "--out", str(tmp_path),
+                           stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while len(_pids(tmp_path)) < 4 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        pids = _pids(tmp_path)
         assert len(pids) == 4
         time.sleep(0.5)
         os.killpg(p.pid, signal.SIGINT)              # a terminal's Ctrl-C: the whole group

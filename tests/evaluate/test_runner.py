@@ -71,6 +71,18 @@ def _pids(out) -> list[int]:
     return [int(x) for x in p.read_text().split()] if p.exists() else []
 
 
+def spawn_flying(code: str, out, *args, **popen) -> tuple[subprocess.Popen, list[int]]:
+    """``python -c code *args`` in a session of its own (the fake flights importable), once
+    its two workers and their two "daemons" are up (at most 30 s): (process, their PIDs)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
+                            start_new_session=True, **popen)
+    deadline = time.monotonic() + 30
+    while len(_pids(out)) < 4 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return proc, _pids(out)
+
+
 def test_resume_retries_failed_and_skips_finished(tmp_path):
     specs = plan.build(3, campaign=SCEN)
     assert [s.key for s in specs][-2:] == [FIXED1, "vertical_circle_noise_low/fixed-bound-x0.75/0"]
@@ -209,14 +221,8 @@ def test_workers_and_their_flights_die_with_the_main_process(tmp_path):
             f"from {fake_execute.__module__} import fake_execute; "
             "run_plan(plan.build(1, campaign=plan.QUICK), sys.argv[1], jobs=2, "
             "progress=False, execute_fn=fake_execute)")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    main = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], env=env,
-                            start_new_session=True)
+    main, pids = spawn_flying(code, tmp_path, str(tmp_path))
     try:
-        deadline = time.monotonic() + 30
-        while len(_pids(tmp_path)) < 4 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        pids = _pids(tmp_path)
         assert len(pids) == 4, pids
         main.kill()
         main.wait()
