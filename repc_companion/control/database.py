@@ -557,7 +557,7 @@ class ExperienceDatabase:
 
     # ----------------------------------------------------------------- state
     def to_dict(self) -> dict:
-        return {"next_id": self._next_id, "entries": [e.to_dict() for e in self.entries()]}
+        return self.snapshot().to_dict()
 
     def rows(self) -> list[tuple[int, tuple[int, ...], float, int, float]]:
         """(id, active, importance, hits, created) per entry, in decreasing importance: the

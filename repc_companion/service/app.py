@@ -114,6 +114,7 @@ class CompanionApp:
                                            f"experience database {self.store.path}")
         self._log_failures: FailureReports | None = None     # with the flight log
         self._log_drops: FailureReports | None = None        # ... and its queue overflowing
+        self._log_drop_text = ""
         self._flavour_reported = False
         self._db_rev = -1
         self._tube_logged_k = None    # the sample index of the tube last logged
@@ -405,9 +406,7 @@ class CompanionApp:
         if self._log_failures is None:
             return
         self._emit(now, self._log_failures.update(now, self.flog.errors, self.flog.last_error))
-        self._emit(now, self._log_drops.update(
-            now, self.flog.dropped, "records dropped: the writer is behind the disk (its "
-            f"queue of {self.flog.queue_size} full), the oldest queued go first"))
+        self._emit(now, self._log_drops.update(now, self.flog.dropped, self._log_drop_text))
 
     def _emit(self, t_s: float, ev: EventArgs | None) -> None:
         """Publish what a pure reporter returned (nothing for None)."""
@@ -497,6 +496,8 @@ class CompanionApp:
         self.flog.gate = self.quiet
         self._log_failures = FailureReports("log_error", f"flight log {lg.path}")
         self._log_drops = FailureReports("log_dropped", f"flight log {lg.path}")
+        self._log_drop_text = ("records dropped: the writer is behind the disk (its queue of "
+                               f"{self.flog.queue_size} full), the oldest queued go first")
         if moved is None:
             return ""
         gone = (f"; deleted the {len(deleted)} oldest (log.keep {lg.keep})" if deleted

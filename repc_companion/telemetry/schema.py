@@ -243,21 +243,17 @@ def tube_message(t_s: float, *, delta_x, delta_u, alpha: float | None = None) ->
 def db_entry(index: int, active_set: Sequence[int], importance: float, hits: int,
              created_s: float) -> dict:
     """One experience-database entry: active set (rows of Gamma), importance, hit count,
-    creation time (daemon clock, s)."""
-    return {
-        "index": int(index),
-        "active_set": [int(i) for i in active_set],
-        "importance": _num(importance),
-        "hits": int(hits),
-        "created_s": _num(created_s),
-    }
+    creation time (daemon clock, s); numpy numbers taken too."""
+    return db_entries([(int(index), [int(i) for i in active_set], float(importance),
+                        int(hits), float(created_s))])[0]
 
 
 def db_entries(rows: Iterable[tuple[int, Sequence[int], float, int, float]]) -> list[dict]:
-    """:func:`db_entry` for many entries at once, in the control loop when the table changes:
-    ``rows`` are (index, active_set, importance, hits, created_s) of Python numbers (as the
-    database holds them). Same dicts as :func:`db_entry`, about 20 times faster (no per-field
-    conversion calls; ``x - x == 0.0`` holds exactly for finite floats)."""
+    """The entries of a ``db`` message, in the control loop when the table changes: ``rows``
+    are (index, active_set, importance, hits, created_s) of Python numbers, as the database
+    holds them (:func:`db_entry` converts numpy ones); non-finite numbers become None
+    (``x - x == 0.0`` holds exactly for finite floats). No per-field conversion calls: 20
+    times faster than converting each entry."""
     return [{"index": i, "active_set": list(a), "importance": imp if imp - imp == 0.0 else None,
              "hits": h, "created_s": c if c - c == 0.0 else None}
             for i, a, imp, h, c in rows]
